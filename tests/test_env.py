@@ -220,3 +220,25 @@ def test_large_batches_and_teams_step():
     state, _ = env.rollout(SIM, spec, KEY, num_steps=3)
     assert state.pose.shape == (4096, 16, 3)
     assert np.all(np.asarray(state.step) == 3)
+
+
+def test_chunked_run_equals_one_scan_of_the_exact_length_for_a_stateful_policy():
+    """run_episodes runs fixed-size chunks past the time limit; finished robots idle, so the
+    outcome and the recording equal one scan of exactly max_steps steps (LR-CAM's memory and
+    the noise key travel across chunks)."""
+    from lrcam.policies import make_policy
+
+    cfg = scenarios.make_config("moderate", num_agents=4)
+    spec = scenarios.sample(KEY, cfg, SIM, 5)
+    n_steps = env.max_steps(SIM, spec)
+    assert n_steps % env.ROLLOUT_CHUNK  # the last chunk runs past the limit
+    pol = make_policy("lrcam", SIM)
+    a, ta = env.run_episodes(SIM, spec, KEY, policy=pol.act, record=True, params=pol.params,
+                             policy_init=pol.init)
+    b, tb = env.rollout(SIM, spec, KEY, policy=pol.act, num_steps=n_steps, record=True,
+                        params=pol.params, policy_init=pol.init)
+    assert ta.pose.shape == tb.pose.shape == (n_steps + 1, 5, 4, 3)
+    assert np.array_equal(np.asarray(a.status), np.asarray(b.status))
+    assert np.allclose(np.asarray(a.pose), np.asarray(b.pose), atol=1e-5)
+    assert np.array_equal(np.asarray(ta.overriding), np.asarray(tb.overriding))
+    assert summarise(spec, a) == summarise(spec, b)

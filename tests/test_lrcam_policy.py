@@ -72,3 +72,51 @@ def test_unseen_eight_robot_team_runs_with_all_or_the_six_most_critical(top_k):
     policy = make_policy("lrcam", SIM, **({} if top_k is None else {"top_k": top_k}))
     res = evaluate(policy, "difficult", cfg, SIM, trials=4, repeats=1, progress=False)
     assert res.agents == 8 and res.stat("success_rate")["mean"] is not None
+
+
+def _min_values_before_each_step(sim, traj):
+    """min_j V_ij of every robot on the true poses each decision was made from, computed
+    independently of the policy (noise-free sim: the policy saw the same poses)."""
+    from lrcam import reachability as hj
+    from lrcam.dynamics import pairwise_relative_states
+
+    table = hj.load_table(sim.profile, sim.danger_radius)
+    pose = np.asarray(traj.pose[:-1])  # [T, B, N, 3]
+    t, b, n, _ = pose.shape
+    flat = pose.reshape(t * b, n, 3)
+    v = np.array(hj.values(table, pairwise_relative_states(flat, flat)))
+    v[:, np.arange(n), np.arange(n)] = np.inf
+    status = np.asarray(traj.status[:-1]).reshape(t * b, n)
+    from lrcam.env import ABSENT
+
+    v[np.broadcast_to(status[:, None, :] == ABSENT, v.shape)] = np.inf
+    return v.min(axis=2).reshape(t, b, n)
+
+
+def test_the_gate_lets_lrcam_override_only_near_the_tube():
+    sim = SimConfig(pos_noise=0.0, heading_noise=0.0)
+    cfg = scenarios.make_config("difficult", num_agents=6)
+    spec = scenarios.sample(jax.random.key(3), cfg, sim, 24)
+    gate = 0.3
+    _, traj = run_policy(make_policy("lrcam", sim, gate=gate), sim, spec, jax.random.key(4),
+                         record=True)
+    over = np.asarray(traj.overriding)
+    vmin = _min_values_before_each_step(sim, traj)
+    assert over.sum() > 100  # it does override, in the crowd
+    assert vmin[over].max() < gate + 1e-4  # ... but only near the tube
+    # Without the gate the same network overrides farther out too: the gate is not a no-op.
+    _, raw = run_policy(make_policy("lrcam", sim, gate=math.inf), sim, spec, jax.random.key(4),
+                        record=True)
+    raw_over = np.asarray(raw.overriding)
+    assert (_min_values_before_each_step(sim, raw)[raw_over] >= gate).sum() > 10
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--policy", "lrcam", "--gate", "0"], "--gate: must be a positive number or inf, got 0"),
+    (["--policy", "lrcam", "--gate", "soon"], "--gate: expected a number or inf, got 'soon'"),
+    (["--policy", "hj-rule", "--gate", "0.3"], "--gate applies to --policy lrcam"),
+])
+def test_bad_gate_is_a_one_line_error(args, message, capsys):
+    assert main(["evaluate", *args, "--trials", "2", "--repeats", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) <= 2

@@ -21,7 +21,7 @@ from collections.abc import Sequence  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
-from lrcam.cli_types import positive_float, positive_int  # noqa: E402
+from lrcam.cli_types import gate_value, positive_float, positive_int  # noqa: E402
 from lrcam.io import atomic_write_text  # noqa: E402
 
 
@@ -188,6 +188,9 @@ def add_policy_args(p: argparse.ArgumentParser) -> None:
                    help="lrcam: only the first K robots use LR-CAM, the others their default")
     g.add_argument("--top-k", type=int, default=None,
                    help="lrcam: observe only the K most critical neighbours")
+    g.add_argument("--gate", type=gate_value, default=None,
+                   help="lrcam: override only while the smallest safety value is below this "
+                   "(0.3; inf = the bare network)")
     g.add_argument("--tau", type=float, default=None, help="hj-rule: trigger value (0.3)")
 
 
@@ -195,11 +198,11 @@ def _policy(name: str, sim: Any, args: argparse.Namespace) -> Any:
     from lrcam.policies import make_policy
 
     options: dict[str, Any] = {}
-    for opt in ("checkpoint", "lrcam_agents", "top_k", "tau"):
+    for opt in ("checkpoint", "lrcam_agents", "top_k", "gate", "tau"):
         value = getattr(args, opt, None)
         if value is not None:
             options[opt] = value
-    lrcam_only = {"checkpoint", "lrcam_agents", "top_k"}
+    lrcam_only = {"checkpoint", "lrcam_agents", "top_k", "gate"}
     if name not in ("lrcam", "lrcam-shield") and lrcam_only & set(options):
         bad = sorted(lrcam_only & set(options))[0].replace("_", "-")
         raise CliError(f"--{bad} applies to --policy lrcam or lrcam-shield, not {name!r}")
@@ -362,6 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
     cli_hj.register(sub)
     cli_train.register(sub, positive_int)
     from lrcam import cli_ros; cli_ros.register(sub, positive_int)  # noqa: E702, I001
+    from lrcam import cli_reproduce; cli_reproduce.register(sub, positive_int)  # noqa: E702, I001
 
     bench = sub.add_parser("bench", help="measure speed").add_subparsers(dest="what",
                                                                             metavar="WHAT")

@@ -90,7 +90,7 @@ def _bench(args: argparse.Namespace) -> int:
     cfg = settings.resolve(settings.TEAM, _flags(args, settings.TEAM))
     robots = len(cfg["robots"]) if cfg["robots"] else 8
     sim = SimConfig(profile=load_profile(cfg["profile"], cfg["v_max"], cfg["w_max"]))
-    options = {k: cfg[k] for k in ("checkpoint", "tau") if cfg[k] is not None}
+    options = {k: cfg[k] for k in ("checkpoint", "tau", "gate") if cfg[k] is not None}
     result = bench_ticks(sim, cfg["policy"], robots, args.bench_ticks, **options)
     result["machine"] = machine_info()
     if args.json:

@@ -257,6 +257,43 @@ def follow_default(
 PolicyInit = Callable[[Any, SimConfig, EpisodeSpec], Any]
 
 
+def _begin(sim: SimConfig, spec: EpisodeSpec, key: Array, params: Any,
+           policy_init: PolicyInit | None) -> tuple:
+    """The scan carry of fresh episodes: (state, policy memory, key)."""
+    key, reset_key = jax.random.split(key)
+    state = reset(sim, spec, reset_key)
+    memory = None if policy_init is None else policy_init(params, sim, spec)
+    return state, memory, key
+
+
+def _scan(sim: SimConfig, spec: EpisodeSpec, carry: tuple, policy: PolicyFn, num_steps: int,
+          record: bool, params: Any, stateful: bool) -> tuple[tuple, tuple]:
+    """``num_steps`` steps from ``carry``; the key travels in the carry, so splitting a run into
+    several scans draws exactly the numbers one long scan would."""
+
+    def body(c: tuple, _: None) -> tuple[tuple, tuple]:
+        st, mem, k = c
+        k, sub = jax.random.split(k)
+        default = default_commands(sim, spec, st)
+        if stateful:
+            stateful_policy: Any = policy
+            command, overriding, mem = stateful_policy(params, sim, spec, st, default, sub, mem)
+        else:
+            command, overriding = policy(params, sim, spec, st, default, sub)
+        st, _info = step(sim, spec, st, command, overriding)
+        rec = (st.pose, overriding, st.status) if record else ()
+        return (st, mem, k), rec
+
+    # unroll=2 measured ~6% faster than 1 (and than 4 or 8) for B = 1024, N = 6.
+    return jax.lax.scan(body, carry, None, length=num_steps, unroll=2)
+
+
+def _trajectory(first: EnvState, recs: tuple) -> Trajectory:
+    pose = jnp.concatenate([first.pose[None], recs[0]], axis=0)
+    status = jnp.concatenate([first.status[None], recs[2]], axis=0)
+    return Trajectory(pose=pose, overriding=recs[1], status=status)
+
+
 @partial(jax.jit, static_argnames=("sim", "policy", "num_steps", "record", "policy_init"))
 def rollout(
     sim: SimConfig,
@@ -272,32 +309,24 @@ def rollout(
 
     With ``record`` the per-step poses, override flags and statuses come back as a Trajectory.
     """
-    key, reset_key = jax.random.split(key)
-    state = reset(sim, spec, reset_key)
-    memory = None if policy_init is None else policy_init(params, sim, spec)
+    carry = _begin(sim, spec, key, params, policy_init)
+    (state_final, _, _), recs = _scan(sim, spec, carry, policy, num_steps, record, params,
+                                      policy_init is not None)
+    return state_final, (_trajectory(carry[0], recs) if record else None)
 
-    def body(carry: tuple, _: None) -> tuple[tuple, tuple]:
-        st, mem, k = carry
-        k, sub = jax.random.split(k)
-        default = default_commands(sim, spec, st)
-        if policy_init is None:
-            command, overriding = policy(params, sim, spec, st, default, sub)
-        else:
-            stateful: Any = policy
-            command, overriding, mem = stateful(params, sim, spec, st, default, sub, mem)
-        st, _info = step(sim, spec, st, command, overriding)
-        rec = (st.pose, overriding, st.status) if record else ()
-        return (st, mem, k), rec
 
-    # unroll=2 measured ~6% faster than 1 (and than 4 or 8) for B = 1024, N = 6.
-    (state_final, _, _), recs = jax.lax.scan(
-        body, (state, memory, key), None, length=num_steps, unroll=2
-    )
-    if not record:
-        return state_final, None
-    pose = jnp.concatenate([state.pose[None], recs[0]], axis=0)
-    status = jnp.concatenate([state.status[None], recs[2]], axis=0)
-    return state_final, Trajectory(pose=pose, overriding=recs[1], status=status)
+# run_episodes runs episodes of any length as repeated scans of this many steps, so one
+# compilation per policy and batch shape serves every time limit (a scan of the exact length
+# recompiled for almost every batch: most of an evaluation's time went to XLA).
+ROLLOUT_CHUNK = 128
+
+_begin_jit = jax.jit(_begin, static_argnames=("sim", "policy_init"))
+
+
+@partial(jax.jit, static_argnames=("sim", "policy", "record", "stateful"))
+def _chunk(sim: SimConfig, spec: EpisodeSpec, carry: tuple, policy: PolicyFn, record: bool,
+           params: Any, stateful: bool) -> tuple[tuple, tuple]:
+    return _scan(sim, spec, carry, policy, ROLLOUT_CHUNK, record, params, stateful)
 
 
 def run_episodes(
@@ -309,11 +338,20 @@ def run_episodes(
     params: Any = None,
     policy_init: PolicyInit | None = None,
 ) -> tuple[EnvState, Trajectory | None]:
-    """Run every episode of the batch to its time limit (one jit-compiled scan)."""
-    return rollout(
-        sim, spec, key, policy=policy, num_steps=max_steps(sim, spec), record=record,
-        params=params, policy_init=policy_init,
-    )
+    """Run every episode of the batch to its time limit: the same result as
+    ``rollout(num_steps=max_steps(sim, spec))``, computed in chunks of ``ROLLOUT_CHUNK`` steps
+    (steps past every time limit change nothing: finished robots idle)."""
+    num_steps = max_steps(sim, spec)
+    carry = _begin_jit(sim, spec, key, params, policy_init)
+    first = carry[0]
+    recs = []
+    for _ in range(-(-num_steps // ROLLOUT_CHUNK)):
+        carry, rec = _chunk(sim, spec, carry, policy, record, params, policy_init is not None)
+        recs.append(rec)
+    if not record:
+        return carry[0], None
+    joined = tuple(jnp.concatenate([r[i] for r in recs])[:num_steps] for i in range(3))
+    return carry[0], _trajectory(first, joined)
 
 
 step_jit = jax.jit(step, static_argnums=0)

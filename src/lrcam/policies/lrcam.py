@@ -5,6 +5,12 @@ Per robot and step: build the frame (neighbours sorted by V, most critical last)
 keep the last ``history`` latents and ``action_history`` actions (the policy's memory), form Z,
 and pick 0 (follow the default controller), 1 (turn left) or 2 (turn right) from the actor.
 The same :func:`act_step` drives training rollouts (sampling) and deployment (greedy).
+
+Deployed, the network may override the default controller only while some neighbour is close
+to the tube: min_j V_ij < ``gate`` (:data:`DEFAULT_GATE`). The paper's reward already charges
+an override when every R_ij >= 1; the gate makes "least restrictive" hold by construction and,
+measured on the validation seeds (docs/lrcam.md), it removes the learned policy's habit of
+circling early in crowds: fewer overrides and fewer jams at N >= 8.
 """
 
 from __future__ import annotations
@@ -44,10 +50,16 @@ class Agent(NamedTuple):
     obs: ObservationConfig
 
 
+# Chosen on the validation seeds (10007), never on the evaluation seeds: see docs/lrcam.md.
+DEFAULT_GATE = 0.3
+
+
 class AgentParams(NamedTuple):
     net: Params
     table: hj.ValueTable
     eps: Array  # HJ filter margin, used by lrcam-shield
+    gate: Array  # overrides only while min_j V_ij < gate (inf: never gated)
+    users: Array  # only robots 0..users-1 use LR-CAM (0: all); traced, so no recompilation
 
 
 def empty_latent(agent: Agent, params: Params, shape: tuple[int, ...]) -> Array:
@@ -104,7 +116,6 @@ def _init(agent: Agent, params: AgentParams, sim: SimConfig, spec: EpisodeSpec) 
 def _act(
     agent: Agent,
     shield: bool,
-    users: int,
     params: AgentParams,
     sim: SimConfig,
     spec: EpisodeSpec,
@@ -116,17 +127,19 @@ def _act(
     slots = agent.obs.slots(spec.num_agents)
     fr = frame(agent.obs, sim, spec, state, params.table, slots)
     action, memory, _ = act_step(agent, params.net, fr, memory, key, greedy=True)
-    if users:  # only the first `users` robots use LR-CAM; the others follow their default
-        action = jnp.where(jnp.arange(spec.num_agents) < users, action, env.FOLLOW)
+    action = jnp.where(fr.min_value < params.gate, action, env.FOLLOW)
+    # The history holds what the robot did, so a gated step reads as "followed".
+    memory = memory._replace(actions=memory.actions.at[..., 0].set(action))
+    # Only the first `users` robots use LR-CAM (all when 0); the others follow their default.
+    uses = (params.users == 0) | (jnp.arange(spec.num_agents) < params.users)
+    action = jnp.where(uses, action, env.FOLLOW)
     travelling = state.status == TRAVELLING
     action = jnp.where(travelling, action, env.FOLLOW)
     command, overriding = env.commands_from_actions(sim, default, action)
     if shield:
         x, v = pair_states(sim, spec, state, params.table)
         _, v_min, x_j = most_critical(x, v)
-        guard = (v_min <= params.eps) & travelling
-        if users:
-            guard &= jnp.arange(spec.num_agents) < users
+        guard = (v_min <= params.eps) & travelling & uses
         command = jnp.where(guard[..., None], avoid_command(sim, params.table, x_j), command)
         overriding = overriding | guard
     return command, overriding, memory
@@ -139,23 +152,28 @@ def make_policy(
     shield: bool = False,
     lrcam_agents: int = 0,
     name: str | None = None,
+    gate: float = DEFAULT_GATE,
 ) -> Policy:
-    """A Policy from trained parameters. ``lrcam_agents`` > 0: only robots 0..K-1 use LR-CAM."""
+    """A Policy from trained parameters. ``lrcam_agents`` > 0: only robots 0..K-1 use LR-CAM;
+    ``gate``: overrides only while min_j V_ij < gate (``math.inf`` = the bare network)."""
+    if not gate > 0:  # also catches NaN
+        raise ValueError(f"gate must be a positive safety value (or inf), got {gate!r}")
     table = hj.load_table(sim.profile, sim.danger_radius)
     eps = hj.filter_eps(table, sim.profile, sim.dt)
-    params = AgentParams(net=net_params, table=table, eps=jnp.float32(eps))
+    params = AgentParams(net=net_params, table=table, eps=jnp.float32(eps),
+                         gate=jnp.float32(gate), users=jnp.int32(lrcam_agents))
     return Policy(
         name or ("lrcam-shield" if shield else "lrcam"),
-        _act_fn(agent, shield, int(lrcam_agents)),
+        _act_fn(agent, shield),
         params,
         init=_init_fn(agent),
     )
 
 
 @functools.lru_cache(maxsize=64)
-def _act_fn(agent: Agent, shield: bool, users: int) -> Any:
+def _act_fn(agent: Agent, shield: bool) -> Any:
     """One function object per configuration, so jit reuses its compilation across parameters."""
-    return partial(_act, agent, shield, users)
+    return partial(_act, agent, shield)
 
 
 @functools.lru_cache(maxsize=64)
@@ -173,10 +191,12 @@ def make(
     shield: bool = False,
     lrcam_agents: int = 0,
     top_k: int | None = None,
+    gate: float = DEFAULT_GATE,
     **_: Any,
 ) -> Policy:
     """Options: ``checkpoint`` (default: the policy shipped in the package), ``lrcam_agents``,
-    ``top_k`` (override the checkpoint's neighbour count, e.g. 6 for the paper's Table I)."""
+    ``top_k`` (override the checkpoint's neighbour count, e.g. 6 for the paper's Table I),
+    ``gate`` (see :data:`DEFAULT_GATE`; ``math.inf`` turns it off)."""
     from lrcam.training.checkpoint import load_policy_checkpoint
 
     path = Path(checkpoint) if checkpoint else shipped_checkpoint()
@@ -194,7 +214,7 @@ def make(
         )
     if lrcam_agents < 0:
         raise ValueError(f"lrcam_agents must be >= 0, got {lrcam_agents}")
-    return make_policy(agent, net_params, sim, shield, lrcam_agents)
+    return make_policy(agent, net_params, sim, shield, lrcam_agents, gate=gate)
 
 
 def make_shield(sim: SimConfig, **options: Any) -> Policy:

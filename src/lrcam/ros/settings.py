@@ -205,6 +205,8 @@ TEAM: list[Option] = [
     Option("status_topic", "lrcam/status", topic_name, "'ok' or the fault (std_msgs/String)"),
     Option("checkpoint", None, optional_text, "lrcam, lrcam-shield: policy checkpoint"),
     Option("tau", None, optional_number, "hj-rule: trigger value"),
+    Option("gate", None, optional_number, "lrcam, lrcam-shield: override only while the "
+           "smallest safety value is below this (default 0.3; inf: never gated)"),
 ]
 
 GOALS: list[Option] = [
