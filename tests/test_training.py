@@ -69,3 +69,36 @@ def test_train_cli_bad_config_and_plot(tmp_path, capsys):
                  "--trials", "2", "--repeats", "1", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "broken.msgpack" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_short_training_run_on_three_robots_raises_the_success_rate(tmp_path):
+    """20 iterations of a small network on the moderate scenario with N = 3 (~0.2 M robot-steps)
+    against its own initialisation, on fixed episodes. The bare network is scored
+    (``gate = inf``): an untrained actor overrides at random, circles and times out; the
+    -5 charge for needless overrides teaches it to leave robots on their way first."""
+    import math
+
+    from lrcam import scenarios
+    from lrcam.config import SimConfig
+    from lrcam.evaluation import evaluate
+    from lrcam.model import ModelConfig
+    from lrcam.policies.lrcam import make_policy
+
+    sim = SimConfig()
+    cfg = TrainConfig(agents=(3,), scenarios=("moderate",), envs_per_task=8, minibatches=2,
+                      steps=32, iterations=20, heatup_iterations=0, eval_every=20,
+                      eval_trials=4, checkpoint_every=20, seed=1,
+                      model=ModelConfig(hidden=16, latent=8, mlp=(32, 32)))
+    train(cfg, tmp_path / "run", sim=sim, progress=False)
+    agent, trained, _ = ckpt.load_policy_checkpoint(tmp_path / "run" / "policy.msgpack")
+    _, k_init = jax.random.split(jax.random.key(cfg.seed))  # the run's own initialisation
+    untrained = agent.nets.init(k_init)
+    episodes = scenarios.make_config("moderate", num_agents=3)
+
+    def success(params):
+        r = evaluate(make_policy(agent, params, sim, gate=math.inf), "moderate", episodes, sim,
+                     trials=64, repeats=1, seed=123, progress=False)
+        return r.stat("success_rate")["mean"]
+
+    before, after = success(untrained), success(trained)
+    assert after >= before + 0.2, (before, after)

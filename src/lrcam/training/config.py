@@ -15,6 +15,7 @@ from typing import Any
 from lrcam.io import read_toml
 from lrcam.model import ModelConfig
 from lrcam.observation import ObservationConfig
+from lrcam.policies.lrcam import DEFAULT_GATE
 
 META_MODES = ("fomaml", "maml", "multitask")
 REWARDS = ("hj", "distance")
@@ -63,6 +64,9 @@ class TrainConfig:
     Run
         iterations, time_budget_min: stop at whichever comes first (0 = no time limit).
         eval_every, eval_trials: validation on fixed seeds (not the evaluation seeds).
+        validation_gate: the deployed policy's gate used in validation (see
+            ``lrcam.policies.lrcam.DEFAULT_GATE``), so the checkpoint kept is the best policy as
+            it will run; inf validates the bare network (runs made before the gate existed).
         checkpoint_every: iterations between checkpoints (plus one at the end).
         seed: everything random derives from it.
     """
@@ -106,6 +110,7 @@ class TrainConfig:
     time_budget_min: float = 0.0
     eval_every: int = 20
     eval_trials: int = 32
+    validation_gate: float = DEFAULT_GATE
     checkpoint_every: int = 10
     seed: int = 0
 
@@ -137,6 +142,9 @@ class TrainConfig:
                 f"envs_per_task ({self.envs_per_task}) must be a multiple of minibatches "
                 f"({self.minibatches})"
             )
+        if not self.validation_gate > 0:
+            raise ValueError(f"validation_gate must be positive (or inf), got "
+                             f"{self.validation_gate!r}")
         for name in ("gamma", "gae_lambda"):
             v = getattr(self, name)
             if not 0 < v <= 1:

@@ -90,7 +90,7 @@ def batch_stats(batch: Batch) -> dict[str, float]:
 def validate(agent: Agent, params: Any, sim: SimConfig, cfg: TrainConfig,
              counts: tuple[int, ...]) -> dict[str, float]:
     """Greedy policy on fixed validation episodes: difficult r = 1.7 for each team size."""
-    policy = make_policy(agent, params, sim)
+    policy = make_policy(agent, params, sim, gate=cfg.validation_gate)
     out: dict[str, float] = {}
     succ, restr = [], []
     for n in counts:
