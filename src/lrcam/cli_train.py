@@ -129,12 +129,13 @@ def cmd_bench_train(args: argparse.Namespace) -> int:
     from lrcam.training.config import load_config
     from lrcam.training.ppo import TrainState, make_optimizer, update
     from lrcam.training.rewards import RewardConfig
-    from lrcam.training.rollout import collect, start
-    from lrcam.training.train import sample_tasks, tasks_of
+    from lrcam.training.rollout import collect_groups, start_groups
+    from lrcam.training.train import sample_tasks, tasks_of, team_groups
 
     cfg = load_config(args.config)
     sim = SimConfig()
     tasks = tasks_of(cfg)
+    num_tasks = tuple(len(g) for g in team_groups(tasks))
     table, _ = load_hj(sim)
     agent = ckpt.make_agent(cfg)
     params = agent.nets.init(jax.random.key(0))
@@ -142,16 +143,16 @@ def cmd_bench_train(args: argparse.Namespace) -> int:
     rc = RewardConfig(cfg.reward, cfg.danger_weight, cfg.reward_scale)
 
     spec0 = sample_tasks(cfg, sim, tasks, np.random.default_rng(0), jax.random.key(0))
-    carry = start(agent, params, table, sim, spec0, jax.random.key(0))
+    carry = start_groups(agent, params, table, sim, spec0, jax.random.key(0))
 
     def iteration(i: int, ts: TrainState) -> tuple[TrainState, int]:
         nonlocal carry
         spec = sample_tasks(cfg, sim, tasks, np.random.default_rng(i), jax.random.key(i))
-        batch, carry = collect(agent, ts.params, table, sim, rc, carry, spec, jax.random.key(i),
-                               cfg.steps)
-        ts, stats = update(agent, cfg, len(tasks), ts, batch, jnp.float32(1.0))
+        batches, carry = collect_groups(agent, ts.params, table, sim, rc, carry, spec,
+                                        jax.random.key(i), cfg.steps)
+        ts, stats = update(agent, cfg, num_tasks, ts, batches, jnp.float32(1.0))
         jax.block_until_ready(stats["loss"])
-        return ts, int(np.asarray(batch.alive).sum())
+        return ts, sum(int(np.asarray(b.alive).sum()) for b in batches)
 
     t0 = time.perf_counter()
     ts, _ = iteration(0, ts)  # compiles

@@ -5,6 +5,10 @@ the critic loss against the target critic's bootstrap, the LSTM-VAE's ELBO, and 
 Frames are re-encoded with gradients once per minibatch; each step's 4-frame window is then
 gathered from those shared encodings by index (exact: the same latents the window would get if
 encoded on its own, at a quarter of the encoder passes).
+
+The data come in groups, one per team size (see ``rollout``): each group's tasks are computed at
+that group's own shapes (N robots, M = N - 1 slots) instead of all padded to the largest team,
+and the loss is the mean over every task of every group, as if they were one batch.
 """
 
 from __future__ import annotations
@@ -91,7 +95,9 @@ def loss_fn(params: Params, agent: Agent, cfg: TrainConfig, mb: MiniBatch, rl_on
     st = cfg.elbo_stride
     z_e, mu_e, lv_e = z_all[h - 1::st], mu[h - 1::st], logvar[h - 1::st]
     alive_e = alive[::st]
-    recon = nets.decode(params, z_e)
+    # The decoder always writes the model's full slot count; real slots fill a frame from the
+    # back (most critical last), so a frame with fewer slots is its last ones.
+    recon = nets.decode(params, z_e)[..., -b.features.shape[-2]:, :]
     err = jnp.sum((recon - b.features[h - 1::st]) ** 2, axis=-1)  # [T / st, e, N, M]
     slot_mask = b.masks[h - 1::st] & alive_e[..., None]
     recon_loss = jnp.sum(err * slot_mask) / jnp.maximum(jnp.sum(alive_e), 1.0)
@@ -223,38 +229,58 @@ class TrainState(NamedTuple):
     key: Array
 
 
+def task_losses(params: Params, agent: Agent, cfg: TrainConfig, mb: MiniBatch, rl_on: Array
+                ) -> tuple[Array, dict[str, Array]]:
+    """Each task's loss (MAML's, or plain with ``multitask``) and statistics, [K], from
+    task-major minibatches [K, T, e, ...] of one team size."""
+    if cfg.meta == "multitask":
+        out: tuple[Array, dict[str, Array]] = jax.vmap(
+            lambda m: loss_fn(params, agent, cfg, m, rl_on))(mb)
+        return out
+    half = mb.adv.shape[2] // 2
+    sup = jax.tree_util.tree_map(lambda x: x[:, :, :half], mb)
+    qry = jax.tree_util.tree_map(lambda x: x[:, :, half:], mb)
+    out = jax.vmap(lambda s, q: meta_loss(params, agent, cfg, s, q, rl_on))(sup, qry)
+    return out
+
+
+def mean_task_loss(params: Params, agent: Agent, cfg: TrainConfig, groups: tuple[MiniBatch, ...],
+                   rl_on: Array) -> tuple[Array, dict[str, Array]]:
+    """The loss to minimise: the mean over every task of every team-size group, each group
+    computed at its own shapes; and the mean of each statistic over the tasks."""
+    losses, stats = zip(*(task_losses(params, agent, cfg, mb, rl_on) for mb in groups),
+                        strict=True)
+    mean_stats = jax.tree_util.tree_map(lambda *xs: jnp.mean(jnp.concatenate(xs)), *stats)
+    return jnp.mean(jnp.concatenate(losses)), mean_stats
+
+
 @partial(jax.jit, static_argnames=("agent", "cfg", "num_tasks"))
-def update(agent: Agent, cfg: TrainConfig, num_tasks: int, ts: TrainState, batch: Batch,
-           rl_on: Array) -> tuple[TrainState, dict[str, Array]]:
-    """Epochs x minibatches of meta-updates on one iteration's data."""
-    adv, ret = gae(batch.rewards, batch.values, batch.alive, batch.terminal, cfg.gamma,
-                   cfg.gae_lambda)
-    data = split_tasks(MiniBatch(batch, adv, ret), num_tasks)
-    e = batch.actions.shape[1] // num_tasks
+def update(agent: Agent, cfg: TrainConfig, num_tasks: tuple[int, ...], ts: TrainState,
+           batches: tuple[Batch, ...], rl_on: Array) -> tuple[TrainState, dict[str, Array]]:
+    """Epochs x minibatches of meta-updates on one iteration's data: ``batches`` holds one
+    chunk per team-size group, with ``num_tasks`` tasks (contiguous) each."""
+    data = []
+    for batch, k in zip(batches, num_tasks, strict=True):
+        adv, ret = gae(batch.rewards, batch.values, batch.alive, batch.terminal, cfg.gamma,
+                       cfg.gae_lambda)
+        data.append(split_tasks(MiniBatch(batch, adv, ret), k))
+    total_tasks = sum(num_tasks)
+    e = batches[0].actions.shape[1] // num_tasks[0]  # envs per task
     per_mb = e // cfg.minibatches
     tx = make_optimizer(cfg)
     key, k_perm = jax.random.split(ts.key)
+    # Each task's envs are shuffled on their own every epoch (tasks numbered group by group).
     perms = jax.vmap(lambda k: jax.vmap(lambda kk: jax.random.permutation(kk, e))(
-        jax.random.split(k, num_tasks)))(jax.random.split(k_perm, cfg.epochs))  # [ep, K, E]
-    idx = perms.reshape(cfg.epochs, num_tasks, cfg.minibatches, per_mb)
-    idx = jnp.moveaxis(idx, 2, 1).reshape(cfg.epochs * cfg.minibatches, num_tasks, per_mb)
+        jax.random.split(k, total_tasks)))(jax.random.split(k_perm, cfg.epochs))  # [ep, K, E]
+    idx = perms.reshape(cfg.epochs, total_tasks, cfg.minibatches, per_mb)
+    idx = jnp.moveaxis(idx, 2, 1).reshape(cfg.epochs * cfg.minibatches, total_tasks, per_mb)
+    starts = [sum(num_tasks[:g]) for g in range(len(num_tasks))]
 
     def grad_step(carry: tuple[Params, Any], ids: Array) -> tuple[tuple[Params, Any], dict]:
         params, opt_state = carry
-        mb = _select(data, ids)  # [K, T, e, ...]
-
-        def total(p: Params) -> tuple[Array, dict]:
-            if cfg.meta == "multitask":
-                losses, stats = jax.vmap(lambda m: loss_fn(p, agent, cfg, m, rl_on))(mb)
-            else:
-                half = per_mb // 2
-                sup = jax.tree_util.tree_map(lambda x: x[:, :, :half], mb)
-                qry = jax.tree_util.tree_map(lambda x: x[:, :, half:], mb)
-                losses, stats = jax.vmap(
-                    lambda s, q: meta_loss(p, agent, cfg, s, q, rl_on))(sup, qry)
-            return jnp.mean(losses), jax.tree_util.tree_map(jnp.mean, stats)
-
-        grads, stats = jax.grad(total, has_aux=True)(params)
+        mbs = tuple(_select(d, ids[s:s + k])  # [K_g, T, e, ...]
+                    for d, s, k in zip(data, starts, num_tasks, strict=True))
+        grads, stats = jax.grad(mean_task_loss, has_aux=True)(params, agent, cfg, mbs, rl_on)
         updates, opt_state = tx.update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
         tau = cfg.target_tau

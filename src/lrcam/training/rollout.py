@@ -1,10 +1,10 @@
 """Rollout collection (Stable-Baselines3's split: this file collects, ``ppo`` trains).
 
 Episodes run on across iterations: each iteration collects a chunk of ``steps`` steps for every
-episode of every task at once, in one jit-compiled ``lax.scan`` (tasks differ in team size: all
-are padded to the largest with absent robots). An episode whose robots have all finished is
-replaced on the spot by a fresh one (drawn per iteration for each slot), so little compute goes
-to robots that are done.
+episode of every task, one jit-compiled ``lax.scan`` per team size (the tasks of one team size
+form a group; a group is never padded to a larger team, so no compute goes to absent robots,
+here or in the update). An episode whose robots have all finished is replaced on the spot by a
+fresh one (drawn per iteration for each slot), so little compute goes to robots that are done.
 
 Per step the chunk records what the update needs to recompute the policy exactly: the raw frames
 (re-encoded with gradients during the update, each frame once), the latent noise, the previous
@@ -177,3 +177,21 @@ def collect(
         timed_out=outs[14],
     )
     return batch, last
+
+
+def start_groups(agent: Agent, params: Params, table: hj.ValueTable, sim: SimConfig,
+                 specs: tuple[EpisodeSpec, ...], key: Array) -> tuple[Carry, ...]:
+    """:func:`start` for each team-size group."""
+    keys = jax.random.split(key, len(specs))
+    return tuple(start(agent, params, table, sim, s, k) for s, k in zip(specs, keys, strict=True))
+
+
+def collect_groups(agent: Agent, params: Params, table: hj.ValueTable, sim: SimConfig,
+                   reward_cfg: RewardConfig, carries: tuple[Carry, ...],
+                   next_specs: tuple[EpisodeSpec, ...], key: Array, num_steps: int
+                   ) -> tuple[tuple[Batch, ...], tuple[Carry, ...]]:
+    """:func:`collect` for each team-size group: (batches, carries), one per group."""
+    keys = jax.random.split(key, len(carries))
+    out = [collect(agent, params, table, sim, reward_cfg, c, s, k, num_steps)
+           for c, s, k in zip(carries, next_specs, keys, strict=True)]
+    return tuple(b for b, _ in out), tuple(c for _, c in out)

@@ -32,12 +32,12 @@ from lrcam.evaluation import evaluate
 from lrcam.io import atomic_write_text
 from lrcam.policies.hj_common import load_hj
 from lrcam.policies.lrcam import Agent, make_policy
-from lrcam.scenarios.base import EpisodeSpec, pad_spec
+from lrcam.scenarios.base import EpisodeSpec
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import TrainConfig
 from lrcam.training.ppo import TrainState, make_optimizer, update
 from lrcam.training.rewards import RewardConfig
-from lrcam.training.rollout import Batch, Carry, collect, start
+from lrcam.training.rollout import Batch, Carry, collect_groups, start_groups
 
 VALIDATION_SEED = 10_007  # validation episodes; `lrcam evaluate` defaults to seed 0
 
@@ -52,9 +52,18 @@ def tasks_of(cfg: TrainConfig) -> list[Task]:
     return [Task(s, n) for s in cfg.scenarios for n in cfg.agents]
 
 
+def team_groups(tasks: list[Task]) -> list[list[int]]:
+    """The indices of the tasks of each team size, smallest team first. Each group is simulated
+    and trained at its own size: padding every task to the largest team would spend ~40 % of the
+    update's LSTM work on absent robots and empty neighbour slots."""
+    sizes = sorted({t.agents for t in tasks})
+    return [[k for k, t in enumerate(tasks) if t.agents == n] for n in sizes]
+
+
 def sample_tasks(cfg: TrainConfig, sim: SimConfig, tasks: list[Task], rng: np.random.Generator,
-                 key: jax.Array) -> EpisodeSpec:
-    """One batch of fresh episodes for every task, padded to the largest team, tasks contiguous."""
+                 key: jax.Array) -> tuple[EpisodeSpec, ...]:
+    """One batch of fresh episodes for every task: one spec per team-size group
+    (:func:`team_groups`), the group's tasks contiguous."""
     specs = []
     for k, task in enumerate(tasks):
         options: dict[str, Any] = {
@@ -65,25 +74,32 @@ def sample_tasks(cfg: TrainConfig, sim: SimConfig, tasks: list[Task], rng: np.ra
         if task.scenario == "difficult":
             options["radius"] = float(rng.uniform(*cfg.radius_range))
         sc = scenarios.make_config(task.scenario, **options)
-        spec = scenarios.sample(jax.random.fold_in(key, k), sc, sim, cfg.envs_per_task)
-        specs.append(pad_spec(spec, cfg.max_agents))
-    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *specs)
+        specs.append(scenarios.sample(jax.random.fold_in(key, k), sc, sim, cfg.envs_per_task))
+    return tuple(jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *[specs[k] for k in g])
+                 for g in team_groups(tasks))
 
 
-def batch_stats(batch: Batch) -> dict[str, float]:
+def batch_stats(batches: tuple[Batch, ...], max_agents: int) -> dict[str, float]:
     """Outcomes of the robots whose episodes ended in this chunk, and the chunk's
     restrictiveness (share of alive robot-steps that did not follow the default)."""
-    alive = np.asarray(batch.alive)
-    reached = int(np.asarray(batch.reached).sum())
-    collided = int(np.asarray(batch.collided).sum())
-    ended = max(reached + collided + int(np.asarray(batch.timed_out).sum()), 1)
-    acts = np.asarray(batch.actions)
+    def total(field: str) -> int:
+        return sum(int(np.asarray(getattr(b, field)).sum()) for b in batches)
+
+    alive = total("alive")
+    reached, collided = total("reached"), total("collided")
+    ended = max(reached + collided + total("timed_out"), 1)
+    overrides = sum(int(((np.asarray(b.actions) != 0) & np.asarray(b.alive)).sum())
+                    for b in batches)
+    # Alive share of the robot slots of the largest team (as when every task was padded to
+    # it), so the figure stays comparable with earlier runs.
+    slots = sum(b.alive.shape[0] * b.alive.shape[1] for b in batches) * max_agents
     return {
         "train_success": reached / ended,
         "train_collision": collided / ended,
-        "train_restrictiveness": float(((acts != 0) & alive).sum() / max(alive.sum(), 1)),
-        "train_reward_per_step": float(np.asarray(batch.rewards).sum() / max(alive.sum(), 1)),
-        "train_alive_share": float(alive.mean()),
+        "train_restrictiveness": overrides / max(alive, 1),
+        "train_reward_per_step": sum(float(np.asarray(b.rewards).sum()) for b in batches)
+        / max(alive, 1),
+        "train_alive_share": alive / slots,
     }
 
 
@@ -150,6 +166,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, sim: SimConfig | None = None,
     ck_path = run / "checkpoint.msgpack"
     counts = validation_counts or tuple(sorted(set(cfg.agents)))
     tasks = tasks_of(cfg)
+    num_tasks = tuple(len(g) for g in team_groups(tasks))
     table, _eps = load_hj(sim)
     reward_cfg = RewardConfig(cfg.reward, cfg.danger_weight, cfg.reward_scale)
     # The update is compiled for its config; run-length settings do not change it, so they are
@@ -205,20 +222,20 @@ def train(cfg: TrainConfig, run_dir: str | Path, sim: SimConfig | None = None,
             if carry is None:
                 first = sample_tasks(cfg, sim, tasks, np.random.default_rng([cfg.seed, it, 1]),
                                      k_start)
-                carry = start(agent, ts.params, table, sim, first, k_start)
+                carry = start_groups(agent, ts.params, table, sim, first, k_start)
             spec = sample_tasks(cfg, sim, tasks, rng, k_spec)
-            batch, carry = collect(agent, ts.params, table, sim, reward_cfg, carry, spec, k_roll,
-                                   cfg.steps)
+            batches, carry = collect_groups(agent, ts.params, table, sim, reward_cfg, carry, spec,
+                                            k_roll, cfg.steps)
             rl_on = jnp.float32(it >= cfg.heatup_iterations)
-            ts, stats = update(agent, update_cfg, len(tasks),
-                               TrainState(ts.params, ts.opt_state, key), batch, rl_on)
-            steps = int(np.asarray(batch.alive).sum())
+            ts, stats = update(agent, update_cfg, num_tasks,
+                               TrainState(ts.params, ts.opt_state, key), batches, rl_on)
+            steps = sum(int(np.asarray(b.alive).sum()) for b in batches)
             prog["iteration"] = it + 1
             prog["agent_steps"] += steps
             prog["wall_s"] = start_wall + time.perf_counter() - t0
             record: dict[str, Any] = {"iteration": it + 1, "agent_steps": prog["agent_steps"],
                                       "wall_s": round(prog["wall_s"], 2)}
-            record.update(batch_stats(batch))
+            record.update(batch_stats(batches, cfg.max_agents))
             record.update({k: float(v) for k, v in stats.items()})
             final = prog["iteration"] == cfg.iterations
             if (it + 1) % cfg.eval_every == 0 or final:
@@ -247,29 +264,34 @@ def train(cfg: TrainConfig, run_dir: str | Path, sim: SimConfig | None = None,
     return {**last, **prog}
 
 
-def carry_state(carry: Carry) -> Any:
-    """The rollout carry as plain arrays (the PRNG key as its raw data) for a checkpoint."""
-    st = carry.state
-    return carry._replace(state=st._replace(key=jax.random.key_data(st.key)))
+def carry_state(carry: tuple[Carry, ...]) -> Any:
+    """The rollout carry of each team-size group as plain arrays (the PRNG key as its raw data)
+    for a checkpoint."""
+    return tuple(c._replace(state=c.state._replace(key=jax.random.key_data(c.state.key)))
+                 for c in carry)
 
 
 def restore_carry(stored: Any, cfg: TrainConfig, sim: SimConfig, tasks: list[Task],
-                  agent: Agent, params: Any, table: Any) -> Carry | None:
+                  agent: Agent, params: Any, table: Any) -> tuple[Carry, ...] | None:
     """Rebuild the carry saved in a checkpoint (None if it holds none)."""
     if stored is None:
         return None
     from flax import serialization
 
+    if isinstance(stored, dict) and "state" in stored:
+        raise ckpt.CheckpointError(
+            "checkpoint: its rollout state is in the old layout (every task padded to the "
+            "largest team); this lrcam keeps one per team size and cannot resume it exactly. "
+            "Start a new run (its policy and parameters can still be loaded)")
     spec = sample_tasks(cfg, sim, tasks, np.random.default_rng(0), jax.random.key(0))
-    template = carry_state(start(agent, params, table, sim, spec, jax.random.key(0)))
+    template = carry_state(start_groups(agent, params, table, sim, spec, jax.random.key(0)))
     try:
         restored = serialization.from_state_dict(template, stored)
     except (KeyError, ValueError, TypeError) as err:
         raise ckpt.CheckpointError(f"checkpoint: rollout state does not fit ({err})") from None
     restored = jax.tree_util.tree_map(jnp.asarray, restored)
-    st = restored.state
-    return restored._replace(state=st._replace(
-        key=jax.random.wrap_key_data(jnp.asarray(st.key, jnp.uint32))))
+    return tuple(c._replace(state=c.state._replace(
+        key=jax.random.wrap_key_data(jnp.asarray(c.state.key, jnp.uint32)))) for c in restored)
 
 
 def _truncate_metrics(path: Path, iteration: int) -> None:
