@@ -196,32 +196,51 @@ def plot_metric_bars(
     title: str = "",
 ) -> None:
     """Grouped bars, one group per agent count and one bar per policy, with error bars (std
-    over repeats): the layout of the paper's Fig. 2.
-
-    Every bar carries its mean as a small label, so a bar of height 0 (a policy that never
-    succeeds, or never overrides) is told apart from a missing one ("n/a": no repeat gave a
-    finite value, or that policy was not run at that agent count).
-    """
+    over repeats): the layout of the paper's Fig. 2."""
     policies = list(dict.fromkeys(r.policy for r in results))
     counts = sorted({r.agents for r in results})
-    n_bars = max(len(counts) * len(policies), 1)
-    # About a third of an inch per bar plus room for the axis and the legend on the right,
-    # within a width that still fits a page or a screen.
-    width_in = min(13.0, max(6.4, 0.34 * n_bars + 0.5 * len(counts) + 2.8))
-    fig, ax = plt.subplots(figsize=(width_in, 4.6), dpi=120)
-    width = 0.8 / max(len(policies), 1)
-    colours = _colours(len(policies))
-    fraction = metric.endswith("_rate") or metric == "restrictiveness"
-    tops = []
-    for k, name in enumerate(policies):
-        means, stds = [], []
+    series: dict[str, list[tuple[float | None, float | None]]] = {}
+    for name in policies:
+        cells = []
         for n in counts:
             match = [r for r in results if r.policy == name and r.agents == n]
             s = match[0].stat(metric) if match else {"mean": None, "std": None}
-            means.append(np.nan if s["mean"] is None else s["mean"])
-            stds.append(0.0 if s["std"] is None else s["std"])
-        x = np.arange(len(counts)) + (k - (len(policies) - 1) / 2) * width
-        mean_arr, std_arr = np.asarray(means, float), np.asarray(stds, float)
+            cells.append((s["mean"], s["std"]))
+        series[name] = cells
+    fraction = metric.endswith("_rate") or metric == "restrictiveness"
+    plot_grouped_bars([f"N = {n}" for n in counts], series, path, ylabel, title,
+                      fraction=fraction, legend_title="policy")
+
+
+def plot_grouped_bars(
+    groups: list[str],
+    series: dict[str, list[tuple[float | None, float | None]]],
+    path: str | Path,
+    ylabel: str,
+    title: str = "",
+    fraction: bool = True,
+    legend_title: str = "",
+) -> None:
+    """One group of bars per entry of ``groups``, one bar per series, each ``(mean, std)`` per
+    group (None = not measured), with error bars.
+
+    Every bar carries its mean as a small label, so a bar of height 0 (a policy that never
+    succeeds, or never overrides) is told apart from a missing one ("n/a": no finite value).
+    """
+    names = list(series)
+    n_bars = max(len(groups) * len(names), 1)
+    # About a third of an inch per bar plus room for the axis and the legend on the right,
+    # within a width that still fits a page or a screen.
+    width_in = min(13.0, max(6.4, 0.34 * n_bars + 0.5 * len(groups) + 2.8))
+    fig, ax = plt.subplots(figsize=(width_in, 4.6), dpi=120)
+    width = 0.8 / max(len(names), 1)
+    colours = _colours(len(names))
+    tops = []
+    for k, name in enumerate(names):
+        cells = series[name]
+        mean_arr = np.array([np.nan if m is None else m for m, _ in cells], float)
+        std_arr = np.array([0.0 if s is None else s for _, s in cells], float)
+        x = np.arange(len(groups)) + (k - (len(names) - 1) / 2) * width
         ax.bar(x, np.nan_to_num(mean_arr), width * 0.92, yerr=std_arr, capsize=2.5,
                label=name, color=colours[k], error_kw={"lw": 0.9})
         top = np.where(np.isfinite(mean_arr), np.nan_to_num(mean_arr) + std_arr, 0.0)
@@ -231,8 +250,8 @@ def plot_metric_bars(
             ax.annotate(text, (float(xi), float(max(t, 0.0))), xytext=(0, 3),
                         textcoords="offset points", ha="center", va="bottom", rotation=90,
                         fontsize=6.5, color="0.15")
-    ax.set_xticks(np.arange(len(counts)), [f"N = {n}" for n in counts])
-    ax.set_xlim(-0.5, len(counts) - 0.5)
+    ax.set_xticks(np.arange(len(groups)), groups)
+    ax.set_xlim(-0.5, len(groups) - 0.5)
     ax.set_ylabel(ylabel)
     if fraction:
         ax.set_ylim(0, 1.17)  # room above 1.0 for the labels
@@ -242,7 +261,7 @@ def plot_metric_bars(
     ax.grid(axis="y", alpha=0.3)
     ax.set_axisbelow(True)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False,
-              title="policy", title_fontsize=8)
+              title=legend_title or None, title_fontsize=8)
     ax.set_title(title)
     fig.tight_layout()
     atomic_write(path, lambda p: fig.savefig(p, format="png"))

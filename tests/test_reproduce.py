@@ -1,0 +1,82 @@
+"""`lrcam reproduce --quick`: every part of the paper's experiments runs end to end, and the
+report says what the evaluations said."""
+
+import json
+import re
+
+import pytest
+
+from lrcam.cli import main
+from lrcam.reproduce import PARTS, Plan
+from lrcam.training.checkpoint import load_policy_checkpoint
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    assert main(["reproduce", "--out", str(out), "--quick", "--quiet"]) == 0
+    return out
+
+
+def test_quick_report_has_every_part_figure_and_claim(quick):
+    report = (quick / "report.md").read_text()
+    for title in ("Fig. 2", "Fig. 3", "Table I:", "Tables II and III", "Table IV",
+                  "Moderate scenario", "Fig. 4 and 5", "Training cost", "Claims checked",
+                  "Software and machine", "Wall time"):
+        assert f"## {title}" in report, title
+    assert "lrcam reproduce --out" in report and "--quick" in report
+    assert "8 trials x 2 repeats" in report and "seed 0" in report
+    for name in ("fig2_success.png", "fig2_restrictiveness.png", "fig3_partial.png",
+                 "fig4_trajectories.png", "fig5_trajectories.png"):
+        assert (quick / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert f"({name})" in report
+    for name in ("fig4_trajectories.gif", "fig5_trajectories.gif"):
+        assert (quick / name).read_bytes()[:6] in (b"GIF89a", b"GIF87a")
+    # Each claim row says yes or no, with its numbers.
+    claims = re.findall(r"^\| (.+?) \| (yes|\*\*no\*\*) \| (.+) \|$", report, re.M)
+    assert len(claims) >= 8
+    # The paper's table values sit beside ours.
+    for paper_value in ("0.85", "0.91", "0.89", "0.75", "0.82", "0.56", "0.46", "0.54"):
+        assert f"| {paper_value} |" in report or f"| {paper_value} | " in report
+
+
+def test_quick_results_match_the_report(quick):
+    results = json.loads((quick / "results.json").read_text())
+    assert {r["part"] for r in results} == {"fig2", "fig3", "table1", "reward", "history",
+                                            "moderate", "variants"}
+    assert all(r["trials"] == 8 and r["repeats"] == 2 and r["seed"] == 0 for r in results)
+    assert all(len(r["per_repeat"]) == 2 for r in results)
+    report = (quick / "report.md").read_text()
+    # Fig. 2: the lrcam cell of N = 3 is the mean ± std of its evaluation.
+    fig2 = {(r["policy"], r["agents"]): r for r in results if r["part"] == "fig2"}
+    s = fig2[("lrcam", 3)]["success_rate"]
+    row = next(line for line in report.splitlines() if line.startswith("| 3 | "))
+    assert f"{s['mean']:.3f} ± {s['std']:.3f}" in row
+    # Fig. 3: partial adoption reports both groups; all-LR-CAM and none do not need to.
+    fig3 = [r for r in results if r["part"] == "fig3"]
+    assert [r["policy"] for r in fig3] == ["K=0 (none)", "K=1", "K=2", "K=3", "K=4", "K=5"]
+    assert all(set(r["groups"]) == {"lrcam", "default"} for r in fig3[1:5])
+    # Table I: both radii, all neighbours and the 6 most critical, before and after adapting.
+    t1 = [r for r in results if r["part"] == "table1"]
+    assert len(t1) == 8 and {r["options"]["radius"] for r in t1} == {1.7, 5.5}
+    assert all(r["agents"] == 8 for r in t1)
+    agent, _, _ = load_policy_checkpoint(quick / "adapted_8.msgpack")
+    assert agent.nets.slots == 7
+
+
+def test_bad_reproduce_input_is_a_one_line_error(tmp_path, capsys):
+    assert main(["reproduce", "--out", str(tmp_path), "--only", "fig2,nope"]) == 2
+    assert "unknown part 'nope'" in capsys.readouterr().err
+    a_file = tmp_path / "f"
+    a_file.write_text("x")
+    assert main(["reproduce", "--out", str(a_file)]) == 2
+    assert "exists and is not a folder" in capsys.readouterr().err
+    assert main(["reproduce", "--out", str(tmp_path), "--trials", "0"]) == 2
+    assert "--trials: must be >= 1, got 0" in capsys.readouterr().err
+
+
+def test_plan_validates_its_settings():
+    with pytest.raises(ValueError, match="repeats must be an integer >= 1"):
+        Plan(repeats=0)
+    assert set(PARTS) == {"fig2", "fig3", "table1", "reward", "history", "moderate",
+                          "trajectories", "training"}
