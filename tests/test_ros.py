@@ -104,6 +104,10 @@ def test_settings_flag_beats_parameter_beats_default():
     with pytest.raises(ValueError, match="given twice"):
         settings.robot_list("a,b,a")
     assert settings.poses("a=1,2,3; b=0,0,0") == {"a": (1, 2, 3), "b": (0, 0, 0)}
+    assert settings.resolve(settings.TEAM, {"gate": "inf"})["gate"] == math.inf
+    assert settings.resolve(settings.TEAM, {})["gate"] is None  # the policy's default
+    with pytest.raises(ValueError, match=r"--gate: expected a positive number or inf, got '0'"):
+        settings.resolve(settings.TEAM, {"gate": "0"})
     assert settings.waypoints({"a": [1, 2], "b": [[0, 0], [1, 1]]}) == {
         "a": ((1, 2),), "b": ((0, 0), (1, 1))}
 

@@ -75,8 +75,9 @@ class Plan:
     seed: evaluation seed (the episodes every policy meets; 0 as in docs/).
     adapt_iterations: ``lrcam adapt`` iterations for Table I's adapted policy.
     parts: which experiments (see :data:`PARTS`; empty = all).
-    all_sizes: every team size of each experiment; False keeps the smallest and the largest
-        (``--quick``: each new team size costs a compilation per policy).
+    quick: a smoke run (``--quick``): only the smallest and largest team size of each
+        experiment (each team size costs a compilation per policy), a small adaptation batch,
+        short GIFs.
     """
 
     trials: int = 100
@@ -84,7 +85,7 @@ class Plan:
     seed: int = 0
     adapt_iterations: int = 20
     parts: tuple[str, ...] = ()
-    all_sizes: bool = True
+    quick: bool = False
 
     def __post_init__(self) -> None:
         for name in ("trials", "repeats", "adapt_iterations"):
@@ -97,7 +98,7 @@ class Plan:
 
 
 # --quick: every part with fewer episodes and team sizes (the whole pipeline in a few minutes).
-QUICK: dict[str, Any] = {"trials": 8, "repeats": 2, "adapt_iterations": 1, "all_sizes": False}
+QUICK: dict[str, Any] = {"trials": 8, "repeats": 2, "adapt_iterations": 1, "quick": True}
 
 
 @dataclass
@@ -128,7 +129,7 @@ class Lab:
         return self._policies[key]
 
     def sizes(self, counts: tuple[int, ...]) -> tuple[int, ...]:
-        return counts if self.plan.all_sizes else tuple(sorted({counts[0], counts[-1]}))
+        return tuple(sorted({counts[0], counts[-1]})) if self.plan.quick else counts
 
     def lrcam(self, which: str = "paper", label: str = "lrcam", shield: bool = False,
               **options: Any) -> Policy:
@@ -306,8 +307,12 @@ def table1_unseen(lab: Lab) -> Section:
     n = 8
     adapted = lab.out / "adapted_8.msgpack"
     t0 = time.perf_counter()
+    # --quick: a small adaptation batch, validated on as many episodes as the evaluations use
+    # (one compilation fewer).
+    small = {"envs_per_task": 8, "minibatches": 2,
+             "eval_trials": lab.plan.trials} if lab.plan.quick else {}
     adapt(CHECKPOINTS["paper"], "difficult", n, lab.plan.adapt_iterations, adapted,
-          progress=lab.progress, sim=lab.sim)
+          progress=lab.progress, sim=lab.sim, overrides=small)
     adapt_s = time.perf_counter() - t0
     rows = []
     results = {}
@@ -512,7 +517,8 @@ def trajectories(lab: Lab) -> Section:
         title = f"difficult r = {radius}, {n} robots, seed {lab.plan.seed}, lrcam"
         plotting.plot_trajectories(lab.sim, spec, traj, lab.out / f"{fig}_trajectories.png",
                                    title=title)
-        plotting.animate_trajectories(lab.sim, spec, traj, lab.out / f"{fig}_trajectories.gif")
+        plotting.animate_trajectories(lab.sim, spec, traj, lab.out / f"{fig}_trajectories.gif",
+                                      max_frames=40 if lab.plan.quick else 200)
         parts.append(
             f"**{fig[:3].capitalize()}. {fig[3:]}**: {n} robots, r = {radius} m: success "
             f"{s.success_rate:.2f}, restrictiveness {s.restrictiveness:.2f}, collisions "

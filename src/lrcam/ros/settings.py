@@ -82,6 +82,21 @@ def optional_number(value: Any) -> float | None:
     return None if value is None or _text(value).lower() in ("", "none") else number(value)
 
 
+def optional_gate(value: Any) -> float | None:
+    """A positive number or inf (the LR-CAM gate; None = the policy's default)."""
+    if value is None or _text(value).lower() in ("", "none"):
+        return None
+    if isinstance(value, bool):
+        raise ValueError(f"expected a positive number or inf, got {value!r}")
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"expected a positive number or inf, got {value!r}") from None
+    if not x > 0:
+        raise ValueError(f"expected a positive number or inf, got {value!r}")
+    return x
+
+
 def optional_text(value: Any) -> str | None:
     return None if value is None or _text(value).lower() in ("", "none") else _text(value)
 
@@ -205,7 +220,7 @@ TEAM: list[Option] = [
     Option("status_topic", "lrcam/status", topic_name, "'ok' or the fault (std_msgs/String)"),
     Option("checkpoint", None, optional_text, "lrcam, lrcam-shield: policy checkpoint"),
     Option("tau", None, optional_number, "hj-rule: trigger value"),
-    Option("gate", None, optional_number, "lrcam, lrcam-shield: override only while the "
+    Option("gate", None, optional_gate, "lrcam, lrcam-shield: override only while the "
            "smallest safety value is below this (default 0.3; inf: never gated)"),
 ]
 
