@@ -132,18 +132,26 @@ def collect(
         out = (fr.features, fr.mask, extras["noise"], c.age, extras["prev_actions"], action,
                logp, extras["logits"], value, reward, alive, terminal, info.reached,
                info.collided, info.timed_out)
-        # Replace finished episodes with fresh ones.
+        # Replace finished episodes with fresh ones. On most steps no episode ends, and then
+        # the state, spec, frame and memory are the ones just computed: skip the second frame.
         done = info.done
-        fresh = env.reset(sim, next_spec, k_reset)
-        new_spec = _where_env(done, next_spec, spec)
-        new_state = _where_env(done, fresh._replace(key=nxt.key), nxt)
-        new_state = new_state._replace(key=nxt.key)
-        fr_new = frame(agent.obs, sim, new_spec, new_state, table, slots)
-        mem_fresh = Memory(
-            z=jnp.broadcast_to(z_empty, new_mem.z.shape),
-            actions=jnp.zeros_like(new_mem.actions),
-        )
-        new_mem = _where_env(done, mem_fresh, new_mem)
+
+        def replace(_: None) -> tuple[EpisodeSpec, EnvState, Frame, Memory]:
+            fresh = env.reset(sim, next_spec, k_reset)
+            new_spec = _where_env(done, next_spec, spec)
+            new_state = _where_env(done, fresh._replace(key=nxt.key), nxt)
+            new_state = new_state._replace(key=nxt.key)
+            fr_new = frame(agent.obs, sim, new_spec, new_state, table, slots)
+            mem_fresh = Memory(
+                z=jnp.broadcast_to(z_empty, new_mem.z.shape),
+                actions=jnp.zeros_like(new_mem.actions),
+            )
+            return new_spec, new_state, fr_new, _where_env(done, mem_fresh, new_mem)
+
+        def keep(_: None) -> tuple[EpisodeSpec, EnvState, Frame, Memory]:
+            return spec, nxt, fr_next, new_mem
+
+        new_spec, new_state, fr_new, new_mem = jax.lax.cond(jnp.any(done), replace, keep, None)
         h1 = c.hist_features.shape[0]
         if h1:
             hist_f = jnp.concatenate([c.hist_features[1:], fr.features[None]])
