@@ -284,8 +284,10 @@ def _scan(sim: SimConfig, spec: EpisodeSpec, carry: tuple, policy: PolicyFn, num
         rec = (st.pose, overriding, st.status) if record else ()
         return (st, mem, k), rec
 
-    # unroll=2 measured ~6% faster than 1 (and than 4 or 8) for B = 1024, N = 6.
-    return jax.lax.scan(body, carry, None, length=num_steps, unroll=2)
+    # unroll=2 measured ~6% faster than 1 (and than 4 or 8) for B = 1024, N = 6 on default
+    # controllers; a stateful (LR-CAM) step is big enough that unrolling gains nothing and
+    # only lengthens compilation (about 25 %).
+    return jax.lax.scan(body, carry, None, length=num_steps, unroll=1 if stateful else 2)
 
 
 def _trajectory(first: EnvState, recs: tuple) -> Trajectory:
