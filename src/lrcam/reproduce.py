@@ -668,6 +668,7 @@ def run(out: str | Path, plan: Plan, sim: SimConfig | None = None, progress: boo
         raise ValueError(f"shipped policy missing: {missing[0]}")
     lab = Lab(out, plan, sim, progress, Path(training_logs) if training_logs else TRAINING_LOGS)
     sections = []
+    sw = software()  # before the run: the code that made the numbers
     t_all = time.perf_counter()
     for key in plan.parts or tuple(PARTS):
         log(f"reproduce: {key} ...")
@@ -677,14 +678,13 @@ def run(out: str | Path, plan: Plan, sim: SimConfig | None = None, progress: boo
         sections.append(section)
         log(f"reproduce: {key} done in {section.wall_s:.0f} s")
         # Written after every part: an interrupted run keeps what it finished.
-        _write(out, plan, lab, sections, time.perf_counter() - t_all, command)
+        _write(out, plan, lab, sections, time.perf_counter() - t_all, command, sw)
     return out / "report.md"
 
 
 def _write(out: Path, plan: Plan, lab: Lab, sections: list[Section], wall: float,
-           command: str) -> None:
+           command: str, sw: dict[str, str]) -> None:
     atomic_write_text(out / "results.json", json.dumps(lab.results, indent=1) + "\n")
-    sw = software()
     lines = [
         "# LR-CAM: the paper's experiments, reproduced",
         "",
