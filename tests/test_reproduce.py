@@ -35,9 +35,9 @@ def test_quick_report_has_every_part_figure_and_claim(quick):
     # Each claim row says yes or no, with its numbers.
     claims = re.findall(r"^\| (.+?) \| (yes|\*\*no\*\*) \| (.+) \|$", report, re.M)
     assert len(claims) >= 8
-    # The paper's table values sit beside ours.
-    for paper_value in ("0.85", "0.91", "0.89", "0.75", "0.82", "0.56", "0.46", "0.54"):
-        assert f"| {paper_value} |" in report or f"| {paper_value} | " in report
+    # The paper's table values sit beside ours (--quick: N = 8 for Table I, N = 6 for II-IV).
+    for paper_value in ("0.85", "0.91", "0.75", "0.56", "0.48"):
+        assert f"| {paper_value} |" in report, paper_value
 
 
 def test_quick_results_match_the_report(quick):
@@ -47,10 +47,11 @@ def test_quick_results_match_the_report(quick):
     assert all(r["trials"] == 8 and r["repeats"] == 2 and r["seed"] == 0 for r in results)
     assert all(len(r["per_repeat"]) == 2 for r in results)
     report = (quick / "report.md").read_text()
-    # Fig. 2: the lrcam cell of N = 3 is the mean ± std of its evaluation.
+    # Fig. 2 (--quick: the largest team only): the lrcam cell is the mean ± std of its run.
     fig2 = {(r["policy"], r["agents"]): r for r in results if r["part"] == "fig2"}
-    s = fig2[("lrcam", 3)]["success_rate"]
-    row = next(line for line in report.splitlines() if line.startswith("| 3 | "))
+    assert {n for _, n in fig2} == {6}
+    s = fig2[("lrcam", 6)]["success_rate"]
+    row = next(line for line in report.splitlines() if line.startswith("| 6 | "))
     assert f"{s['mean']:.3f} ± {s['std']:.3f}" in row
     # Fig. 3: partial adoption reports both groups; all-LR-CAM and none do not need to.
     fig3 = [r for r in results if r["part"] == "fig3"]

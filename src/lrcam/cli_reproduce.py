@@ -11,8 +11,8 @@ def register(sub: Any, positive_int: Any) -> None:
     p = sub.add_parser("reproduce", help="run the paper's experiments and write a report")
     p.add_argument("--out", required=True, help="folder for report.md, results.json, figures")
     p.add_argument("--quick", action="store_true",
-                   help="every part with fewer episodes (8 trials x 2 repeats, 1 adaptation "
-                   "iteration): a few minutes")
+                   help="every part with fewer episodes (8 trials x 2 repeats, the largest team "
+                   "only, 1 adaptation iteration): a few minutes")
     p.add_argument("--only", help="comma-separated parts (fig2, fig3, table1, reward, history, "
                    "moderate, trajectories, training; default: all)")
     p.add_argument("--trials", type=positive_int, help="episodes per repeat (100)")

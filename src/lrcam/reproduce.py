@@ -75,9 +75,8 @@ class Plan:
     seed: evaluation seed (the episodes every policy meets; 0 as in docs/).
     adapt_iterations: ``lrcam adapt`` iterations for Table I's adapted policy.
     parts: which experiments (see :data:`PARTS`; empty = all).
-    quick: a smoke run (``--quick``): only the smallest and largest team size of each
-        experiment (each team size costs a compilation per policy), a small adaptation batch,
-        short GIFs.
+    quick: a smoke run (``--quick``): only the largest team size of each experiment (each
+        team size costs a compilation per policy), a small adaptation batch, short GIFs.
     """
 
     trials: int = 100
@@ -129,7 +128,7 @@ class Lab:
         return self._policies[key]
 
     def sizes(self, counts: tuple[int, ...]) -> tuple[int, ...]:
-        return tuple(sorted({counts[0], counts[-1]})) if self.plan.quick else counts
+        return counts[-1:] if self.plan.quick else counts
 
     def lrcam(self, which: str = "paper", label: str = "lrcam", shield: bool = False,
               **options: Any) -> Policy:
