@@ -16,11 +16,15 @@ def positive_int(text: str) -> int:
     return value
 
 
-def positive_float(text: str) -> float:
+def _float(text: str, expected: str) -> float:
     try:
-        value = float(text)
+        return float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+
+
+def positive_float(text: str) -> float:
+    value = _float(text, "a number")
     if not (math.isfinite(value) and value > 0):
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
     return value
@@ -28,10 +32,7 @@ def positive_float(text: str) -> float:
 
 def gate_value(text: str) -> float:
     """A positive number or inf (the LR-CAM gate: inf turns it off)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number or inf, got {text!r}") from None
+    value = _float(text, "a number or inf")
     if not value > 0:
         raise argparse.ArgumentTypeError(f"must be a positive number or inf, got {text}")
     return value

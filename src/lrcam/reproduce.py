@@ -117,15 +117,24 @@ class Lab:
         self.out, self.plan, self.sim, self.progress = out, plan, sim, progress
         self.training_logs = training_logs
         self.results: list[dict[str, Any]] = []
-        self._policies: dict[tuple, Policy] = {}
+        self._bases: dict[tuple, Policy] = {}  # (registry name, options) -> policy, built once
+        self._labelled: dict[tuple, Policy] = {}
+        self._base_of: dict[int, tuple] = {}  # id(labelled policy) -> its base key
+        self._runs: dict[tuple, EvalResult] = {}
 
     def policy(self, name: str, label: str | None = None, **options: Any) -> Policy:
-        key = (name, label, tuple(sorted(options.items())))
-        if key not in self._policies:
+        """The policy ``name`` with ``options``, shown as ``label``. One policy under several
+        labels (the paper policy is "lrcam", "HJ reward" and "history") is loaded once."""
+        base = (name, tuple(sorted(options.items())))
+        if base not in self._bases:
             opts = {k: str(v) if isinstance(v, Path) else v for k, v in options.items()}
-            made = make_policy(name, self.sim, **opts)
-            self._policies[key] = dataclasses.replace(made, name=label or made.name)
-        return self._policies[key]
+            self._bases[base] = make_policy(name, self.sim, **opts)
+        key = (base, label)
+        if key not in self._labelled:
+            made = self._bases[base]
+            self._labelled[key] = dataclasses.replace(made, name=label or made.name)
+            self._base_of[id(self._labelled[key])] = base
+        return self._labelled[key]
 
     def sizes(self, counts: tuple[int, ...]) -> tuple[int, ...]:
         return counts[-1:] if self.plan.quick else counts
@@ -137,10 +146,16 @@ class Lab:
 
     def evaluate(self, part: str, policy: Policy, scenario: str, n: int, group_size: int = 0,
                  **scenario_options: Any) -> EvalResult:
-        cfg = scenarios.make_config(scenario, num_agents=n, **scenario_options)
-        r = evaluate(policy, scenario, cfg, self.sim, trials=self.plan.trials,
-                     repeats=self.plan.repeats, seed=self.plan.seed, progress=self.progress,
-                     group_size=group_size)
+        """Evaluate on the plan's seed; an evaluation another part already ran (the same policy
+        on the same episodes) is reused under this part's label, not run again."""
+        run = (self._base_of[id(policy)], scenario, n, group_size,
+               tuple(sorted(scenario_options.items())))
+        if run not in self._runs:
+            cfg = scenarios.make_config(scenario, num_agents=n, **scenario_options)
+            self._runs[run] = evaluate(policy, scenario, cfg, self.sim, trials=self.plan.trials,
+                                       repeats=self.plan.repeats, seed=self.plan.seed,
+                                       progress=self.progress, group_size=group_size)
+        r = dataclasses.replace(self._runs[run], policy=policy.name)
         self.results.append({"part": part, **r.as_dict()})
         return r
 

@@ -48,13 +48,18 @@ def topic_name(value: Any) -> str:
     return name
 
 
-def number(value: Any) -> float:
+def _float(value: Any, expected: str) -> float:
+    """float(value), refusing booleans (YAML's true/false would pass as 1/0)."""
     if isinstance(value, bool):
-        raise ValueError(f"expected a number, got {value!r}")
+        raise ValueError(f"expected {expected}, got {value!r}")
     try:
-        x = float(value)
+        return float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"expected a number, got {value!r}") from None
+        raise ValueError(f"expected {expected}, got {value!r}") from None
+
+
+def number(value: Any) -> float:
+    x = _float(value, "a number")
     if not math.isfinite(x):
         raise ValueError(f"expected a finite number, got {value!r}")
     return x
@@ -86,12 +91,7 @@ def optional_gate(value: Any) -> float | None:
     """A positive number or inf (the LR-CAM gate; None = the policy's default)."""
     if value is None or _text(value).lower() in ("", "none"):
         return None
-    if isinstance(value, bool):
-        raise ValueError(f"expected a positive number or inf, got {value!r}")
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"expected a positive number or inf, got {value!r}") from None
+    x = _float(value, "a positive number or inf")
     if not x > 0:
         raise ValueError(f"expected a positive number or inf, got {value!r}")
     return x
