@@ -44,6 +44,8 @@ def test_simulate_custom_scenario_reaches_goals(tmp_path, capsys):
         (["simulate", "--profile", "segway"], "unknown robot profile 'segway'"),
         (["simulate", "--frozen", "9"], "frozen robots must be in [0, 6], got 9"),
         (["bench", "sim", "--envs", "0"], "--envs: must be >= 1"),
+        (["simulate", "--scenario", "crossing", "--agents", "3"],
+         "the crossing scenario has 2 robots, got 3"),
     ],
 )
 def test_bad_input_is_one_line_with_exit_code_2(argv, message, capsys):

@@ -45,6 +45,47 @@ def test_difficult_starts_on_the_circle_goals_antipodal_paths_cross_the_centre(n
     assert np.all(np.abs(gaps - 2 * np.pi / n) < 2 * math.asin(0.1 / r) + 1e-4)
 
 
+@pytest.mark.parametrize(("angle", "jitter"), [(90.0, 0.0), (150.0, 0.0), (105.0, 75.0)])
+def test_crossing_paths_meet_at_the_angle_near_the_centre(angle, jitter):
+    cfg = scenarios.make_config("crossing", angle_deg=angle, angle_jitter_deg=jitter)
+    spec = scenarios.sample(jax.random.key(3), cfg, SIM, 400)
+    start, goal = np.asarray(spec.start), np.asarray(spec.goal)
+    path = goal - start[..., :2]  # [B, 2, 2]
+    heading = np.arctan2(path[..., 1], path[..., 0])
+    between = np.degrees(np.abs(np.remainder(heading[:, 1] - heading[:, 0] + np.pi, 2 * np.pi)
+                                - np.pi))
+    assert np.all(between >= angle - jitter - 1e-3) and np.all(between <= angle + jitter + 1e-3)
+    if jitter:  # drawn over the whole range, not stuck at its middle
+        assert between.min() < angle - 0.8 * jitter and between.max() > angle + 0.8 * jitter
+    # Both segments pass through one point (the crossing), within 0.1 m of the origin; each
+    # start lies arm +- jitter before it and each goal exactly arm beyond it.
+    a, b = start[:, 0, :2], start[:, 1, :2]
+    u, v = path[:, 0], path[:, 1]
+    cross = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+    t = ((b - a)[:, 0] * v[:, 1] - (b - a)[:, 1] * v[:, 0]) / cross
+    meet = a + t[:, None] * u
+    assert np.all(np.linalg.norm(meet, axis=-1) <= 0.1 + 1e-4)
+    to_start = np.linalg.norm(start[..., :2] - meet[:, None], axis=-1)
+    to_goal = np.linalg.norm(goal - meet[:, None], axis=-1)
+    assert np.all(np.abs(to_start - 1.7) <= 0.15 + 1e-4)
+    assert np.allclose(to_goal, 1.7, atol=1e-4)
+    assert np.all(pair_min(start[..., :2]) >= 2 * D)
+    err = np.abs(np.remainder(start[..., 2] - heading + np.pi, 2 * np.pi) - np.pi)
+    assert np.all(err <= math.radians(5) + 1e-5)
+
+
+@pytest.mark.parametrize(("options", "match"), [
+    ({"num_agents": 3}, "crossing scenario has 2 robots"),
+    ({"angle_deg": 0.0}, "crossing angle must be in"),
+    ({"angle_deg": 100.0, "angle_jitter_deg": 90.0}, "jitter must keep the angle"),
+    ({"angle_deg": 10.0}, "under 2d"),
+])
+def test_crossing_bad_options_are_named(options, match):
+    cfg = scenarios.make_config("crossing", **options)
+    with pytest.raises(ValueError, match=match):
+        scenarios.sample(jax.random.key(0), cfg, SIM, 2)
+
+
 def test_moderate_points_in_the_annulus_and_apart():
     cfg = scenarios.make_config("moderate", num_agents=6)
     spec = scenarios.sample(jax.random.key(2), cfg, SIM, 300)

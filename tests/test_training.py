@@ -170,3 +170,22 @@ def test_team_size_groups_give_the_loss_and_gradient_of_the_padded_layout(meta):
         assert np.isclose(float(s_g[k]), float(s_p[k]), rtol=1e-4, atol=1e-6), k
     for x, y in zip(leaves(g_g), leaves(g_p), strict=True):
         assert np.allclose(x, y, rtol=1e-4, atol=1e-6)
+
+
+def test_pairs_train_on_crossings_at_every_angle_of_the_range():
+    cfg = dataclasses.replace(TINY, agents=(2, 3), scenarios=("difficult", "crossing"),
+                              envs_per_task=64, crossing_angle_range=(40.0, 170.0))
+    tasks = tasks_of(cfg)
+    assert [(t.scenario, t.agents) for t in tasks] == [("difficult", 2), ("difficult", 3),
+                                                       ("crossing", 2)]
+    pairs, _ = sample_tasks(cfg, SimConfig(), tasks, np.random.default_rng(0), jax.random.key(0))
+    crossing = np.asarray(pairs.goal - pairs.start[..., :2])[64:]  # the group's second task
+    heading = np.arctan2(crossing[..., 1], crossing[..., 0])
+    angle = np.degrees(np.abs(np.remainder(heading[:, 1] - heading[:, 0] + np.pi, 2 * np.pi)
+                              - np.pi))
+    assert angle.min() >= 40 - 1e-3 and angle.max() <= 170 + 1e-3
+    assert angle.min() < 60 and angle.max() > 150
+    with pytest.raises(ValueError, match="crossing_angle_range"):
+        TrainConfig(crossing_angle_range=(0.0, 90.0))
+    with pytest.raises(ValueError, match="agents must include 2"):
+        TrainConfig(agents=(3, 4), scenarios=("crossing",))

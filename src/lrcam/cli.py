@@ -46,9 +46,10 @@ def add_profile_args(p: argparse.ArgumentParser) -> None:
 
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("scenario")
-    g.add_argument("--scenario", default="difficult", help="difficult, moderate or custom")
+    g.add_argument("--scenario", default="difficult", help="difficult, moderate, crossing (2 robots) or custom")
     g.add_argument("--scenario-file", help="TOML layout for --scenario custom")
-    g.add_argument("--agents", type=positive_int, default=None, help="robots per episode (6)")
+    g.add_argument("--agents", type=positive_int, default=None,
+                   help="robots per episode (6; crossing: 2)")
     g.add_argument("--radius", type=positive_float, help="difficult: circle radius r [m] (1.7)")
     g.add_argument("--frozen", type=int, default=0, help="robots that never move (0)")
     g.add_argument("--no-stop-and-stay", action="store_true",
@@ -80,7 +81,8 @@ def scenario_config(args: argparse.Namespace) -> Any:
     else:
         if args.scenario_file:
             raise CliError(f"--scenario-file is only for --scenario custom, not {name!r}")
-        options["num_agents"] = 6 if args.agents is None else args.agents
+        default_n = 2 if name == "crossing" else 6
+        options["num_agents"] = default_n if args.agents is None else args.agents
         if args.radius is not None:
             if name != "difficult":
                 raise CliError(f"--radius applies to the difficult scenario, not {name!r}")

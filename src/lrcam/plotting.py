@@ -307,12 +307,17 @@ def plot_training(metrics_jsonl: str | Path, path: str | Path) -> None:
 
 
 def _validation_curves(ax: plt.Axes, steps: np.ndarray, rows: list, prefix: str) -> None:
-    """One line per team size for the validation metric ``prefix + N`` of a training run."""
-    keys = sorted({k for r in rows for k in r if k.startswith(prefix)},
-                  key=lambda k: int(k.rsplit("_", 1)[1]))
+    """One line per validation cell ``prefix + N`` (team size) or ``prefix + name`` (a named
+    scene, e.g. the two-robot crossing) of a training run."""
+    def order(k: str) -> tuple[int, str]:
+        tail = k[len(prefix):]
+        return (int(tail), "") if tail.isdigit() else (10**6, tail)
+
+    keys = sorted({k for r in rows for k in r if k.startswith(prefix)}, key=order)
     for k in keys:
         pts = [(s, r[k]) for s, r in zip(steps, rows, strict=True) if k in r]
-        ax.plot(*zip(*pts, strict=True), marker="o", ms=3,
-                label=f"validation N = {k.rsplit('_', 1)[1]}")
+        tail = k[len(prefix):]
+        label = f"validation N = {tail}" if tail.isdigit() else f"validation {tail}"
+        ax.plot(*zip(*pts, strict=True), marker="o", ms=3, label=label)
     ax.set_ylim(0, 1.02)
     ax.legend(fontsize=7)

@@ -62,6 +62,13 @@ class AgentParams(NamedTuple):
     users: Array  # only robots 0..users-1 use LR-CAM (0: all); traced, so no recompilation
 
 
+def max_team_size(agent: Agent) -> int:
+    """The largest team the policy claims: one whose every neighbour has a slot of its own, as
+    in training (``slots`` = the largest training team - 1). Larger teams run with the nearest
+    neighbours only (``top_k``); tests hold every size from 2 to this one to the same bar."""
+    return agent.nets.slots + 1
+
+
 def empty_latent(agent: Agent, params: Params, shape: tuple[int, ...]) -> Array:
     """z of an empty frame (no neighbour yet): what the history holds before the first step."""
     slots = agent.nets.slots

@@ -1,4 +1,4 @@
-"""Scenarios: one module each (``difficult``, ``moderate``, ``custom``) with the same hooks.
+"""Scenarios: one module each (``difficult``, ``moderate``, ``crossing``, ``custom``) with the same hooks.
 
 A new scenario is one new module with a frozen config dataclass (deriving
 :class:`~lrcam.scenarios.base.ScenarioConfig`), ``validate(cfg, sim)`` and
@@ -14,12 +14,13 @@ from typing import Any
 from jax import Array
 
 from lrcam.config import SimConfig
-from lrcam.scenarios import custom, difficult, moderate
+from lrcam.scenarios import crossing, custom, difficult, moderate
 from lrcam.scenarios.base import EpisodeSpec, ScenarioConfig, pad_spec
 
 SCENARIOS: dict[str, tuple[type[ScenarioConfig], ModuleType]] = {
     "difficult": (difficult.DifficultConfig, difficult),
     "moderate": (moderate.ModerateConfig, moderate),
+    "crossing": (crossing.CrossingConfig, crossing),
     "custom": (custom.CustomConfig, custom),
 }
 

@@ -18,6 +18,7 @@ from lrcam.observation import ObservationConfig
 from lrcam.policies.lrcam import DEFAULT_GATE
 
 META_MODES = ("fomaml", "maml", "multitask")
+TRAIN_SCENARIOS = ("difficult", "moderate", "crossing")
 REWARDS = ("hj", "distance")
 
 
@@ -26,8 +27,13 @@ class TrainConfig:
     """Attributes (paper: Algorithm 1 and Sec. IV):
 
     Tasks
-        agents: team sizes, one task per size and scenario (the paper meta-trains on 3..6).
-        scenarios: scenario kinds of the tasks.
+        agents: team sizes, one task per size and scenario. The paper meta-trains on 3..6;
+            2 is added because a network that never met a single neighbour never learns to act
+            on a one-slot sequence (the first shipped policies ignored a head-on pair).
+        scenarios: scenario kinds of the tasks; ``crossing`` (two robots whose paths cross)
+            makes a task for the 2-robot team only.
+        crossing_angle_range: the crossing angle is drawn per episode in this range [deg]
+            (180 = head-on), so the pair meets at every angle, not only at one.
         radius_range: difficult-scenario radius drawn per episode [m] (paper: 1.5 to 1.7).
         max_frozen: up to this many frozen robots per episode (drawn 0..max_frozen).
         stop_and_stay_prob: share of episodes with stop-and-stay (the rest: finished robots leave).
@@ -71,8 +77,9 @@ class TrainConfig:
         seed: everything random derives from it.
     """
 
-    agents: tuple[int, ...] = (3, 4, 5, 6)
-    scenarios: tuple[str, ...] = ("difficult", "moderate")
+    agents: tuple[int, ...] = (2, 3, 4, 5, 6)
+    scenarios: tuple[str, ...] = ("difficult", "moderate", "crossing")
+    crossing_angle_range: tuple[float, float] = (30.0, 180.0)
     radius_range: tuple[float, float] = (1.5, 1.7)
     max_frozen: int = 1
     stop_and_stay_prob: float = 0.8
@@ -121,8 +128,15 @@ class TrainConfig:
         if not self.agents or any((not isinstance(n, int)) or n < 2 for n in self.agents):
             raise ValueError(f"agents must be team sizes >= 2, got {self.agents!r}")
         for s in self.scenarios:
-            if s not in ("difficult", "moderate"):
-                raise ValueError(f"training scenarios are difficult/moderate, got {s!r}")
+            if s not in TRAIN_SCENARIOS:
+                raise ValueError(f"training scenarios are {'/'.join(TRAIN_SCENARIOS)}, got {s!r}")
+        if self.scenarios == ("crossing",) and 2 not in self.agents:
+            raise ValueError("the crossing scenario makes tasks for 2-robot teams only; "
+                             "agents must include 2")
+        a_lo, a_hi = self.crossing_angle_range
+        if not (0 < a_lo <= a_hi <= 180):
+            raise ValueError(f"crossing_angle_range must be 0 < lo <= hi <= 180 deg, got "
+                             f"{self.crossing_angle_range!r}")
         if self.reward not in REWARDS:
             raise ValueError(f"reward must be one of {REWARDS}, got {self.reward!r}")
         if self.meta not in META_MODES:

@@ -49,7 +49,9 @@ class Task:
 
 
 def tasks_of(cfg: TrainConfig) -> list[Task]:
-    return [Task(s, n) for s in cfg.scenarios for n in cfg.agents]
+    """One task per scenario and team size (crossing: the 2-robot team only)."""
+    return [Task(s, n) for s in cfg.scenarios for n in cfg.agents
+            if s != "crossing" or n == 2]
 
 
 def team_groups(tasks: list[Task]) -> list[list[int]]:
@@ -73,6 +75,10 @@ def sample_tasks(cfg: TrainConfig, sim: SimConfig, tasks: list[Task], rng: np.ra
         }
         if task.scenario == "difficult":
             options["radius"] = float(rng.uniform(*cfg.radius_range))
+        elif task.scenario == "crossing":
+            lo, hi = cfg.crossing_angle_range
+            options["angle_deg"] = (lo + hi) / 2
+            options["angle_jitter_deg"] = (hi - lo) / 2
         sc = scenarios.make_config(task.scenario, **options)
         specs.append(scenarios.sample(jax.random.fold_in(key, k), sc, sim, cfg.envs_per_task))
     return tuple(jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *[specs[k] for k in g])
@@ -103,20 +109,30 @@ def batch_stats(batches: tuple[Batch, ...], max_agents: int) -> dict[str, float]
     }
 
 
+def validation_cells(counts: tuple[int, ...]) -> list[tuple[str, str, Any]]:
+    """(metric suffix, scenario, config) of each validation cell: difficult r = 1.7 for every
+    team size, and the two-robot 90-degree crossing when pairs are trained."""
+    cells: list[tuple[str, str, Any]] = [
+        (str(n), "difficult", scenarios.make_config("difficult", num_agents=n, radius=1.7))
+        for n in counts]
+    if 2 in counts:
+        cells.append(("crossing", "crossing", scenarios.make_config("crossing", num_agents=2)))
+    return cells
+
+
 def validate(agent: Agent, params: Any, sim: SimConfig, cfg: TrainConfig,
              counts: tuple[int, ...]) -> dict[str, float]:
-    """Greedy policy on fixed validation episodes: difficult r = 1.7 for each team size."""
+    """Greedy policy on fixed validation episodes (:func:`validation_cells`)."""
     policy = make_policy(agent, params, sim, gate=cfg.validation_gate)
     out: dict[str, float] = {}
     succ, restr = [], []
-    for n in counts:
-        sc = scenarios.make_config("difficult", num_agents=n, radius=1.7)
-        r = evaluate(policy, "difficult", sc, sim, trials=cfg.eval_trials, repeats=1,
+    for name, kind, sc in validation_cells(counts):
+        r = evaluate(policy, kind, sc, sim, trials=cfg.eval_trials, repeats=1,
                      seed=VALIDATION_SEED, progress=False)
         s = r.stat("success_rate")["mean"] or 0.0
         q = r.stat("restrictiveness")["mean"] or 0.0
-        out[f"val_success_{n}"] = s
-        out[f"val_restrictiveness_{n}"] = q
+        out[f"val_success_{name}"] = s
+        out[f"val_restrictiveness_{name}"] = q
         succ.append(s)
         restr.append(q)
     # Selection score: worst-case success first, restrictiveness as a tie-breaker.
