@@ -46,7 +46,8 @@ def add_profile_args(p: argparse.ArgumentParser) -> None:
 
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("scenario")
-    g.add_argument("--scenario", default="difficult", help="difficult, moderate, crossing (2 robots) or custom")
+    g.add_argument("--scenario", default="difficult",
+                   help="difficult, moderate, crossing (2 robots) or custom")
     g.add_argument("--scenario-file", help="TOML layout for --scenario custom")
     g.add_argument("--agents", type=positive_int, default=None,
                    help="robots per episode (6; crossing: 2)")

@@ -1,4 +1,5 @@
-"""Scenarios: one module each (``difficult``, ``moderate``, ``crossing``, ``custom``) with the same hooks.
+"""Scenarios: one module each (``difficult``, ``moderate``, ``crossing``, ``custom``) with the
+same hooks.
 
 A new scenario is one new module with a frozen config dataclass (deriving
 :class:`~lrcam.scenarios.base.ScenarioConfig`), ``validate(cfg, sim)`` and
