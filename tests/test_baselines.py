@@ -83,7 +83,8 @@ def test_hj_rule_turns_clockwise_at_full_rate_when_triggered():
     policy = make_policy("hj-rule", SIM)
     state = env.reset(SIM, spec, jax.random.key(0))
     default = env.default_commands(SIM, spec, state)
-    cmd, over = policy.act(policy.params, SIM, spec, state, default, jax.random.key(1))
+    cmd, over, _ = policy.act(policy.params, env.PolicyInput(SIM, spec, state, default), (),
+                              jax.random.key(1))
     assert np.asarray(over).tolist() == [[True, True]]
     assert np.allclose(np.asarray(cmd[0]), [[0.22, -2.84], [0.22, -2.84]])
 

@@ -114,9 +114,9 @@ def test_direct_commands_are_clipped_to_the_profile():
 def test_restrictiveness_counts_overridden_steps_while_travelling():
     spec = make_spec(SIM, [[0, 0, 0]], [[1, 0]])
 
-    def every_third(params, sim, spec, state, default, key):
-        over = (state.step % 3 == 0)[:, None]
-        return default, over
+    def every_third(params, inp, memory, key):
+        over = (inp.state.step % 3 == 0)[:, None]
+        return inp.default, over, memory
 
     state, _ = run(spec, policy=every_third, record=False)
     travel = int(state.stats.travel_steps[0, 0])

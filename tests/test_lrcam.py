@@ -11,8 +11,9 @@ import pytest
 
 from lrcam.config import SimConfig
 from lrcam.env import StepInfo
-from lrcam.model import ModelConfig, Networks
-from lrcam.observation import Frame, ObservationConfig, frame_from_pairs
+from lrcam.learned import checkpoint as policy_ckpt
+from lrcam.learned.model import ModelConfig, Networks
+from lrcam.learned.observation import Frame, ObservationConfig, frame_from_pairs
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import TrainConfig, load_config
 from lrcam.training.ppo import actor_terms, gae, maml_loss
@@ -204,8 +205,8 @@ def test_policy_checkpoint_round_trip_and_broken_files(tmp_path):
     agent = ckpt.make_agent(cfg)
     params = agent.nets.init(jax.random.key(3))
     path = tmp_path / "p.msgpack"
-    ckpt.save_policy(path, agent, params, {"v_max": 0.22, "w_max": 2.84})
-    agent2, params2, meta = ckpt.load_policy_checkpoint(path)
+    policy_ckpt.save_policy(path, agent, params, {"v_max": 0.22, "w_max": 2.84})
+    agent2, params2, meta = policy_ckpt.load_policy_checkpoint(path)
     assert agent2 == agent
     assert meta["profile"]["v_max"] == 0.22
     for k in ("encoder", "decoder", "actor", "critic"):
@@ -214,18 +215,18 @@ def test_policy_checkpoint_round_trip_and_broken_files(tmp_path):
             assert np.array_equal(np.asarray(a), np.asarray(b))
     bad = tmp_path / "bad.msgpack"
     bad.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
-    with pytest.raises(ckpt.CheckpointError, match="is corrupt"):
-        ckpt.load_policy_checkpoint(bad)
+    with pytest.raises(policy_ckpt.CheckpointError, match="is corrupt"):
+        policy_ckpt.load_policy_checkpoint(bad)
     bad.write_bytes(b"not a checkpoint at all")
-    with pytest.raises(ckpt.CheckpointError, match="bad.msgpack"):
-        ckpt.load_policy_checkpoint(bad)
+    with pytest.raises(policy_ckpt.CheckpointError, match="bad.msgpack"):
+        policy_ckpt.load_policy_checkpoint(bad)
     # A checkpoint whose weights do not fit its own settings is incompatible.
     other = ckpt.make_agent(dataclasses.replace(cfg, model=ModelConfig(hidden=32)))
-    ckpt.save_policy(bad, agent, other.nets.init(jax.random.key(0)), {})
-    with pytest.raises(ckpt.CheckpointError, match="shape"):
-        ckpt.load_policy_checkpoint(bad)
-    with pytest.raises(ckpt.CheckpointError, match="does not exist"):
-        ckpt.load_policy_checkpoint(tmp_path / "missing.msgpack")
+    policy_ckpt.save_policy(bad, agent, other.nets.init(jax.random.key(0)), {})
+    with pytest.raises(policy_ckpt.CheckpointError, match="shape"):
+        policy_ckpt.load_policy_checkpoint(bad)
+    with pytest.raises(policy_ckpt.CheckpointError, match="does not exist"):
+        policy_ckpt.load_policy_checkpoint(tmp_path / "missing.msgpack")
 
 
 def test_reward_scale_default_keeps_terminal_rewards_small():

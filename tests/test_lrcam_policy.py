@@ -46,7 +46,8 @@ def test_shield_overrides_whenever_the_hj_value_is_low():
     state = env.reset(SIM, spec, jax.random.key(0))
     default = env.default_commands(SIM, spec, state)
     memory = policy.init(policy.params, SIM, spec)
-    cmd, over, _ = policy.act(policy.params, SIM, spec, state, default, jax.random.key(1), memory)
+    cmd, over, _ = policy.act(policy.params, env.PolicyInput(SIM, spec, state, default), memory,
+                              jax.random.key(1))
     assert np.asarray(over).tolist() == [[True, True]]
     assert np.allclose(np.asarray(cmd[..., 0]), SIM.profile.v_max)
 

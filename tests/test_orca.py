@@ -75,8 +75,8 @@ def test_commands_respect_the_profile_over_many_random_states():
             state = state._replace(pose=jnp.asarray(pose, jnp.float32),
                                    status=jnp.asarray(status, jnp.int32),
                                    key=jax.random.fold_in(KEY, t))
-            command, overriding = policy.act(None, sim, spec, state, jnp.asarray(default,
-                                             jnp.float32), KEY)
+            inp = env.PolicyInput(sim, spec, state, jnp.asarray(default, jnp.float32))
+            command, overriding, _ = policy.act(None, inp, (), KEY)
             command, overriding = np.asarray(command), np.asarray(overriding)
             assert command.shape == (b, n, 2) and overriding.shape == (b, n)
             assert np.all(np.isfinite(command))

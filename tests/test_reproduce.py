@@ -7,8 +7,8 @@ import re
 import pytest
 
 from lrcam.cli import main
+from lrcam.learned.checkpoint import load_policy_checkpoint
 from lrcam.reproduce import PARTS, Plan
-from lrcam.training.checkpoint import load_policy_checkpoint
 
 
 @pytest.fixture(scope="module")

@@ -13,6 +13,7 @@ from flax import serialization
 
 from lrcam.cli import main
 from lrcam.config import SimConfig
+from lrcam.learned import checkpoint as policy_ckpt
 from lrcam.policies.hj_common import load_hj
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import TrainConfig
@@ -39,8 +40,8 @@ def test_an_interrupted_run_resumes_to_the_same_parameters(tmp_path):
     resumed = train(TINY, tmp_path / "b", progress=False, resume=True)
     assert resumed["iteration"] == straight["iteration"] == 4
     assert resumed["agent_steps"] == straight["agent_steps"]
-    _, pa, _ = ckpt.load_policy_checkpoint(tmp_path / "a" / "policy.msgpack")
-    _, pb, _ = ckpt.load_policy_checkpoint(tmp_path / "b" / "policy.msgpack")
+    _, pa, _ = policy_ckpt.load_policy_checkpoint(tmp_path / "a" / "policy.msgpack")
+    _, pb, _ = policy_ckpt.load_policy_checkpoint(tmp_path / "b" / "policy.msgpack")
     for x, y in zip(leaves(pa), leaves(pb), strict=True):
         assert np.allclose(x, y, atol=1e-6)
     # One metrics line per iteration, none duplicated by the resume.
@@ -64,10 +65,10 @@ def test_resume_refuses_another_config_and_a_broken_checkpoint(tmp_path):
     state = serialization.msgpack_restore(data)
     state["carry"] = state["carry"]["0"]
     (run / "checkpoint.msgpack").write_bytes(serialization.msgpack_serialize(state))
-    with pytest.raises(ckpt.CheckpointError, match="old layout"):
+    with pytest.raises(policy_ckpt.CheckpointError, match="old layout"):
         train(TINY, run, progress=False, resume=True)
     (run / "checkpoint.msgpack").write_bytes(data[:100])
-    with pytest.raises(ckpt.CheckpointError, match="corrupt"):
+    with pytest.raises(policy_ckpt.CheckpointError, match="corrupt"):
         train(TINY, run, progress=False, resume=True)
 
 
@@ -96,7 +97,7 @@ def test_a_short_training_run_on_three_robots_raises_the_success_rate(tmp_path):
     from lrcam import scenarios
     from lrcam.config import SimConfig
     from lrcam.evaluation import evaluate
-    from lrcam.model import ModelConfig
+    from lrcam.learned.model import ModelConfig
     from lrcam.policies.lrcam import make_policy
 
     sim = SimConfig()
@@ -105,7 +106,7 @@ def test_a_short_training_run_on_three_robots_raises_the_success_rate(tmp_path):
                       eval_trials=4, checkpoint_every=20, seed=1,
                       model=ModelConfig(hidden=16, latent=8, mlp=(32, 32)))
     train(cfg, tmp_path / "run", sim=sim, progress=False)
-    agent, trained, _ = ckpt.load_policy_checkpoint(tmp_path / "run" / "policy.msgpack")
+    agent, trained, _ = policy_ckpt.load_policy_checkpoint(tmp_path / "run" / "policy.msgpack")
     _, k_init = jax.random.split(jax.random.key(cfg.seed))  # the run's own initialisation
     untrained = agent.nets.init(k_init)
     episodes = scenarios.make_config("moderate", num_agents=3)

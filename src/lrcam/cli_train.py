@@ -73,11 +73,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise ValueError(f"--out {args.out!r} exists and is not a folder")
     init = None
     if args.init:
-        from lrcam.training import checkpoint as ckpt
+        from lrcam.learned.checkpoint import load_policy_checkpoint
 
         if args.resume:
             raise ValueError("--init starts a new run; it cannot be combined with --resume")
-        agent, init, _ = ckpt.load_policy_checkpoint(args.init)
+        agent, init, _ = load_policy_checkpoint(args.init)
         if agent.nets.cfg != cfg.model or agent.obs != cfg.observation:
             raise ValueError(f"--init {args.init!r}: its model/observation settings differ "
                              "from the config's")

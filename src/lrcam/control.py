@@ -24,7 +24,7 @@ import numpy as np
 
 from lrcam import reachability as hj
 from lrcam.config import SimConfig
-from lrcam.env import FROZEN, TRAVELLING, EnvState, EpisodeStats
+from lrcam.env import FROZEN, TRAVELLING, EnvState, EpisodeStats, PolicyInput
 from lrcam.policies import make_policy
 from lrcam.scenarios.base import finish_spec
 
@@ -64,11 +64,8 @@ class ControlStep:
         # One compiled call per control step: state, policy and safety values together.
         def fused(params: Any, poses: jax.Array, default: jax.Array, active: jax.Array,
                   key: jax.Array, memory: Any) -> tuple:
-            st = state_of(poses, active, key)
-            if p.init is None:
-                cmd, over = act(params, sim, spec, st, default[None], key)
-            else:
-                cmd, over, memory = act(params, sim, spec, st, default[None], key, memory)
+            inp = PolicyInput(sim, spec, state_of(poses, active, key), default[None])
+            cmd, over, memory = act(params, inp, memory, key)
             return cmd[0], over[0], safety_of(poses), memory
 
         self._fused = jax.jit(fused) if p.jittable else None
@@ -78,7 +75,7 @@ class ControlStep:
     def reset(self) -> None:
         """Forget the policy's history (call when the team restarts)."""
         p = self.policy
-        self.memory = None if p.init is None else p.init(p.params, self.sim, self.spec)
+        self.memory = p.init(p.params, self.sim, self.spec)
         if p.reset is not None:
             p.reset(self.sim, self.spec)
 
@@ -98,9 +95,9 @@ class ControlStep:
                 p.params, pj, jnp.asarray(default, jnp.float32), jnp.asarray(act), sub,
                 self.memory)
         else:
-            state = self._state_of(pj, jnp.asarray(act), sub)
-            cmd, over = p.act(p.params, self.sim, self.spec, state,
-                              jnp.asarray(default[None], jnp.float32), sub)
+            inp = PolicyInput(self.sim, self.spec, self._state_of(pj, jnp.asarray(act), sub),
+                              jnp.asarray(default[None], jnp.float32))
+            cmd, over, self.memory = p.act(p.params, inp, self.memory, sub)
             cmd, over, safety = cmd[0], over[0], self._safety(pj)
         cmd = np.array(cmd, np.float64)
         over = np.asarray(over, bool) & act

@@ -239,54 +239,60 @@ class Trajectory(NamedTuple):
     status: Array
 
 
-# A jittable policy: (params, sim, spec, state, default command, key) -> (command, overriding).
-# ``params`` is any pytree (an HJ table, network weights) and is traced, not baked into the code.
-PolicyFn = Callable[[Any, SimConfig, EpisodeSpec, EnvState, Array, Array], tuple[Array, Array]]
+class PolicyInput(NamedTuple):
+    """What a policy sees on a step (built inside traced code; ``sim`` is static)."""
+
+    sim: SimConfig
+    spec: EpisodeSpec
+    state: EnvState
+    default: Array  # (v, w) [B, N, 2] each robot's own controller wants
 
 
-def follow_default(
-    params: Any, sim: SimConfig, spec: EpisodeSpec, state: EnvState, default: Array, key: Array
-) -> tuple[Array, Array]:
-    """The `none` policy: every robot follows its default controller."""
-    return default, jnp.zeros(default.shape[:-1], bool)
-
-
-# A stateful policy also has an init function (params, sim, spec) -> memory, and its act takes
-# the memory as a 7th argument and returns it updated as a 3rd result (LR-CAM keeps its history
-# of latents and actions there).
+# Every policy: act(params, inp, memory, key) -> (command [B, N, 2], overriding [B, N], memory).
+# ``params`` is any pytree (an HJ table, network weights) and is traced, not baked into the code;
+# ``memory`` is what the policy keeps between steps (``()`` for a policy that keeps nothing),
+# made by its init(params, sim, spec). Host policies (HiGHS, ORCA) may return numpy arrays.
+PolicyFn = Callable[[Any, PolicyInput, Any, Array], tuple[Any, Any, Any]]
 PolicyInit = Callable[[Any, SimConfig, EpisodeSpec], Any]
 
 
+def no_memory(params: Any, sim: SimConfig, spec: EpisodeSpec) -> tuple[()]:
+    """The memory of a policy that keeps nothing between steps."""
+    return ()
+
+
+def follow_default(params: Any, inp: PolicyInput, memory: Any, key: Array
+                   ) -> tuple[Array, Array, Any]:
+    """The `none` policy: every robot follows its default controller."""
+    return inp.default, jnp.zeros(inp.default.shape[:-1], bool), memory
+
+
 def _begin(sim: SimConfig, spec: EpisodeSpec, key: Array, params: Any,
-           policy_init: PolicyInit | None) -> tuple:
+           policy_init: PolicyInit) -> tuple:
     """The scan carry of fresh episodes: (state, policy memory, key)."""
     key, reset_key = jax.random.split(key)
     state = reset(sim, spec, reset_key)
-    memory = None if policy_init is None else policy_init(params, sim, spec)
-    return state, memory, key
+    return state, policy_init(params, sim, spec), key
 
 
 def _scan(sim: SimConfig, spec: EpisodeSpec, carry: tuple, policy: PolicyFn, num_steps: int,
-          record: bool, params: Any, stateful: bool) -> tuple[tuple, tuple]:
+          record: bool, params: Any) -> tuple[tuple, tuple]:
     """``num_steps`` steps from ``carry``; the key travels in the carry, so splitting a run into
     several scans draws exactly the numbers one long scan would."""
 
     def body(c: tuple, _: None) -> tuple[tuple, tuple]:
         st, mem, k = c
         k, sub = jax.random.split(k)
-        default = default_commands(sim, spec, st)
-        if stateful:
-            stateful_policy: Any = policy
-            command, overriding, mem = stateful_policy(params, sim, spec, st, default, sub, mem)
-        else:
-            command, overriding = policy(params, sim, spec, st, default, sub)
+        inp = PolicyInput(sim, spec, st, default_commands(sim, spec, st))
+        command, overriding, mem = policy(params, inp, mem, sub)
         st, _info = step(sim, spec, st, command, overriding)
         rec = (st.pose, overriding, st.status) if record else ()
         return (st, mem, k), rec
 
     # unroll=2 measured ~6% faster than 1 (and than 4 or 8) for B = 1024, N = 6 on default
-    # controllers; a stateful (LR-CAM) step is big enough that unrolling gains nothing and
+    # controllers; a policy with memory (LR-CAM) is big enough that unrolling gains nothing and
     # only lengthens compilation (about 25 %).
+    stateful = jax.tree_util.tree_leaves(carry[1]) != []
     return jax.lax.scan(body, carry, None, length=num_steps, unroll=1 if stateful else 2)
 
 
@@ -305,15 +311,14 @@ def rollout(
     num_steps: int = 128,
     record: bool = False,
     params: Any = None,
-    policy_init: PolicyInit | None = None,
+    policy_init: PolicyInit = no_memory,
 ) -> tuple[EnvState, Trajectory | None]:
     """Reset and run ``num_steps`` steps as one ``lax.scan``. Finished episodes just idle.
 
     With ``record`` the per-step poses, override flags and statuses come back as a Trajectory.
     """
     carry = _begin(sim, spec, key, params, policy_init)
-    (state_final, _, _), recs = _scan(sim, spec, carry, policy, num_steps, record, params,
-                                      policy_init is not None)
+    (state_final, _, _), recs = _scan(sim, spec, carry, policy, num_steps, record, params)
     return state_final, (_trajectory(carry[0], recs) if record else None)
 
 
@@ -325,10 +330,10 @@ ROLLOUT_CHUNK = 128
 _begin_jit = jax.jit(_begin, static_argnames=("sim", "policy_init"))
 
 
-@partial(jax.jit, static_argnames=("sim", "policy", "record", "stateful"))
+@partial(jax.jit, static_argnames=("sim", "policy", "record"))
 def _chunk(sim: SimConfig, spec: EpisodeSpec, carry: tuple, policy: PolicyFn, record: bool,
-           params: Any, stateful: bool) -> tuple[tuple, tuple]:
-    return _scan(sim, spec, carry, policy, ROLLOUT_CHUNK, record, params, stateful)
+           params: Any) -> tuple[tuple, tuple]:
+    return _scan(sim, spec, carry, policy, ROLLOUT_CHUNK, record, params)
 
 
 def run_episodes(
@@ -338,7 +343,7 @@ def run_episodes(
     policy: PolicyFn = follow_default,
     record: bool = False,
     params: Any = None,
-    policy_init: PolicyInit | None = None,
+    policy_init: PolicyInit = no_memory,
 ) -> tuple[EnvState, Trajectory | None]:
     """Run every episode of the batch to its time limit: the same result as
     ``rollout(num_steps=max_steps(sim, spec))``, computed in chunks of ``ROLLOUT_CHUNK`` steps
@@ -348,7 +353,7 @@ def run_episodes(
     first = carry[0]
     recs = []
     for _ in range(-(-num_steps // ROLLOUT_CHUNK)):
-        carry, rec = _chunk(sim, spec, carry, policy, record, params, policy_init is not None)
+        carry, rec = _chunk(sim, spec, carry, policy, record, params)
         recs.append(rec)
     if not record:
         return carry[0], None

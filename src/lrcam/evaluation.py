@@ -66,11 +66,13 @@ def _run_host(
     key, reset_key = jax.random.split(key)
     state = env.reset(sim, spec, reset_key)
     total = env.max_steps(sim, spec)
+    memory = policy.init(policy.params, sim, spec)
     poses, overs, statuses = [np.asarray(state.pose)], [], [np.asarray(state.status)]
     for t in range(total):
         key, sub = jax.random.split(key)
         default = env.default_commands_jit(sim, spec, state)
-        command, overriding = policy.act(policy.params, sim, spec, state, default, sub)
+        inp = env.PolicyInput(sim, spec, state, default)
+        command, overriding, memory = policy.act(policy.params, inp, memory, sub)
         state, info = env.step_jit(sim, spec, state, command, overriding)
         if record:
             poses.append(np.asarray(state.pose))

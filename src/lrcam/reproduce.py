@@ -661,7 +661,7 @@ def software() -> dict[str, str]:
 
 
 def _policy_line(name: str, path: Path) -> str:
-    from lrcam.training.checkpoint import load_policy_checkpoint
+    from lrcam.learned.checkpoint import load_policy_checkpoint
 
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
     _, _, meta = load_policy_checkpoint(path)

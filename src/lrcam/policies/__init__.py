@@ -1,13 +1,14 @@
 """Policies: who steers each robot. One file per policy, one line each in ``REGISTRY``.
 
-Every policy has the same interface, so they are interchangeable in simulate, evaluate, compare
-and the ROS node: given the batched state and the default commands, return the command of every
-robot and whether it overrode its default controller (:data:`lrcam.env.PolicyFn`).
+Every policy has one call, so they are interchangeable in simulate, evaluate, compare and the
+ROS node: ``act(params, inp, memory, key) -> (command [B, N, 2], overriding [B, N], memory)``
+with ``inp`` a :class:`lrcam.env.PolicyInput` (sim, spec, state, default commands) and
+``memory`` made by ``init(params, sim, spec)`` (``()`` for a policy that keeps nothing).
 
 - A *jittable* policy is a pure JAX function; the rollout runs it inside one ``lax.scan`` with
   ``params`` (a pytree: an HJ table, network weights) passed as traced arguments.
-- A *host* policy (one that calls HiGHS or ORCA) runs in a Python loop over time steps; it gets
-  the same arguments and may keep per-batch state, built by ``reset(sim, spec)``.
+- A *host* policy (one that calls HiGHS or ORCA) runs in a Python loop over time steps with the
+  same call; it may keep per-batch state of its own, built by ``reset(sim, spec)``.
 """
 
 from __future__ import annotations
@@ -16,15 +17,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from jax import Array
-
 from lrcam.config import SimConfig
-from lrcam.env import EnvState, follow_default
+from lrcam.env import PolicyFn, PolicyInit, follow_default, no_memory
 from lrcam.scenarios.base import EpisodeSpec
-
-# (params, sim, spec, state, default, key) -> (command [B, N, 2], overriding [B, N]); jittable
-# policies return JAX arrays (this is lrcam.env.PolicyFn), host policies may return numpy.
-ActFn = Callable[[Any, SimConfig, EpisodeSpec, EnvState, Array, Array], tuple[Any, Any]]
 
 
 @dataclass(frozen=True, eq=False)
@@ -33,20 +28,20 @@ class Policy:
 
     Attributes:
         name: registry name (shown in tables).
-        act: ``(params, sim, spec, state, default, key) -> (command [B,N,2], overriding [B,N])``.
+        act: ``(params, inp, memory, key) -> (command [B,N,2], overriding [B,N], memory)``
+            (:data:`lrcam.env.PolicyFn`); host policies may return numpy arrays.
         params: pytree handed to ``act`` (None for parameter-free policies).
         jittable: ``act`` is pure JAX and may be compiled into the rollout.
         reset: host policies only: called with ``(sim, spec)`` before each batch of episodes.
-        init: stateful jittable policies: ``(params, sim, spec) -> memory``; then ``act`` takes
-            the memory as a 7th argument and returns it updated as a 3rd result.
+        init: ``(params, sim, spec) -> memory`` before the first step (default: no memory).
     """
 
     name: str
-    act: ActFn
+    act: PolicyFn
     params: Any = None
     jittable: bool = True
     reset: Callable[[SimConfig, EpisodeSpec], None] | None = None
-    init: Callable[[Any, SimConfig, EpisodeSpec], Any] | None = None
+    init: PolicyInit = no_memory
 
 
 PolicyFactory = Callable[..., Policy]

@@ -40,7 +40,7 @@ from jax import Array
 
 from lrcam import reachability as hj
 from lrcam.config import SimConfig
-from lrcam.env import TRAVELLING, EnvState
+from lrcam.env import TRAVELLING, EnvState, PolicyInput
 from lrcam.policies import Policy
 from lrcam.policies.hj_common import HJParams, load_hj, pair_states
 from lrcam.scenarios.base import EpisodeSpec
@@ -172,11 +172,10 @@ class MipPolicy:
         self.highs = _new_highs()
         self.solves = 0
 
-    def act(
-        self, params: HJParams, sim: SimConfig, spec: EpisodeSpec, state: EnvState,
-        default: Array, key: Array,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        v_j, w_j = _pair_turns(params, sim, spec, state)
+    def act(self, params: HJParams, inp: PolicyInput, memory: Any, key: Array
+            ) -> tuple[np.ndarray, np.ndarray, Any]:
+        sim, state, default = inp.sim, inp.state, inp.default
+        v_j, w_j = _pair_turns(params, sim, inp.spec, state)
         v, w = np.asarray(v_j), np.asarray(w_j)
         travelling = np.asarray(state.status) == TRAVELLING
         conflict = (v <= params.eps) & travelling[:, :, None]
@@ -201,7 +200,7 @@ class MipPolicy:
             i = np.flatnonzero(assign >= 0)
             command[e, i, 0] = sim.profile.v_max
             command[e, i, 1] = w[e, i, assign[i]]
-        return command, overriding
+        return command, overriding, memory
 
 
 def make(sim: SimConfig, eps: float | None = None, **_: Any) -> Policy:

@@ -15,26 +15,18 @@ import jax.numpy as jnp
 from jax import Array
 
 from lrcam.config import SimConfig
-from lrcam.env import TRAVELLING, EnvState
+from lrcam.env import TRAVELLING, PolicyInput
 from lrcam.policies import Policy
 from lrcam.policies.hj_common import HJParams, avoid_command, load_hj, most_critical, pair_states
-from lrcam.scenarios.base import EpisodeSpec
 
 
-def act(
-    params: HJParams,
-    sim: SimConfig,
-    spec: EpisodeSpec,
-    state: EnvState,
-    default: Array,
-    key: Array,
-    bang_bang: bool = False,
-) -> tuple[Array, Array]:
-    x, v = pair_states(sim, spec, state, params.table)
+def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array, bang_bang: bool = False
+        ) -> tuple[Array, Array, Any]:
+    x, v = pair_states(inp.sim, inp.spec, inp.state, params.table)
     _, v_min, x_j = most_critical(x, v)
-    overriding = (v_min <= params.eps) & (state.status == TRAVELLING)
-    safe = avoid_command(sim, params.table, x_j, bang_bang)
-    return jnp.where(overriding[..., None], safe, default), overriding
+    overriding = (v_min <= params.eps) & (inp.state.status == TRAVELLING)
+    safe = avoid_command(inp.sim, params.table, x_j, bang_bang)
+    return jnp.where(overriding[..., None], safe, inp.default), overriding, memory
 
 
 def make(sim: SimConfig, eps: float | None = None, bang_bang: bool = False, **_: Any) -> Policy:

@@ -17,25 +17,22 @@ import jax.numpy as jnp
 from jax import Array
 
 from lrcam.config import SimConfig
-from lrcam.env import TRAVELLING, EnvState
+from lrcam.env import TRAVELLING, PolicyInput
 from lrcam.policies import Policy
 from lrcam.policies.hj_common import HJParams, load_hj, pair_states
-from lrcam.scenarios.base import EpisodeSpec
 
 # Value units [m]. Swept over 0.1..0.5 on the tuning seed 777 (100 trials x 2 repeats): 0.3 had
 # the highest mean success over difficult N = 6 and 8 (0.985, 0.777); see docs/baselines.md.
 DEFAULT_TAU = 0.3
 
 
-def act(
-    params: HJParams, sim: SimConfig, spec: EpisodeSpec, state: EnvState, default: Array,
-    key: Array,
-) -> tuple[Array, Array]:
-    _, v = pair_states(sim, spec, state, params.table)
-    overriding = (jnp.min(v, axis=-1) <= params.eps) & (state.status == TRAVELLING)
-    p = sim.profile
+def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
+        ) -> tuple[Array, Array, Any]:
+    _, v = pair_states(inp.sim, inp.spec, inp.state, params.table)
+    overriding = (jnp.min(v, axis=-1) <= params.eps) & (inp.state.status == TRAVELLING)
+    p, default = inp.sim.profile, inp.default
     turn = jnp.broadcast_to(jnp.array([p.v_max, -p.w_max], default.dtype), default.shape)
-    return jnp.where(overriding[..., None], turn, default), overriding
+    return jnp.where(overriding[..., None], turn, default), overriding, memory
 
 
 def make(sim: SimConfig, tau: float | None = None, **_: Any) -> Policy:

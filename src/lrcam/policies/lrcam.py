@@ -1,16 +1,10 @@
-"""``lrcam``: the learned least-restrictive collision-avoidance module (the paper's LR-CAM), and
-``lrcam-shield``: LR-CAM with the HJ filter as a last line of defence.
+"""``lrcam``: the learned least-restrictive collision-avoidance module (the paper's LR-CAM) as a
+policy, and ``lrcam-shield``: LR-CAM with the HJ filter as a last line of defence.
 
-Per robot and step: build the frame (neighbours sorted by V, most critical last), encode it to z,
-keep the last ``history`` latents and ``action_history`` actions (the policy's memory), form Z,
-and pick 0 (follow the default controller), 1 (turn left) or 2 (turn right) from the actor.
-The same :func:`act_step` drives training rollouts (sampling) and deployment (greedy).
-
-Deployed, the network may override the default controller only while some neighbour is close
-to the tube: min_j V_ij < ``gate`` (:data:`DEFAULT_GATE`). The paper's reward already charges
-an override when every R_ij >= 1; the gate makes "least restrictive" hold by construction and,
-measured on the validation seeds (docs/lrcam.md), it removes the learned policy's habit of
-circling early in crowds: fewer overrides and fewer jams at N >= 8.
+The acting core lives in :mod:`lrcam.learned.agent`; this adapter adds what deployment needs:
+the gate (the network may override only while min_j V_ij < ``gate``,
+:data:`~lrcam.learned.agent.DEFAULT_GATE`), partial adoption, the shield, and checkpoint loading.
+Reasons and measurements: docs/lrcam.md.
 """
 
 from __future__ import annotations
@@ -20,7 +14,6 @@ from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -28,30 +21,14 @@ from jax import Array
 from lrcam import env
 from lrcam import reachability as hj
 from lrcam.config import SimConfig
-from lrcam.env import TRAVELLING, EnvState
-from lrcam.model import Networks, Params, augment
-from lrcam.observation import Frame, ObservationConfig, frame
+from lrcam.env import TRAVELLING, PolicyInput
+from lrcam.learned.agent import DEFAULT_GATE, Agent, Memory, act_step, init_memory
+from lrcam.learned.checkpoint import load_policy_checkpoint
+from lrcam.learned.model import Params
+from lrcam.learned.observation import frame
 from lrcam.policies import Policy
 from lrcam.policies.hj_common import avoid_command, most_critical, pair_states
 from lrcam.scenarios.base import EpisodeSpec
-
-
-class Memory(NamedTuple):
-    """What LR-CAM remembers between steps, per robot."""
-
-    z: Array  # latents of the last frames [B, N, H, Z], newest first
-    actions: Array  # last actions [B, N, A] (at least 1 slot), newest first
-
-
-class Agent(NamedTuple):
-    """Static description of an LR-CAM policy (hashable: a jit static argument)."""
-
-    nets: Networks
-    obs: ObservationConfig
-
-
-# Chosen on the validation seeds (10007), never on the evaluation seeds: see docs/lrcam.md.
-DEFAULT_GATE = 0.3
 
 
 class AgentParams(NamedTuple):
@@ -62,75 +39,13 @@ class AgentParams(NamedTuple):
     users: Array  # only robots 0..users-1 use LR-CAM (0: all); traced, so no recompilation
 
 
-def max_team_size(agent: Agent) -> int:
-    """The largest team the policy claims: one whose every neighbour has a slot of its own, as
-    in training (``slots`` = the largest training team - 1). Larger teams run with the nearest
-    neighbours only (``top_k``); tests hold every size from 2 to this one to the same bar."""
-    return agent.nets.slots + 1
-
-
-def empty_latent(agent: Agent, params: Params, shape: tuple[int, ...]) -> Array:
-    """z of an empty frame (no neighbour yet): what the history holds before the first step."""
-    slots = agent.nets.slots
-    mu, _ = agent.nets.encode(
-        params,
-        jnp.zeros((1, slots, 5)),
-        jnp.zeros((1, slots), bool),
-    )
-    return jnp.broadcast_to(mu[0], (*shape, mu.shape[-1]))
-
-
-def init_memory(agent: Agent, params: Params, b: int, n: int) -> Memory:
-    h = agent.obs.history
-    z0 = empty_latent(agent, params, (b, n, h))
-    return Memory(z=z0, actions=jnp.zeros((b, n, max(agent.obs.action_history, 1)), jnp.int32))
-
-
-def act_step(
-    agent: Agent,
-    params: Params,
-    fr: Frame,
-    memory: Memory,
-    key: Array,
-    greedy: bool,
-) -> tuple[Array, Memory, dict[str, Array]]:
-    """One decision for every robot: (actions [B, N], new memory, extras for training)."""
-    nets = agent.nets
-    mu, logvar = nets.encode(params, fr.features, fr.mask)
-    k_z, k_a = jax.random.split(key)
-    if greedy:
-        noise = jnp.zeros_like(mu)
-    else:
-        noise = jax.random.normal(k_z, mu.shape, mu.dtype)
-    z = mu + jnp.exp(0.5 * logvar) * noise
-    z_hist = jnp.concatenate([z[..., None, :], memory.z[..., :-1, :]], axis=-2)
-    z_aug = augment(z_hist, memory.actions, agent.obs.action_history)
-    logits = nets.logits(params, z_aug)
-    if greedy:
-        action = jnp.argmax(logits, axis=-1)
-    else:
-        action = jax.random.categorical(k_a, logits)
-    action = action.astype(jnp.int32)
-    actions = jnp.concatenate([action[..., None], memory.actions[..., :-1]], axis=-1)
-    extras = {"noise": noise, "logits": logits, "z_aug": z_aug, "prev_actions": memory.actions}
-    return action, Memory(z=z_hist, actions=actions), extras
-
-
 def _init(agent: Agent, params: AgentParams, sim: SimConfig, spec: EpisodeSpec) -> Memory:
     return init_memory(agent, params.net, spec.num_envs, spec.num_agents)
 
 
-def _act(
-    agent: Agent,
-    shield: bool,
-    params: AgentParams,
-    sim: SimConfig,
-    spec: EpisodeSpec,
-    state: EnvState,
-    default: Array,
-    key: Array,
-    memory: Memory,
-) -> tuple[Array, Array, Memory]:
+def _act(agent: Agent, shield: bool, params: AgentParams, inp: PolicyInput, memory: Memory,
+         key: Array) -> tuple[Array, Array, Memory]:
+    sim, spec, state, default = inp
     slots = agent.obs.slots(spec.num_agents)
     fr = frame(agent.obs, sim, spec, state, params.table, slots)
     action, memory, _ = act_step(agent, params.net, fr, memory, key, greedy=True)
@@ -204,8 +119,6 @@ def make(
     """Options: ``checkpoint`` (default: the policy shipped in the package), ``lrcam_agents``,
     ``top_k`` (override the checkpoint's neighbour count, e.g. 6 for the paper's Table I),
     ``gate`` (see :data:`DEFAULT_GATE`; ``math.inf`` turns it off)."""
-    from lrcam.training.checkpoint import load_policy_checkpoint
-
     path = Path(checkpoint) if checkpoint else shipped_checkpoint()
     agent, net_params, meta = load_policy_checkpoint(path)
     if top_k is not None:

@@ -75,7 +75,7 @@ import pyrvo
 
 from lrcam import env
 from lrcam.config import SimConfig
-from lrcam.env import ABSENT, REACHED, TRAVELLING, EnvState
+from lrcam.env import ABSENT, REACHED, TRAVELLING, PolicyInput
 from lrcam.policies import Policy
 from lrcam.scenarios.base import EpisodeSpec
 
@@ -189,22 +189,16 @@ class OrcaPolicy:
         self._speed = None
         self._stay = np.asarray(spec.stop_and_stay, bool)
 
-    def act(
-        self,
-        params: Any,
-        sim: SimConfig,
-        spec: EpisodeSpec,
-        state: EnvState,
-        default: jax.Array,
-        key: jax.Array,
-    ) -> tuple[jax.Array, jax.Array]:
+    def act(self, params: Any, inp: PolicyInput, memory: Any, key: jax.Array
+            ) -> tuple[jax.Array, jax.Array, Any]:
+        sim, spec, state, default = inp
         if spec is not self._spec or sim != self._sim:
             self.reset(sim, spec)
         status = np.asarray(state.status)
         dflt = np.asarray(default, np.float32)
         command, overriding = self.commands(sim, status, np.asarray(state.pose),
                                             np.asarray(_observe_jit(sim, state)), dflt)
-        return jnp.asarray(command), jnp.asarray(overriding)
+        return jnp.asarray(command), jnp.asarray(overriding), memory
 
     # -- the work, on numpy arrays ---------------------------------------------------------
 

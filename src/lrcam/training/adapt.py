@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from lrcam.config import SimConfig
-from lrcam.training import checkpoint as ckpt
+from lrcam.learned.checkpoint import load_policy_checkpoint
 from lrcam.training.config import TrainConfig, config_from_dict
 from lrcam.training.train import train
 
@@ -24,7 +24,7 @@ def adapt(checkpoint: str | Path, scenario: str, agents: int, iterations: int, o
           overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Adapt ``checkpoint`` to (scenario, agents) for ``iterations`` and write a policy to
     ``out``. Returns the validation figures of the adapted policy."""
-    agent, params, meta = ckpt.load_policy_checkpoint(checkpoint)
+    agent, params, meta = load_policy_checkpoint(checkpoint)
     base = TrainConfig(model=agent.nets.cfg, observation=agent.obs)
     changes: dict[str, Any] = {
         "agents": (agents,),

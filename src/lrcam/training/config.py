@@ -13,9 +13,9 @@ from pathlib import Path
 from typing import Any
 
 from lrcam.io import read_toml
-from lrcam.model import ModelConfig
-from lrcam.observation import ObservationConfig
-from lrcam.policies.lrcam import DEFAULT_GATE
+from lrcam.learned.agent import DEFAULT_GATE
+from lrcam.learned.model import ModelConfig
+from lrcam.learned.observation import ObservationConfig
 
 META_MODES = ("fomaml", "maml", "multitask")
 TRAIN_SCENARIOS = ("difficult", "moderate", "crossing")

@@ -21,8 +21,8 @@ import jax.numpy as jnp
 import optax
 from jax import Array
 
-from lrcam.model import Params, augment
-from lrcam.policies.lrcam import Agent
+from lrcam.learned.agent import Agent, empty_latent
+from lrcam.learned.model import Params, augment
 from lrcam.training.config import TrainConfig
 from lrcam.training.rollout import Batch
 
@@ -107,8 +107,7 @@ def loss_fn(params: Params, agent: Agent, cfg: TrainConfig, mb: MiniBatch, rl_on
 
     # Z_t from the shared encodings: window (t, t-1, ..., t-H+1) gathered by index; slots
     # before the episode began hold the empty frame's latent, as the acting memory did.
-    z_empty = nets.encode(params, jnp.zeros((1, b.features.shape[-2], b.features.shape[-1])),
-                          jnp.zeros((1, b.features.shape[-2]), bool))[0][0]
+    z_empty = empty_latent(nets, params)
     window = []
     for k in range(h):
         zk = z_all[h - 1 - k: h - 1 - k + t_len]

@@ -22,7 +22,7 @@ from jax import Array
 
 from lrcam.config import SimConfig
 from lrcam.env import FOLLOW, StepInfo
-from lrcam.observation import Frame
+from lrcam.learned.observation import Frame
 
 COLLISION_REWARD = -300.0
 GOAL_REWARD = 300.0

@@ -26,9 +26,9 @@ from lrcam import env
 from lrcam import reachability as hj
 from lrcam.config import SimConfig
 from lrcam.env import TRAVELLING, EnvState
-from lrcam.model import Params
-from lrcam.observation import Frame, frame
-from lrcam.policies.lrcam import Agent, Memory, act_step, empty_latent, init_memory
+from lrcam.learned.agent import Agent, Memory, act_step, empty_latent, init_memory
+from lrcam.learned.model import Params
+from lrcam.learned.observation import Frame, frame
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.training.rewards import RewardConfig, lrcam_reward
 
@@ -112,7 +112,7 @@ def collect(
     """One chunk of ``num_steps`` steps. Episodes that end are replaced by ``next_spec``'s."""
     n = carry.spec.num_agents
     slots = agent.obs.slots(n)
-    z_empty = empty_latent(agent, params, ())
+    z_empty = empty_latent(agent.nets, params)
 
     def body(c: Carry, k: Array) -> tuple[Carry, tuple]:
         k_act, k_reset = jax.random.split(k)

@@ -30,8 +30,10 @@ from lrcam import scenarios
 from lrcam.config import SimConfig
 from lrcam.evaluation import evaluate
 from lrcam.io import atomic_write_text
+from lrcam.learned.agent import Agent
+from lrcam.learned.checkpoint import CheckpointError, save_policy
 from lrcam.policies.hj_common import load_hj
-from lrcam.policies.lrcam import Agent, make_policy
+from lrcam.policies.lrcam import make_policy
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import TrainConfig
@@ -260,7 +262,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, sim: SimConfig | None = None,
                 if val["val_score"] > prog["best_score"]:
                     prog["best_score"] = val["val_score"]
                     prog["best_iteration"] = it + 1
-                    ckpt.save_policy(run / "best.msgpack", agent, ts.params, profile_dict(sim),
+                    save_policy(run / "best.msgpack", agent, ts.params, profile_dict(sim),
                                      {"iteration": it + 1, **val})
             with open(run / "metrics.jsonl", "a") as fh:
                 fh.write(json.dumps(record) + "\n")
@@ -275,7 +277,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, sim: SimConfig | None = None,
         bar.close()
     ckpt.save_train(ck_path, cfg, ts.params, ts.opt_state, ts.key, prog, profile_dict(sim),
                     carry=None if carry is None else carry_state(carry))
-    ckpt.save_policy(run / "policy.msgpack", agent, ts.params, profile_dict(sim),
+    save_policy(run / "policy.msgpack", agent, ts.params, profile_dict(sim),
                      {"iteration": prog["iteration"]})
     return {**last, **prog}
 
@@ -295,7 +297,7 @@ def restore_carry(stored: Any, cfg: TrainConfig, sim: SimConfig, tasks: list[Tas
     from flax import serialization
 
     if isinstance(stored, dict) and "state" in stored:
-        raise ckpt.CheckpointError(
+        raise CheckpointError(
             "checkpoint: its rollout state is in the old layout (every task padded to the "
             "largest team); this lrcam keeps one per team size and cannot resume it exactly. "
             "Start a new run (its policy and parameters can still be loaded)")
@@ -304,7 +306,7 @@ def restore_carry(stored: Any, cfg: TrainConfig, sim: SimConfig, tasks: list[Tas
     try:
         restored = serialization.from_state_dict(template, stored)
     except (KeyError, ValueError, TypeError) as err:
-        raise ckpt.CheckpointError(f"checkpoint: rollout state does not fit ({err})") from None
+        raise CheckpointError(f"checkpoint: rollout state does not fit ({err})") from None
     restored = jax.tree_util.tree_map(jnp.asarray, restored)
     return tuple(c._replace(state=c.state._replace(
         key=jax.random.wrap_key_data(jnp.asarray(c.state.key, jnp.uint32)))) for c in restored)

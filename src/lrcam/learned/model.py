@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from lrcam.env import NUM_ACTIONS
-from lrcam.observation import NUM_FEATURES
+from lrcam.learned.observation import NUM_FEATURES
 
 Params = dict[str, Any]
 

@@ -1,0 +1,153 @@
+"""Policy checkpoints as msgpack (no code runs on load), written atomically, validated on read.
+
+Two kinds, both one msgpack map with ``format`` and ``version`` fields:
+
+- ``lrcam-policy``: what deployment needs (network parameters, the agent's model and
+  observation settings, the robot profile and radius it was trained for);
+- ``lrcam-train`` (written by ``lrcam.training.checkpoint``): everything to resume a run; it is
+  also accepted wherever a policy is.
+
+A file that is not msgpack, lacks a field, has another format or version, or whose parameter
+shapes do not match its own settings, raises :class:`CheckpointError` naming the file and the
+problem.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import serialization
+
+from lrcam.io import atomic_write_bytes
+from lrcam.learned.agent import Agent
+from lrcam.learned.model import ModelConfig, Networks, Params
+from lrcam.learned.observation import ObservationConfig
+
+FORMAT_TRAIN = "lrcam-train"
+FORMAT_POLICY = "lrcam-policy"
+VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is corrupt or does not fit; the message names the file."""
+
+
+def make_agent(model: ModelConfig, obs: ObservationConfig, max_agents: int) -> Agent:
+    """The agent for a model and observation trained on teams of up to ``max_agents``."""
+    nets = Networks(model, obs.slots(max_agents), obs.history, obs.action_history)
+    return Agent(nets=nets, obs=obs)
+
+
+def to_numpy(tree: Any) -> Any:
+    return jax.tree_util.tree_map(lambda x: np.asarray(x), tree)
+
+def save_policy(path: str | Path, agent: Agent, params: Params, profile: dict[str, Any],
+                info: dict[str, Any] | None = None) -> None:
+    net = {k: v for k, v in params.items() if k != "target_critic"}
+    state = {
+        "format": FORMAT_POLICY,
+        "version": VERSION,
+        "model": json.dumps(dataclasses.asdict(agent.nets.cfg)),
+        "observation": json.dumps(dataclasses.asdict(agent.obs)),
+        "slots": agent.nets.slots,
+        "profile": json.dumps(profile),
+        "info": json.dumps(info or {}),
+        "params": serialization.to_state_dict(to_numpy(net)),
+    }
+    atomic_write_bytes(path, serialization.msgpack_serialize(state))
+
+
+def read_state(path: Path) -> dict[str, Any]:
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise CheckpointError(f"checkpoint {str(path)!r} does not exist") from None
+    try:
+        state = serialization.msgpack_restore(raw)
+    except Exception as err:  # msgpack raises several types for garbage
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} is corrupt ({type(err).__name__})"
+        ) from None
+    if not isinstance(state, dict) or state.get("format") not in (FORMAT_TRAIN, FORMAT_POLICY):
+        raise CheckpointError(f"{str(path)!r} is not an lrcam checkpoint")
+    if state.get("version") != VERSION:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} has format version {state.get('version')!r}, "
+            f"this lrcam reads {VERSION}"
+        )
+    return state
+
+
+def json_field(state: dict[str, Any], key: str, path: Path) -> Any:
+    try:
+        return json.loads(state[key])
+    except (KeyError, TypeError, json.JSONDecodeError):
+        raise CheckpointError(f"checkpoint {str(path)!r}: field {key!r} is missing or broken"
+                              ) from None
+
+
+def restore_arrays(template: Any, stored: Any, path: Path, what: str) -> Any:
+    """Stored arrays into the template's structure, checking every shape."""
+    flat_t = jax.tree_util.tree_flatten_with_path(serialization.to_state_dict(template))[0]
+    try:
+        restored = serialization.from_state_dict(template, stored)
+    except (KeyError, ValueError, TypeError) as err:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r}: {what} do not match the model ({err})"
+        ) from None
+    flat_r = jax.tree_util.tree_flatten_with_path(serialization.to_state_dict(restored))[0]
+    for (kp, t), (_, r) in zip(flat_t, flat_r, strict=True):
+        if np.shape(t) != np.shape(r):
+            name = jax.tree_util.keystr(kp)
+            raise CheckpointError(
+                f"checkpoint {str(path)!r}: {what} {name} has shape {np.shape(r)}, "
+                f"the model needs {np.shape(t)}"
+            )
+    return jax.tree_util.tree_map(jnp.asarray, restored)
+
+
+def _train_agent(cfg: Any, path: Path) -> Agent:
+    """The agent of a train checkpoint's config (its model, observation and largest team)."""
+    try:
+        fields: dict[str, Any] = {k: (tuple(v) if isinstance(v, list) else v)
+                                  for k, v in cfg.get("model", {}).items()}
+        model = ModelConfig(**fields)
+        obs = ObservationConfig(**cfg.get("observation", {}))
+        return make_agent(model, obs, max(int(n) for n in cfg["agents"]))
+    except (TypeError, ValueError, KeyError, AttributeError) as err:
+        raise CheckpointError(f"checkpoint {str(path)!r}: settings are broken ({err})") from None
+
+
+def load_policy_checkpoint(path: str | Path) -> tuple[Agent, Params, dict[str, Any]]:
+    """(agent, network params, meta) from a policy or train checkpoint."""
+    p = Path(path)
+    state = read_state(p)
+    if state["format"] == FORMAT_TRAIN:
+        agent = _train_agent(json_field(state, "config", p), p)
+        meta = {"profile": json_field(state, "profile", p),
+                "progress": json_field(state, "progress", p)}
+    else:
+        try:
+            fields: dict[str, Any] = {k: (tuple(v) if isinstance(v, list) else v)
+                                      for k, v in json_field(state, "model", p).items()}
+            model = ModelConfig(**fields)
+            obs = ObservationConfig(**json_field(state, "observation", p))
+            slots = int(state["slots"])
+        except (TypeError, ValueError, KeyError) as err:
+            raise CheckpointError(f"checkpoint {str(p)!r}: settings are broken ({err})") from None
+        agent = Agent(Networks(model, slots, obs.history, obs.action_history), obs)
+        meta = {"profile": json_field(state, "profile", p), "info": json_field(state, "info", p)}
+    template = agent.nets.init(jax.random.key(0))
+    net_t = {k: v for k, v in template.items() if k != "target_critic"}
+    stored = state.get("params")
+    if isinstance(stored, dict):
+        stored = {k: v for k, v in stored.items() if k != "target_critic"}
+    params = restore_arrays(net_t, stored, p, "parameters")
+    params["target_critic"] = params["critic"]
+    return agent, params, meta
