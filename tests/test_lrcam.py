@@ -47,6 +47,27 @@ def test_top_k_keeps_the_most_critical_and_empty_slots_come_first():
     assert np.all(np.asarray(five.features[:2]) == 0)
 
 
+def test_a_single_neighbour_in_view_is_listed_twice_and_only_then():
+    x = jnp.array([[0.0, 0, 0], [1.0, 0.5, 0.2], [2.0, 0, 0], [3.0, 0, 0]])
+    v = jnp.array([jnp.inf, 0.4, jnp.inf, jnp.inf])  # robots 2 and 3 left the arena
+    assert OBS.slots(2) == 2 and OBS.slots(1) == 2 and OBS.slots(4) == 3
+    fr = frame_from_pairs(OBS, x, v, slots=3)
+    assert np.asarray(fr.mask).tolist() == [False, True, True]
+    assert np.array_equal(np.asarray(fr.features[1]), np.asarray(fr.features[2]))
+    assert np.allclose(np.asarray(fr.features[2, :2]), [1.0, 0.5])
+    assert float(fr.min_value) == pytest.approx(0.4)
+    # A pair: two slots, the one neighbour in both; a lone robot: an empty frame.
+    pair = frame_from_pairs(OBS, x[:2], v[:2], slots=OBS.slots(2))
+    assert np.asarray(pair.mask).tolist() == [True, True]
+    assert np.array_equal(np.asarray(pair.features[0]), np.asarray(pair.features[1]))
+    alone = frame_from_pairs(OBS, x[:1], v[:1], slots=OBS.slots(1))
+    assert not np.asarray(alone.mask).any() and float(alone.min_value) == np.inf
+    # Two neighbours in view: listed once each, as before.
+    two = frame_from_pairs(OBS, x, v.at[3].set(0.9), slots=3)
+    assert np.asarray(two.mask).tolist() == [False, True, True]
+    assert np.allclose(np.asarray(two.features[1:, 4]), [0.9, 0.4])
+
+
 def test_padding_does_not_change_the_encoding():
     nets = Networks(ModelConfig(), slots=5, history=4, action_history=3)
     params = nets.init(jax.random.key(0))

@@ -150,7 +150,7 @@ def test_team_size_groups_give_the_loss_and_gradient_of_the_padded_layout(meta):
     carry = start_groups(agent, params, table, sim, specs, jax.random.key(1))
     batches, _ = collect_groups(agent, params, table, sim, RewardConfig(), carry, specs,
                                 jax.random.key(2), cfg.steps)
-    assert [b.features.shape[2:4] for b in batches] == [(2, 1), (3, 2)]
+    assert [b.features.shape[2:4] for b in batches] == [(2, 2), (3, 2)]  # >= MIN_SLOTS
 
     def minibatches(bs, ks):
         out = []

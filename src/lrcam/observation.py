@@ -9,6 +9,15 @@ dominate. Slots are sorted by *descending* V_ij, so the smallest V (the most cri
 is the last element the LSTM reads, as the paper asks; empty slots (padding, robots not in the
 arena, neighbours cut by ``top_k``) have ``mask = False`` and sort to the front, where the encoder
 skips them without touching its state, so padding never changes the encoding of a frame.
+
+A frame has at least two slots, and a robot with a *single* neighbour in view (a pair, or a team
+whose other robots have left) lists that neighbour twice. An LSTM fed a one-element sequence
+reads the critical neighbour straight from its zero state, a state no frame with two or more
+neighbours ever visits: the networks trained on teams of 3 or more never overrode for a lone
+neighbour, and a head-on pair collided (issue 11; the same networks avoided it at once when the
+neighbour was listed twice). Two identical entries ask for the same manoeuvre as one robot
+there, and keep the single-neighbour frame inside what training covers. Measurements:
+docs/lrcam.md.
 """
 
 from __future__ import annotations
@@ -28,6 +37,7 @@ from lrcam.env import EnvState
 from lrcam.scenarios.base import EpisodeSpec
 
 NUM_FEATURES = 5
+MIN_SLOTS = 2  # a frame has at least this many slots, so one neighbour can be listed twice
 
 
 @dataclass(frozen=True)
@@ -54,7 +64,7 @@ class ObservationConfig:
 
     def slots(self, num_agents: int) -> int:
         m = max(num_agents - 1, 1)
-        return min(m, self.top_k) if self.top_k else m
+        return max(min(m, self.top_k) if self.top_k else m, MIN_SLOTS)
 
 
 class Frame(NamedTuple):
@@ -84,10 +94,18 @@ def frame(
 
 def frame_from_pairs(cfg: ObservationConfig, x: Array, v: Array, slots: int) -> Frame:
     """Build frames from relative states x [..., N, 3] and values v [..., N] (+inf = no robot)."""
+    short = slots - v.shape[-1]
+    if short > 0:  # fewer robots than slots (a lone robot): pad with "no robot"
+        v = jnp.concatenate([v, jnp.full((*v.shape[:-1], short), jnp.inf, v.dtype)], axis=-1)
+        x = jnp.concatenate([x, jnp.zeros((*x.shape[:-2], short, 3), x.dtype)], axis=-2)
     # The `slots` smallest values, most critical first; then reversed so it comes last.
     neg_top, idx = jax.lax.top_k(-v, slots)
-    idx = idx[..., ::-1]
-    sel_v = -neg_top[..., ::-1]
+    idx, sel_v = idx[..., ::-1], -neg_top[..., ::-1]
+    if slots >= MIN_SLOTS:
+        # A single neighbour in view is listed twice (module docstring).
+        single = jnp.isfinite(sel_v[..., -1]) & ~jnp.isfinite(sel_v[..., -2])
+        idx = idx.at[..., -2].set(jnp.where(single, idx[..., -1], idx[..., -2]))
+        sel_v = sel_v.at[..., -2].set(jnp.where(single, sel_v[..., -1], sel_v[..., -2]))
     mask = jnp.isfinite(sel_v)
     sel_x = jnp.take_along_axis(x, idx[..., None], axis=-2)
     feats = jnp.stack(
