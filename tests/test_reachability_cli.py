@@ -15,6 +15,7 @@ import pytest
 
 from lrcam import cli_hj
 from lrcam import reachability as R
+from lrcam.bench import bench_hj
 from lrcam.config import PROFILES
 
 
@@ -162,7 +163,7 @@ def test_flag_types_are_checked_by_argparse(capsys):
 
 def test_bench_hj_reports_lookups_per_second():
     args = parser().parse_args(["bench", "hj", "--batch", "20000", "--repeats", "3"])
-    result = cli_hj.bench_hj(args)
+    result = bench_hj(args.batch, args.repeats, with_peer=not args.no_peer)
     assert result["batch"] == 20000
     for key in ("lookups_per_s", "value_only_per_s", "avoid_turn_per_s", "hj_interpolate_per_s"):
         assert result[key] > 0

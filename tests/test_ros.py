@@ -198,7 +198,7 @@ def test_launch_file_names_four_turtlebots_and_shipped_executables():
 
 
 def test_tick_benchmark_runs():
-    from lrcam.ros.bench import bench_ticks
+    from lrcam.bench import bench_ticks
 
     r = bench_ticks(SIM, "hj-pairwise", robots=3, ticks=5)
     assert r["ticks"] == 5 and r["median_ms"] > 0

@@ -1,42 +1,94 @@
-"""Benchmarks (``lrcam bench ...``): speed is measured here, side by side, never in tests.
-
-Each figure is the median of several timed runs after a warm-up run that compiles. Peers run in
-the same process right after ours, so both see the same machine load and the ratio is what to
-compare across machines.
+"""Benchmarks (``lrcam bench sim|hj|train|policy``, ``lrcam ros --bench``): speed is measured
+here, never in tests. Each benchmark returns its result as a dict and times its calls with
+:func:`time_calls` (untimed warm-up calls that compile, then the timed calls: median, p99, min,
+max). Peers run in the same process right after ours, so both see the same machine load and
+the ratio is what to compare across machines. Figures: docs/performance.md, docs/hj.md,
+docs/ros.md.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import platform
 import statistics
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
-from lrcam import env, scenarios
-from lrcam.config import SimConfig
+from lrcam import env, reachability, scenarios
+from lrcam.config import PROFILES, SimConfig
+from lrcam.control import ControlStep
+from lrcam.policies.hj_common import load_hj
+from lrcam.ros.kinematics import arc_step, quaternion_from_yaw
+from lrcam.ros.team import TeamFilter, TickResult
+from lrcam.training import checkpoint as ckpt
+from lrcam.training.config import load_config
+from lrcam.training.ppo import TrainState, make_optimizer, update
+from lrcam.training.rewards import RewardConfig
+from lrcam.training.rollout import collect_groups, start_groups
+from lrcam.training.train import sample_tasks, tasks_of, team_groups
+
+# ----------------------------------------------------------------------------------------------
+# timing: the one helper every benchmark uses
 
 
-def _median_time(fn: Callable[[], Any], repeats: int) -> list[float]:
+@dataclass(frozen=True)
+class Timing:
+    """Seconds per timed call."""
+
+    median_s: float
+    p99_s: float
+    min_s: float
+    max_s: float
+    times: list[float]
+
+
+def time_calls(fn: Callable[[], Any], repeats: int, warmup: int = 1,
+               setup: Callable[[], Any] | None = None) -> Timing:
+    """Call ``fn()`` ``warmup`` times untimed, then ``repeats`` times timed. ``setup()``, if given,
+    runs untimed before every call, warm-ups included. ``fn`` must finish its work before it
+    returns (JAX: ``jax.block_until_ready``)."""
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
+    for _ in range(warmup):
+        if setup is not None:
+            setup()
+        fn()
     times = []
     for _ in range(repeats):
+        if setup is not None:
+            setup()
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return times
+    return Timing(
+        median_s=statistics.median(times),
+        p99_s=float(np.quantile(times, 0.99)),
+        min_s=min(times),
+        max_s=max(times),
+        times=times,
+    )
 
 
 def machine_info() -> dict[str, Any]:
+    """Where a figure was measured: Python, JAX, cores and ``XLA_FLAGS``."""
     return {
         "python": platform.python_version(),
         "jax": jax.__version__,
         "cpu_count": os.cpu_count(),
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
     }
+
+
+# ----------------------------------------------------------------------------------------------
+# lrcam bench sim: the batched simulator against VMAS (what is counted: docs/performance.md)
 
 
 def bench_sim(
@@ -65,17 +117,16 @@ def bench_sim(
         state, _ = env.rollout(sim, spec, key, num_steps=num_steps)
         jax.block_until_ready(state.pose)
 
-    run()  # compile
-    times = _median_time(run, repeats)
+    timing = time_calls(run, repeats)  # the warm-up call compiles
     agent_steps = num_envs * num_agents * num_steps
-    ours = agent_steps / statistics.median(times)
+    ours = agent_steps / timing.median_s
     result: dict[str, Any] = {
         "agents": num_agents,
         "envs": num_envs,
         "steps": num_steps,
         "repeats": repeats,
         "agent_steps_per_s": ours,
-        "seconds": times,
+        "seconds": timing.times,
     }
     vmas_rate, reason = (None, "skipped (--no-vmas)")
     if with_vmas:
@@ -132,28 +183,209 @@ def _bench_vmas(
             for a in vm_env.agents
         ]
 
-    def run(threads: int) -> float:
-        torch.set_num_threads(threads)
-        vm_env.reset()
-        t0 = time.perf_counter()
-        for _ in range(num_steps):
-            vm_env.step(goal_seeking())
-        return time.perf_counter() - t0
-
     default_threads = torch.get_num_threads()
     settings = sorted({1, default_threads})
-    times: dict[int, list[float]] = {t: [] for t in settings}
+    next_setting = itertools.cycle(settings)
+
+    def reset() -> None:  # untimed: the next thread setting, a fresh episode
+        torch.set_num_threads(next(next_setting))
+        vm_env.reset()
+
+    def run() -> None:
+        for _ in range(num_steps):
+            vm_env.step(goal_seeking())
+
+    n = len(settings)
     try:
-        with torch.inference_mode():
-            for t in settings:
-                run(t)  # warm-up
-            for _ in range(max(3, repeats)):
-                for t in settings:
-                    times[t].append(run(t))
+        with torch.inference_mode():  # one warm-up per setting, then rounds of one run each
+            timing = time_calls(run, n * max(3, repeats), warmup=n, setup=reset)
     finally:
         torch.set_num_threads(default_threads)
     agent_steps = num_envs * num_agents * num_steps
-    rates = {t: agent_steps / statistics.median(ts) for t, ts in times.items()}
+    rates = {t: agent_steps / statistics.median(timing.times[i::n])
+             for i, t in enumerate(settings)}
     best = max(rates, key=lambda t: rates[t])
     note = ", ".join(f"{t} torch thread(s): {r:.4g}" for t, r in rates.items())
     return rates[best], f"best of {note} agent-steps/s"
+
+
+# ----------------------------------------------------------------------------------------------
+# lrcam bench hj: HJ value + gradient lookups beside hj-reachability's interpolation (docs/hj.md)
+
+
+def bench_hj(batch: int = 100_000, repeats: int = 20, with_peer: bool = True) -> dict[str, Any]:
+    """Lookups per second of V and its gradient together (median of timed calls after a compiling
+    warm-up) on the shipped burger table, states uniform over a box 10 % larger than the grid's
+    (so some take the outside-the-box branch), plus the filter's avoidance turn and, as a peer,
+    hj-reachability's ``Grid.interpolate`` with ``jax.grad`` under ``jit(vmap)``."""
+    profile = PROFILES["burger"]
+    table = reachability.load_table(profile)
+    e = table.meta.extent * 1.1
+    rng = np.random.default_rng(0)
+    x = jnp.asarray(
+        np.stack(
+            [
+                rng.uniform(-e, e, batch),
+                rng.uniform(-e, e, batch),
+                rng.uniform(-math.pi, math.pi, batch),
+            ],
+            -1,
+        ).astype(np.float32)
+    )
+
+    def rate(fn: Callable[[], Any], reps: int) -> float:
+        return batch / time_calls(lambda: jax.block_until_ready(fn()), reps).median_s
+
+    few = max(3, repeats // 4)
+    result: dict[str, Any] = {
+        "lookups_per_s": rate(lambda: reachability.value_and_grad(table, x), repeats),
+        "batch": batch,
+        "repeats": repeats,
+        "value_only_per_s": rate(lambda: reachability.values(table, x), repeats),
+        "avoid_turn_per_s": rate(lambda: reachability.avoid_turn(table, x, profile), few),
+        "table": f"burger d=0.3 {'x'.join(map(str, table.meta.shape))}",
+    }
+    if with_peer:
+        grid = reachability.make_grid(
+            reachability.SolveConfig(shape=table.meta.shape, extent=table.meta.extent)
+        )
+        inside = jnp.clip(x, jnp.asarray(grid.domain.lo), jnp.asarray(grid.domain.hi))
+        interp = jax.jit(jax.vmap(jax.value_and_grad(lambda s: grid.interpolate(table.values, s))))
+        result["hj_interpolate_per_s"] = rate(lambda: interp(inside), few)
+        result["speedup_vs_hj_interpolate"] = (
+            result["lookups_per_s"] / result["hj_interpolate_per_s"]
+        )
+    result.update(
+        jax=jax.__version__,
+        cpu_count=os.cpu_count(),
+        xla_flags=os.environ.get("XLA_FLAGS", ""),
+    )
+    return result
+
+
+# ----------------------------------------------------------------------------------------------
+# lrcam bench train: end-to-end training throughput
+
+
+def bench_train(config: str | None = None, iterations: int = 3) -> dict[str, Any]:
+    """Alive agent-steps per second of one training iteration (collection and the meta-update),
+    the median over ``iterations`` timed iterations after the first, which compiles and is
+    reported on its own (``first_iteration_s``). A copy of the loop of
+    :func:`lrcam.training.train.train` without evaluation or checkpoints."""
+    cfg = load_config(config)
+    sim = SimConfig()
+    tasks = tasks_of(cfg)
+    num_tasks = tuple(len(g) for g in team_groups(tasks))
+    table, _ = load_hj(sim)
+    agent = ckpt.make_agent(cfg)
+    params = agent.nets.init(jax.random.key(0))
+    ts = TrainState(params, make_optimizer(cfg).init(params), jax.random.key(1))
+    rc = RewardConfig(cfg.reward, cfg.danger_weight, cfg.reward_scale)
+
+    spec0 = sample_tasks(cfg, sim, tasks, np.random.default_rng(0), jax.random.key(0))
+    carry = start_groups(agent, params, table, sim, spec0, jax.random.key(0))
+    index = itertools.count()
+    steps: list[int] = []  # alive agent-steps of each iteration
+
+    def iteration() -> None:
+        nonlocal ts, carry
+        i = next(index)
+        spec = sample_tasks(cfg, sim, tasks, np.random.default_rng(i), jax.random.key(i))
+        batches, carry = collect_groups(agent, ts.params, table, sim, rc, carry, spec,
+                                        jax.random.key(i), cfg.steps)
+        ts, stats = update(agent, cfg, num_tasks, ts, batches, jnp.float32(1.0))
+        jax.block_until_ready(stats["loss"])
+        steps.append(sum(int(np.asarray(b.alive).sum()) for b in batches))
+
+    timing = time_calls(iteration, iterations + 1, warmup=0)  # iteration 0 compiles
+    compile_s, *times = timing.times
+    rates = [n / dt for n, dt in zip(steps[1:], times, strict=True)]
+    return {
+        "agent_steps_per_s": statistics.median(rates),
+        "agent_steps_per_iteration": sum(steps[1:]) / iterations,
+        "seconds_per_iteration": sum(times) / iterations,
+        "first_iteration_s": compile_s,
+        "meta": cfg.meta,
+        "machine": machine_info(),
+    }
+
+
+# ----------------------------------------------------------------------------------------------
+# lrcam bench policy: latency of one LR-CAM control step
+
+
+def bench_policy(agents: int = 8, checkpoint: str | None = None,
+                 repeats: int = 200) -> dict[str, Any]:
+    """Latency of one :class:`~lrcam.control.ControlStep` call with the LR-CAM policy, robots on a
+    circle of radius 1.7 m whose poses take a small random walk between calls."""
+    sim = SimConfig()
+    step = ControlStep(sim, policy="lrcam", num_robots=agents, checkpoint=checkpoint)
+    rng = np.random.default_rng(0)
+    ang = 2 * np.pi * np.arange(agents) / agents
+    r = 1.7
+    poses = np.stack([r * np.cos(ang), r * np.sin(ang), ang + np.pi], axis=1)
+    default = np.tile([sim.profile.v_max, 0.0], (agents, 1))
+    # The compiling call on the circle, then one random-walk step of the poses per timed call.
+    walk = [poses]
+    for _ in range(repeats):
+        walk.append(walk[-1] + rng.normal(0, 0.01, poses.shape))
+    inputs = iter(walk)
+    timing = time_calls(lambda: step(next(inputs), default), repeats)
+    return {
+        "latency_ms": 1e3 * timing.median_s,
+        "p99_ms": 1e3 * timing.p99_s,
+        "agents": agents,
+        "repeats": repeats,
+        "machine": machine_info(),
+        "jax": jax.__version__,
+    }
+
+
+# ----------------------------------------------------------------------------------------------
+# lrcam ros --bench: the team node's tick, without ROS (docs/ros.md)
+
+
+def bench_ticks(sim: SimConfig, policy: str, robots: int, ticks: int = 300,
+                radius: float = 1.7, **policy_options: Any) -> dict[str, Any]:
+    """Compute per tick of :class:`~lrcam.ros.team.TeamFilter` (input checks, extrapolation, the
+    policy, output packing) as the node runs it: robots on a circle that drive into each other,
+    moved along the commands between ticks (untimed) so that the filter keeps overriding."""
+    names = [f"tb3_{i}" for i in range(robots)]
+    team = TeamFilter(sim, names, policy, policy_options=policy_options)
+    ang = 2 * np.pi * np.arange(robots) / robots
+    pose = np.stack([radius * np.cos(ang), radius * np.sin(ang), ang + np.pi], axis=1)
+    pose[:, 2] = (pose[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    dt = sim.dt
+    t = 0.0
+    results: list[TickResult] = []
+
+    def feed() -> None:
+        for i in range(robots):
+            team.set_odometry(i, pose[i, 0], pose[i, 1], quaternion_from_yaw(pose[i, 2]), t)
+            team.set_default(i, sim.profile.v_max, 0.0, t)
+
+    def tick() -> None:
+        results.append(team.tick(t + 0.01))
+
+    def drive() -> None:  # untimed, before each tick after the first: along the last commands
+        nonlocal pose, t
+        if results:
+            cmd = results[-1].commands
+            pose = arc_step(pose, cmd[:, 0], cmd[:, 1], dt)
+            t += dt
+            feed()
+
+    feed()
+    first = time_calls(lambda: team.tick(t), 1, warmup=0)  # compiles
+    timing = time_calls(tick, ticks, warmup=0, setup=drive)
+    overrides = sum(int(res.overriding.sum()) for res in results)
+    return {
+        "policy": policy,
+        "robots": robots,
+        "ticks": ticks,
+        "median_ms": 1e3 * timing.median_s,
+        "p99_ms": 1e3 * timing.p99_s,
+        "max_ms": 1e3 * timing.max_s,
+        "first_tick_s": first.times[0],
+        "override_fraction": overrides / (ticks * robots),
+    }

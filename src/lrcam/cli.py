@@ -301,9 +301,9 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_hj(args: argparse.Namespace) -> int:
-    from lrcam import cli_hj
+    from lrcam.bench import bench_hj
 
-    result = cli_hj.bench_hj(args)
+    result = bench_hj(args.batch, args.repeats, with_peer=not args.no_peer)
     _print_result(result, args.json, list(result))
     return 0
 

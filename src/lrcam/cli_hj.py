@@ -1,16 +1,15 @@
 """``lrcam hj ...`` (compute, query, plot) and ``lrcam bench hj``.
 
 Wiring (done by :mod:`lrcam.cli`): ``register(subparsers)`` adds the ``hj`` command;
-``add_bench_hj_args(parser)`` adds the options of ``bench hj`` and ``bench_hj(args)`` returns its
-result as a dict. Handlers raise ``ValueError`` (one line, naming the bad value) for bad input.
+``add_bench_hj_args(parser)`` adds the options of ``bench hj`` (its body:
+:func:`lrcam.bench.bench_hj`). Handlers raise ``ValueError`` (one line, naming the bad value)
+for bad input.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-import os
-import statistics
 import time
 from typing import Any
 
@@ -247,69 +246,4 @@ def add_bench_hj_args(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def bench_hj(args: argparse.Namespace) -> dict[str, Any]:
-    """Lookups per second of V and its gradient together (median of timed calls after a compiling
-    warm-up) on the shipped burger table, states uniform over a box 10 % larger than the grid's
-    (so some take the outside-the-box branch), plus the filter's avoidance turn and, as a peer,
-    hj-reachability's ``Grid.interpolate`` with ``jax.grad`` under ``jit(vmap)``."""
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
-    from lrcam import reachability
-    from lrcam.config import PROFILES
-
-    batch, repeats = int(args.batch), int(args.repeats)
-    profile = PROFILES["burger"]
-    table = reachability.load_table(profile)
-    e = table.meta.extent * 1.1
-    rng = np.random.default_rng(0)
-    x = jnp.asarray(
-        np.stack(
-            [
-                rng.uniform(-e, e, batch),
-                rng.uniform(-e, e, batch),
-                rng.uniform(-math.pi, math.pi, batch),
-            ],
-            -1,
-        ).astype(np.float32)
-    )
-
-    def rate(fn: Any, n: int, reps: int) -> float:
-        jax.block_until_ready(fn())
-        times = []
-        for _ in range(reps):
-            t0 = time.perf_counter()
-            jax.block_until_ready(fn())
-            times.append(time.perf_counter() - t0)
-        return n / statistics.median(times)
-
-    result: dict[str, Any] = {
-        "lookups_per_s": rate(lambda: reachability.value_and_grad(table, x), batch, repeats),
-        "batch": batch,
-        "repeats": repeats,
-        "value_only_per_s": rate(lambda: reachability.values(table, x), batch, repeats),
-        "avoid_turn_per_s": rate(
-            lambda: reachability.avoid_turn(table, x, profile), batch, max(3, repeats // 4)
-        ),
-        "table": f"burger d=0.3 {'x'.join(map(str, table.meta.shape))}",
-    }
-    if not args.no_peer:
-        grid = reachability.make_grid(
-            reachability.SolveConfig(shape=table.meta.shape, extent=table.meta.extent)
-        )
-        inside = jnp.clip(x, jnp.asarray(grid.domain.lo), jnp.asarray(grid.domain.hi))
-        interp = jax.jit(jax.vmap(jax.value_and_grad(lambda s: grid.interpolate(table.values, s))))
-        result["hj_interpolate_per_s"] = rate(lambda: interp(inside), batch, max(3, repeats // 4))
-        result["speedup_vs_hj_interpolate"] = (
-            result["lookups_per_s"] / result["hj_interpolate_per_s"]
-        )
-    result.update(
-        jax=jax.__version__,
-        cpu_count=os.cpu_count(),
-        xla_flags=os.environ.get("XLA_FLAGS", ""),
-    )
-    return result
-
-
-__all__ = ["add_bench_hj_args", "bench_hj", "register", "run_hj"]
+__all__ = ["add_bench_hj_args", "register", "run_hj"]

@@ -83,9 +83,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from lrcam.bench import machine_info
+    from lrcam.bench import bench_ticks, machine_info
     from lrcam.config import SimConfig, load_profile
-    from lrcam.ros.bench import bench_ticks
 
     cfg = settings.resolve(settings.TEAM, _flags(args, settings.TEAM))
     robots = len(cfg["robots"]) if cfg["robots"] else 8

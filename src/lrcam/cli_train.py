@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import statistics
-import time
 from pathlib import Path
 from typing import Any
 
@@ -118,94 +116,14 @@ def cmd_plot_training(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_train(args: argparse.Namespace) -> int:
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
+    from lrcam.bench import bench_train
 
-    from lrcam.bench import machine_info
-    from lrcam.config import SimConfig
-    from lrcam.policies.hj_common import load_hj
-    from lrcam.training import checkpoint as ckpt
-    from lrcam.training.config import load_config
-    from lrcam.training.ppo import TrainState, make_optimizer, update
-    from lrcam.training.rewards import RewardConfig
-    from lrcam.training.rollout import collect_groups, start_groups
-    from lrcam.training.train import sample_tasks, tasks_of, team_groups
-
-    cfg = load_config(args.config)
-    sim = SimConfig()
-    tasks = tasks_of(cfg)
-    num_tasks = tuple(len(g) for g in team_groups(tasks))
-    table, _ = load_hj(sim)
-    agent = ckpt.make_agent(cfg)
-    params = agent.nets.init(jax.random.key(0))
-    ts = TrainState(params, make_optimizer(cfg).init(params), jax.random.key(1))
-    rc = RewardConfig(cfg.reward, cfg.danger_weight, cfg.reward_scale)
-
-    spec0 = sample_tasks(cfg, sim, tasks, np.random.default_rng(0), jax.random.key(0))
-    carry = start_groups(agent, params, table, sim, spec0, jax.random.key(0))
-
-    def iteration(i: int, ts: TrainState) -> tuple[TrainState, int]:
-        nonlocal carry
-        spec = sample_tasks(cfg, sim, tasks, np.random.default_rng(i), jax.random.key(i))
-        batches, carry = collect_groups(agent, ts.params, table, sim, rc, carry, spec,
-                                        jax.random.key(i), cfg.steps)
-        ts, stats = update(agent, cfg, num_tasks, ts, batches, jnp.float32(1.0))
-        jax.block_until_ready(stats["loss"])
-        return ts, sum(int(np.asarray(b.alive).sum()) for b in batches)
-
-    t0 = time.perf_counter()
-    ts, _ = iteration(0, ts)  # compiles
-    compile_s = time.perf_counter() - t0
-    rates, steps_total, secs = [], 0, 0.0
-    for i in range(1, args.iterations + 1):
-        t = time.perf_counter()
-        ts, steps = iteration(i, ts)
-        dt = time.perf_counter() - t
-        rates.append(steps / dt)
-        steps_total += steps
-        secs += dt
-    result = {
-        "agent_steps_per_s": statistics.median(rates),
-        "agent_steps_per_iteration": steps_total / args.iterations,
-        "seconds_per_iteration": secs / args.iterations,
-        "first_iteration_s": compile_s,
-        "meta": cfg.meta,
-        "machine": machine_info(),
-    }
-    _emit(result, args.json)
+    _emit(bench_train(args.config, args.iterations), args.json)
     return 0
 
 
 def cmd_bench_policy(args: argparse.Namespace) -> int:
-    import jax
-    import numpy as np
+    from lrcam.bench import bench_policy
 
-    from lrcam.bench import machine_info
-    from lrcam.config import SimConfig
-    from lrcam.control import ControlStep
-
-    sim = SimConfig()
-    step = ControlStep(sim, policy="lrcam", num_robots=args.agents, checkpoint=args.checkpoint)
-    rng = np.random.default_rng(0)
-    ang = 2 * np.pi * np.arange(args.agents) / args.agents
-    r = 1.7
-    poses = np.stack([r * np.cos(ang), r * np.sin(ang), ang + np.pi], axis=1)
-    default = np.tile([sim.profile.v_max, 0.0], (args.agents, 1))
-    step(poses, default)  # compile
-    times = []
-    for _ in range(args.repeats):
-        poses = poses + rng.normal(0, 0.01, poses.shape)
-        t = time.perf_counter()
-        step(poses, default)
-        times.append(time.perf_counter() - t)
-    result = {
-        "latency_ms": 1e3 * statistics.median(times),
-        "p99_ms": 1e3 * float(np.quantile(times, 0.99)),
-        "agents": args.agents,
-        "repeats": args.repeats,
-        "machine": machine_info(),
-        "jax": jax.__version__,
-    }
-    _emit(result, args.json)
+    _emit(bench_policy(args.agents, args.checkpoint, args.repeats), args.json)
     return 0
