@@ -1,6 +1,6 @@
 """``lrcam hj compute|query|plot`` and ``bench hj``, through argparse exactly as the CLI wires them.
 
-The handlers are driven through a parser built with :func:`lrcam.cli_hj.register` (what
+The handlers are driven through a parser built with :func:`lrcam.cli.hj.register` (what
 ``lrcam.cli`` does); where ``lrcam.cli.main`` already has the ``hj`` command, the same calls also
 go through it, so the error path (``lrcam: error: ...``, exit code 2) is checked end to end.
 """
@@ -13,9 +13,10 @@ import math
 import numpy as np
 import pytest
 
-from lrcam import cli_hj
 from lrcam import reachability as R
 from lrcam.bench import bench_hj
+from lrcam.cli import bench as cli_bench
+from lrcam.cli import hj as cli_hj
 from lrcam.config import PROFILES
 
 
@@ -25,7 +26,7 @@ def parser() -> argparse.ArgumentParser:
     cli_hj.register(sub)
     bench = sub.add_parser("bench").add_subparsers(dest="what", required=True)
     b = bench.add_parser("hj")
-    cli_hj.add_bench_hj_args(b)
+    cli_bench.add_hj_args(b)
     b.set_defaults(func=lambda a: 0)
     return p
 

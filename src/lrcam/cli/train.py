@@ -1,4 +1,9 @@
-"""``lrcam train``, ``lrcam adapt``, ``lrcam plot training`` and the training benchmarks."""
+"""``lrcam train`` (meta-training, resumable), ``lrcam adapt`` (the meta-test) and
+``lrcam plot training``.
+
+``register(subparsers)`` adds the commands; handlers return the exit code and raise
+``ValueError`` (one line) for bad input.
+"""
 
 from __future__ import annotations
 
@@ -8,8 +13,10 @@ import json
 from pathlib import Path
 from typing import Any
 
+from lrcam.cli.common import positive_int
 
-def register(sub: Any, positive_int: Any) -> None:
+
+def register(sub: Any) -> None:
     p = sub.add_parser("train", help="meta-train an LR-CAM policy (resumable)")
     p.add_argument("--config", help="TOML file overriding the documented defaults")
     p.add_argument("--out", required=True, help="run folder (checkpoints, metrics, config)")
@@ -29,34 +36,12 @@ def register(sub: Any, positive_int: Any) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_adapt)
 
-    plot = sub.add_parser("plot", help="figures").add_subparsers(dest="what", metavar="WHAT")
-    plot.required = True
+    plot = sub.add_parser("plot", help="figures").add_subparsers(dest="what", metavar="WHAT",
+                                                                 required=True)
     p = plot.add_parser("training", help="training curves of a run")
     p.add_argument("run", help="run folder (holds metrics.jsonl)")
     p.add_argument("--out", help="PNG to write (default RUN/training.png)")
     p.set_defaults(func=cmd_plot_training)
-
-
-def add_bench(bench: Any, positive_int: Any) -> None:
-    b = bench.add_parser("train", help="end-to-end training agent-steps per second")
-    b.add_argument("--iterations", type=positive_int, default=3, help="timed iterations (3)")
-    b.add_argument("--config", help="TOML config (default: the training defaults)")
-    b.add_argument("--json", action="store_true", help="print one JSON object")
-    b.set_defaults(func=cmd_bench_train)
-    b = bench.add_parser("policy", help="latency of one LR-CAM control step")
-    b.add_argument("--agents", type=positive_int, default=8)
-    b.add_argument("--checkpoint", help="policy checkpoint (default: the shipped one)")
-    b.add_argument("--repeats", type=positive_int, default=200)
-    b.add_argument("--json", action="store_true", help="print one JSON object")
-    b.set_defaults(func=cmd_bench_policy)
-
-
-def _emit(result: dict[str, Any], as_json: bool) -> None:
-    if as_json:
-        print(json.dumps(result))
-    else:
-        for k, v in result.items():
-            print(f"{k:>24}: {v:,.3f}" if isinstance(v, float) else f"{k:>24}: {v}")
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -112,18 +97,4 @@ def cmd_plot_training(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else run / "training.png"
     plot_training(metrics, out)
     print(f"wrote {out}")
-    return 0
-
-
-def cmd_bench_train(args: argparse.Namespace) -> int:
-    from lrcam.bench import bench_train
-
-    _emit(bench_train(args.config, args.iterations), args.json)
-    return 0
-
-
-def cmd_bench_policy(args: argparse.Namespace) -> int:
-    from lrcam.bench import bench_policy
-
-    _emit(bench_policy(args.agents, args.checkpoint, args.repeats), args.json)
     return 0

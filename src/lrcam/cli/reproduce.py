@@ -1,4 +1,9 @@
-"""``lrcam reproduce``: every experiment of the paper in one command (see lrcam.reproduce)."""
+"""``lrcam reproduce``: every experiment of the paper in one command, through the public
+``Plan``, ``QUICK`` and ``run`` of :mod:`lrcam.reproduce`.
+
+``register(subparsers)`` adds the command; the handler raises ``ValueError`` (one line) for bad
+input.
+"""
 
 from __future__ import annotations
 
@@ -6,8 +11,10 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from lrcam.cli.common import positive_int
 
-def register(sub: Any, positive_int: Any) -> None:
+
+def register(sub: Any) -> None:
     p = sub.add_parser("reproduce", help="run the paper's experiments and write a report")
     p.add_argument("--out", required=True, help="folder for report.md, results.json, figures")
     p.add_argument("--quick", action="store_true",

@@ -1,9 +1,8 @@
-"""``lrcam hj ...`` (compute, query, plot) and ``lrcam bench hj``.
+"""``lrcam hj compute|query|plot``: the HJ safety value table of a robot profile and danger
+radius (solved or fetched from the cache), its values at given states, and its zero level set.
 
-Wiring (done by :mod:`lrcam.cli`): ``register(subparsers)`` adds the ``hj`` command;
-``add_bench_hj_args(parser)`` adds the options of ``bench hj`` (its body:
-:func:`lrcam.bench.bench_hj`). Handlers raise ``ValueError`` (one line, naming the bad value)
-for bad input.
+``register(subparsers)`` adds the ``hj`` command. Handlers raise ``ValueError`` (one line, naming
+the bad value) for bad input.
 """
 
 from __future__ import annotations
@@ -13,7 +12,7 @@ import math
 import time
 from typing import Any
 
-from lrcam.cli_types import positive_float, positive_int
+from lrcam.cli.common import positive_float, positive_int
 
 DEFAULT_GRID = 101
 DEFAULT_EXTENT = 1.5
@@ -55,8 +54,7 @@ def _add_problem_args(p: argparse.ArgumentParser, table_file: bool) -> None:
 def register(subparsers: Any) -> argparse.ArgumentParser:
     """Add ``hj compute|query|plot`` to the main parser's subparsers."""
     hj = subparsers.add_parser("hj", help="HJ safety value function: compute, query, plot")
-    sub = hj.add_subparsers(dest="hj_command", metavar="ACTION")
-    sub.required = True
+    sub = hj.add_subparsers(dest="hj_command", metavar="ACTION", required=True)
 
     p = sub.add_parser("compute", help="solve (or fetch from the cache) the value table")
     _add_problem_args(p, table_file=False)
@@ -219,31 +217,3 @@ def run_hj(args: argparse.Namespace) -> int:
     """Handler of ``lrcam hj ...``."""
     action = {"compute": _compute, "query": _query, "plot": _plot}[args.hj_command]
     return action(args)
-
-
-# ----------------------------------------------------------------------------------------------
-# bench hj
-
-
-def add_bench_hj_args(parser: argparse.ArgumentParser) -> None:
-    """Options of ``lrcam bench hj`` (the caller adds ``--json``)."""
-    parser.add_argument(
-        "--batch",
-        type=positive_int,
-        default=100_000,
-        help="states per lookup call (default 100000)",
-    )
-    parser.add_argument(
-        "--repeats",
-        type=positive_int,
-        default=20,
-        help="timed calls, median reported (default 20)",
-    )
-    parser.add_argument(
-        "--no-peer",
-        action="store_true",
-        help="skip hj-reachability's own interpolate + jax.grad for comparison",
-    )
-
-
-__all__ = ["add_bench_hj_args", "register", "run_hj"]

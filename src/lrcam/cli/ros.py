@@ -1,6 +1,7 @@
 """``lrcam ros`` (the team node), ``lrcam ros-goals`` (a goal-reaching default controller) and
 ``lrcam ros-sim`` (simulated robots). rospy is imported only when a node starts, so the rest of
-the command line works without ROS; without it these fail with one line naming the fix."""
+the command line works without ROS; without it these fail with one line naming the fix.
+``lrcam ros --bench`` times the team node's tick without ROS (``lrcam.bench.bench_ticks``)."""
 
 from __future__ import annotations
 
@@ -8,13 +9,14 @@ import argparse
 import json
 from typing import Any
 
+from lrcam.cli.common import positive_int
 from lrcam.ros import settings
 
 ROS_ARGS_HELP = ("ROS remappings and private parameters (from:=to, _rate:=5, __name:=lrcam), "
                  "as roslaunch passes them")
 
 
-def register(sub: Any, positive_int: Any) -> None:
+def register(sub: Any) -> None:
     p = sub.add_parser("ros", help="the ROS 1 team node: filter every robot's cmd_vel",
                        description="One node for a team: reads /<ns>/odom and "
                        "/<ns>/cmd_vel_default, publishes /<ns>/cmd_vel and /<ns>/lrcam/*. Every "

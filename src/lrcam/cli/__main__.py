@@ -1,0 +1,3 @@
+from lrcam.cli import console_main
+
+console_main()

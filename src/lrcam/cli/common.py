@@ -1,0 +1,184 @@
+"""What the command groups share: the parser class, argument types, the robot-profile and
+scenario options, output-path checks and result printing.
+
+Argument types raise ``argparse.ArgumentTypeError`` (a one-line usage error, exit code 2); checks
+that need more than one value raise :class:`CliError`, which :func:`lrcam.cli.main` prints as one
+line with exit code 2. Nothing heavy is imported at module level.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+from lrcam.io import atomic_write_text
+
+DEFAULT_TEAM_SIZES = [3, 4, 5, 6]
+
+
+class CliError(ValueError):
+    """A bad value given on the command line."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (no usage dump): ``lrcam simulate: error: ...``, exit 2."""
+
+    def error(self, message: str) -> Any:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+# ----------------------------------------------------------------------------------------------
+# argument types
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _float(text: str, expected: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+
+
+def positive_float(text: str) -> float:
+    value = _float(text, "a number")
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
+def gate_value(text: str) -> float:
+    """A positive number or inf (the LR-CAM gate: inf turns it off)."""
+    value = _float(text, "a number or inf")
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number or inf, got {text}")
+    return value
+
+
+def agent_list(text: str) -> list[int]:
+    """Comma-separated team sizes, e.g. ``3,4,5,6`` (their range is checked later)."""
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected agent counts like 3,4,5,6, got {text!r}"
+        ) from None
+    if not values:
+        raise argparse.ArgumentTypeError(f"expected agent counts like 3,4,5,6, got {text!r}")
+    return values
+
+
+# ----------------------------------------------------------------------------------------------
+# shared option groups
+
+
+def add_profile_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("robot profile")
+    g.add_argument("--profile", default="burger", help="built-in name (burger, waffle_pi) or a "
+                   "TOML file with v_max, w_max, radius (default: burger)")
+    g.add_argument("--v-max", type=positive_float, help="override the forward speed [m/s]")
+    g.add_argument("--w-max", type=positive_float, help="override the largest turn rate [rad/s]")
+
+
+def add_scenario_args(p: argparse.ArgumentParser, team_sizes: bool = False) -> None:
+    """The scenario options; ``team_sizes``: ``--agents`` takes a list of team sizes (compare)."""
+    g = p.add_argument_group("scenario")
+    g.add_argument("--scenario", default="difficult",
+                   help="difficult, moderate, crossing (2 robots) or custom")
+    g.add_argument("--scenario-file", help="TOML layout for --scenario custom")
+    if team_sizes:
+        g.add_argument("--agents", type=agent_list, default=DEFAULT_TEAM_SIZES,
+                       help="comma-separated agent counts (3,4,5,6)")
+    else:
+        g.add_argument("--agents", type=positive_int, default=None,
+                       help="robots per episode (6; crossing: 2)")
+    g.add_argument("--radius", type=positive_float, help="difficult: circle radius r [m] (1.7)")
+    g.add_argument("--frozen", type=int, default=0, help="robots that never move (0)")
+    g.add_argument("--no-stop-and-stay", action="store_true",
+                   help="robots that reach their goal leave the arena instead of staying")
+    g.add_argument("--seed", type=int, default=0, help="random seed (0)")
+
+
+def sim_config(args: argparse.Namespace) -> Any:
+    from lrcam.config import SimConfig, load_profile
+
+    return SimConfig(profile=load_profile(args.profile, args.v_max, args.w_max))
+
+
+def scenario_config(args: argparse.Namespace, num_agents: int | None = None) -> Any:
+    """The scenario of the options in ``args``; ``num_agents`` overrides ``--agents``."""
+    from lrcam import scenarios
+
+    name = args.scenario
+    agents = args.agents if num_agents is None else num_agents
+    options: dict[str, Any] = {
+        "num_frozen": args.frozen,
+        "stop_and_stay": not args.no_stop_and_stay,
+    }
+    if name == "custom":
+        if not args.scenario_file:
+            raise CliError("--scenario custom needs --scenario-file FILE.toml")
+        options["path"] = args.scenario_file
+        options["num_agents"] = agents or 0
+        if args.frozen:
+            raise CliError("--frozen does not apply to custom scenarios (set frozen in the file)")
+    else:
+        if args.scenario_file:
+            raise CliError(f"--scenario-file is only for --scenario custom, not {name!r}")
+        default_n = 2 if name == "crossing" else 6
+        options["num_agents"] = default_n if agents is None else agents
+        if args.radius is not None:
+            if name != "difficult":
+                raise CliError(f"--radius applies to the difficult scenario, not {name!r}")
+            options["radius"] = args.radius
+    return scenarios.make_config(name, **options)
+
+
+# ----------------------------------------------------------------------------------------------
+# output
+
+
+def check_writable(path: str) -> None:
+    """The file's folder exists and is writable."""
+    parent = Path(path).resolve().parent
+    if not parent.is_dir():
+        raise CliError(f"cannot write {path!r}: folder {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise CliError(f"cannot write {path!r}: folder {str(parent)!r} is not writable")
+
+
+def check_writable_or_creatable(path: str) -> None:
+    """The file's folder exists and is writable, or can be created."""
+    parent = Path(path).resolve().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise CliError(f"cannot write {path!r}: {str(parent)!r} is not a writable folder")
+
+
+def write_json(path: str | Path, obj: Any) -> None:
+    atomic_write_text(path, json.dumps(obj, indent=2) + "\n")
+
+
+def print_result(result: dict[str, Any], as_json: bool, keys: list[str] | None = None,
+                 width: int = 24, digits: int = 3) -> None:
+    """One JSON object, or one ``key: value`` line per key (all keys by default), floats with
+    thousands separators and ``digits`` decimals."""
+    if as_json:
+        print(json.dumps(result))
+        return
+    for k in result if keys is None else keys:
+        v = result.get(k)
+        print(f"{k:>{width}}: {v:,.{digits}f}" if isinstance(v, float) else f"{k:>{width}}: {v}")

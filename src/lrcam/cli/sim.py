@@ -1,0 +1,227 @@
+"""``lrcam simulate`` (one episode), ``lrcam evaluate`` (metrics over trials) and ``lrcam compare``
+(several policies and team sizes on the same seeds).
+
+``register(subparsers)`` adds the three commands; each handler returns the exit code and raises
+``ValueError`` (one line) for bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from lrcam.cli.common import (
+    CliError,
+    add_profile_args,
+    add_scenario_args,
+    check_writable,
+    check_writable_or_creatable,
+    gate_value,
+    positive_int,
+    scenario_config,
+    sim_config,
+    write_json,
+)
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("simulate", help="run one episode and print each robot's outcome")
+    add_scenario_args(p)
+    add_profile_args(p)
+    p.add_argument("--policy", default="none", help="who steers (none, ...; see evaluate)")
+    add_policy_args(p)
+    p.add_argument("--plot", help="write the trajectories to this PNG")
+    p.add_argument("--gif", help="write an animation to this GIF")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("evaluate", help="success, collisions, restrictiveness over trials")
+    add_scenario_args(p)
+    add_profile_args(p)
+    p.add_argument("--policy", default="none",
+                   help="none, hj-pairwise, hj-mip, hj-rule, orca, lrcam, lrcam-shield")
+    add_policy_args(p)
+    p.add_argument("--trials", type=positive_int, default=100, help="episodes per repeat (100)")
+    p.add_argument("--repeats", type=positive_int, default=5, help="repeats (5)")
+    p.add_argument("--json", help="write the result as one JSON object to this file")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("compare", help="several policies and team sizes on the same seeds")
+    add_scenario_args(p, team_sizes=True)
+    add_profile_args(p)
+    p.add_argument("--policies", default="none", help="comma-separated policy names")
+    add_policy_args(p)
+    p.add_argument("--trials", type=positive_int, default=100, help="episodes per repeat (100)")
+    p.add_argument("--repeats", type=positive_int, default=5, help="repeats (5)")
+    p.add_argument("--out", required=True, help="folder for results.json, results.md, figures")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_compare)
+
+
+def add_policy_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("policy options")
+    g.add_argument("--checkpoint", help="lrcam / lrcam-shield: policy checkpoint (default: the "
+                   "one shipped in the package)")
+    g.add_argument("--lrcam-agents", type=int, default=None,
+                   help="lrcam: only the first K robots use LR-CAM, the others their default")
+    g.add_argument("--top-k", type=int, default=None,
+                   help="lrcam: observe only the K most critical neighbours")
+    g.add_argument("--gate", type=gate_value, default=None,
+                   help="lrcam: override only while the smallest safety value is below this "
+                   "(0.3; inf = the bare network)")
+    g.add_argument("--tau", type=float, default=None, help="hj-rule: trigger value (0.3)")
+
+
+def _policy(name: str, sim: Any, args: argparse.Namespace) -> Any:
+    from lrcam.policies import make_policy
+
+    options: dict[str, Any] = {}
+    for opt in ("checkpoint", "lrcam_agents", "top_k", "gate", "tau"):
+        value = getattr(args, opt, None)
+        if value is not None:
+            options[opt] = value
+    lrcam_only = {"checkpoint", "lrcam_agents", "top_k", "gate"}
+    if name not in ("lrcam", "lrcam-shield") and lrcam_only & set(options):
+        bad = sorted(lrcam_only & set(options))[0].replace("_", "-")
+        raise CliError(f"--{bad} applies to --policy lrcam or lrcam-shield, not {name!r}")
+    if name != "hj-rule" and "tau" in options:
+        raise CliError(f"--tau applies to --policy hj-rule, not {name!r}")
+    if options.get("lrcam_agents", 0) < 0:
+        raise CliError(f"--lrcam-agents must be >= 0, got {options['lrcam_agents']}")
+    if options.get("top_k", 1) < 1:
+        raise CliError(f"--top-k must be >= 1, got {options['top_k']}")
+    return make_policy(name, sim, **options)
+
+
+def _check_agents(n: int) -> None:
+    from lrcam.evaluation import MAX_AGENTS
+
+    if not 1 <= n <= MAX_AGENTS:
+        raise CliError(f"agent count must be in [1, {MAX_AGENTS}], got {n}")
+
+
+# ----------------------------------------------------------------------------------------------
+# simulate
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from lrcam import scenarios
+    from lrcam.evaluation import repeat_keys, run_policy
+    from lrcam.metrics import summarise
+
+    sim = sim_config(args)
+    cfg = scenario_config(args)
+    policy = _policy(args.policy, sim, args)
+    for path in (args.plot, args.gif):
+        if path:
+            check_writable_or_creatable(path)
+    # The same keys as the first trial of `lrcam evaluate --seed S` (same episode).
+    k_spec, k_run = repeat_keys(args.seed, 0)
+    spec = scenarios.sample(k_spec, cfg, sim, 1)
+    state, traj = run_policy(policy, sim, spec, k_run, record=True)
+    assert traj is not None
+    print(f"{args.scenario} scenario, {spec.num_agents} robots, seed {args.seed}, "
+          f"policy {args.policy}, time limit {float(spec.time_limit[0]):.1f} s")
+    _print_outcomes(spec, state)
+    s = summarise(spec, state)
+    print(f"success {s.success_rate:.2f}  collisions {s.collision_rate:.2f}  timeouts "
+          f"{s.timeout_rate:.2f}  restrictiveness {s.restrictiveness:.2f}  "
+          f"min separation {s.min_separation_m:.3f} m")
+    if args.plot or args.gif:
+        from lrcam import plotting
+
+        title = f"{args.scenario}, {spec.num_agents} robots, seed {args.seed}, {args.policy}"
+        if args.plot:
+            plotting.plot_trajectories(sim, spec, traj, args.plot, title=title)
+            print(f"wrote {args.plot}")
+        if args.gif:
+            plotting.animate_trajectories(sim, spec, traj, args.gif)
+            print(f"wrote {args.gif}")
+    return 0
+
+
+def _print_outcomes(spec: Any, state: Any) -> None:
+    """One line per robot of the (single) episode: its status and finish time."""
+    import numpy as np
+
+    from lrcam.env import STATUS_NAMES
+
+    status = np.asarray(state.status[0])
+    finish = np.asarray(state.stats.finish_time[0])
+    nominal = np.asarray(spec.nominal_time[0])
+    for i, code in enumerate(status):
+        line = f"  robot {i}: {STATUS_NAMES[code]}"
+        if np.isfinite(finish[i]):
+            line += f" at {finish[i]:.1f} s"
+        if STATUS_NAMES[code] == "reached":
+            line += f" (straight line {nominal[i]:.1f} s)"
+        print(line)
+
+
+# ----------------------------------------------------------------------------------------------
+# evaluate / compare
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from lrcam.evaluation import evaluate, format_table
+
+    if args.agents is not None:
+        _check_agents(args.agents)
+    if args.json:
+        check_writable(args.json)
+    sim = sim_config(args)
+    cfg = scenario_config(args)
+    policy = _policy(args.policy, sim, args)
+    result = evaluate(policy, args.scenario, cfg, sim, trials=args.trials, repeats=args.repeats,
+                      seed=args.seed, progress=not args.quiet,
+                      group_size=args.lrcam_agents or 0)
+    print(format_table([result]))
+    if args.json:
+        write_json(args.json, result.as_dict())
+        print(f"wrote {args.json}")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from lrcam.evaluation import evaluate, format_table
+
+    names = [p.strip() for p in args.policies.split(",") if p.strip()]
+    if not names:
+        raise CliError(f"--policies needs at least one name, got {args.policies!r}")
+    for n in args.agents:
+        _check_agents(n)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise CliError(f"--out {args.out!r} exists and is not a folder")
+    sim = sim_config(args)
+    policies = [_policy(name, sim, args) for name in names]  # fail fast on unknown names
+    results = []
+    for n in args.agents:
+        cfg = scenario_config(args, num_agents=n)
+        for policy in policies:
+            results.append(evaluate(policy, args.scenario, cfg, sim, trials=args.trials,
+                                    repeats=args.repeats, seed=args.seed,
+                                    progress=not args.quiet))
+    print(format_table(results))
+    _write_comparison(args, out, results)
+    print(f"wrote {out}/results.json, results.md, success_rate.png, restrictiveness.png")
+    return 0
+
+
+def _write_comparison(args: argparse.Namespace, out: Path, results: list[Any]) -> None:
+    """results.json, results.md and the two bar charts of ``lrcam compare``."""
+    from lrcam import plotting
+    from lrcam.evaluation import format_markdown
+    from lrcam.io import atomic_write_text
+
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "results.json", [r.as_dict() for r in results])
+    header = (f"# {args.scenario} scenario, {args.trials} trials x {args.repeats} repeats, "
+              f"seed {args.seed}\n\nmean ± std over repeats\n\n")
+    atomic_write_text(out / "results.md", header + format_markdown(results))
+    title = f"{args.scenario}, {args.trials} trials x {args.repeats} repeats"
+    plotting.plot_metric_bars(results, "success_rate", out / "success_rate.png",
+                              "success rate", title)
+    plotting.plot_metric_bars(results, "restrictiveness", out / "restrictiveness.png",
+                              "restrictiveness factor", title)
