@@ -77,3 +77,29 @@ def test_bench_sim_json(capsys):
     assert result["agent_steps_per_s"] > 0
     assert result["vmas_agent_steps_per_s"] is None and result["ratio_vs_vmas"] is None
     assert "vmas_reason" in result
+
+
+def test_nothing_below_the_command_line_imports_it():
+    """Imports point down: lrcam.cli may import any module; no module outside lrcam.cli (but the
+    ``python -m lrcam`` entry point) imports lrcam.cli."""
+    import ast
+    from pathlib import Path
+
+    import lrcam
+
+    root = Path(lrcam.__file__).parent
+    offenders = []
+    for path in root.rglob("*.py"):
+        rel = path.relative_to(root)
+        if rel.parts[0] == "cli" or rel == Path("__main__.py"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+            else:
+                continue
+            offenders += [f"{rel}: {n}" for n in names
+                          if n == "lrcam.cli" or n.startswith("lrcam.cli.")]
+    assert not offenders
