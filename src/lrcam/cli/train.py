@@ -1,0 +1,100 @@
+"""``lrcam train`` (meta-training, resumable), ``lrcam adapt`` (the meta-test) and
+``lrcam plot training``.
+
+``register(subparsers)`` adds the commands; handlers return the exit code and raise
+``ValueError`` (one line) for bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+from lrcam.cli.common import positive_int
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("train", help="meta-train an LR-CAM policy (resumable)")
+    p.add_argument("--config", help="TOML file overriding the documented defaults")
+    p.add_argument("--out", required=True, help="run folder (checkpoints, metrics, config)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--iterations", type=positive_int, help="override the config's iterations")
+    p.add_argument("--init", help="start from this policy's weights (fine-tuning) instead of a "
+                   "fresh initialisation; its model settings must match the config's")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("adapt", help="adapt a policy to a new task (the paper's meta-test)")
+    p.add_argument("--checkpoint", required=True, help="policy or train checkpoint to start from")
+    p.add_argument("--scenario", default="difficult", help="difficult or moderate")
+    p.add_argument("--agents", type=positive_int, default=8, help="team size of the task (8)")
+    p.add_argument("--iterations", type=positive_int, default=10, help="adaptation iterations")
+    p.add_argument("--out", required=True, help="the adapted policy checkpoint to write")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_adapt)
+
+    plot = sub.add_parser("plot", help="figures").add_subparsers(dest="what", metavar="WHAT",
+                                                                 required=True)
+    p = plot.add_parser("training", help="training curves of a run")
+    p.add_argument("run", help="run folder (holds metrics.jsonl)")
+    p.add_argument("--out", help="PNG to write (default RUN/training.png)")
+    p.set_defaults(func=cmd_plot_training)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from lrcam.training.config import load_config
+    from lrcam.training.train import train
+
+    cfg = load_config(args.config)
+    if args.iterations:
+        cfg = dataclasses.replace(cfg, iterations=args.iterations)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {args.out!r} exists and is not a folder")
+    init = None
+    if args.init:
+        from lrcam.learned.checkpoint import load_policy_checkpoint
+
+        if args.resume:
+            raise ValueError("--init starts a new run; it cannot be combined with --resume")
+        agent, init, _ = load_policy_checkpoint(args.init)
+        if agent.nets.cfg != cfg.model or agent.obs != cfg.observation:
+            raise ValueError(f"--init {args.init!r}: its model/observation settings differ "
+                             "from the config's")
+    result = train(cfg, out, resume=args.resume, progress=not args.quiet, init_params=init)
+    keys = [k for k in result if k.startswith(("val_success", "train_success", "iteration",
+                                              "agent_steps", "wall_s", "best"))]
+    print(json.dumps({k: result[k] for k in keys}))
+    print(f"wrote {out}/policy.msgpack, best.msgpack, checkpoint.msgpack, metrics.jsonl")
+    return 0
+
+
+def cmd_adapt(args: argparse.Namespace) -> int:
+    from lrcam.training.adapt import adapt
+
+    if args.scenario not in ("difficult", "moderate"):
+        raise ValueError(f"--scenario must be difficult or moderate, got {args.scenario!r}")
+    out = Path(args.out)
+    if out.suffix != ".msgpack":
+        raise ValueError(f"--out must name a .msgpack file, got {args.out!r}")
+    result = adapt(args.checkpoint, args.scenario, args.agents, args.iterations, out,
+                   progress=not args.quiet)
+    print(json.dumps(result))
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_plot_training(args: argparse.Namespace) -> int:
+    from lrcam.plotting import plot_training
+
+    run = Path(args.run)
+    metrics = run / "metrics.jsonl"
+    if not metrics.exists():
+        raise ValueError(f"{str(run)!r} has no metrics.jsonl (is it a training run folder?)")
+    out = Path(args.out) if args.out else run / "training.png"
+    plot_training(metrics, out)
+    print(f"wrote {out}")
+    return 0
