@@ -1,7 +1,9 @@
-"""Atomic file writes: a reader never sees a half-written file, an interrupt leaves none."""
+"""Atomic file writes (a reader never sees a half-written file, an interrupt leaves none), the
+package's shipped data files, and TOML reading with one-line errors."""
 
 from __future__ import annotations
 
+import importlib.resources
 import os
 import tempfile
 import tomllib
@@ -58,3 +60,13 @@ def read_toml(path: str | Path, what: str) -> dict[str, Any]:
         raise ValueError(f"{what} {str(p)!r} does not exist") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ValueError(f"{what} {str(p)!r} is not valid TOML: {err}") from None
+
+
+def data_path(*parts: str) -> Path:
+    """A file or folder shipped in ``lrcam/data`` (``data_path()`` is the folder itself,
+    ``data_path("training", "paper_metrics.jsonl")`` a file in it), found with
+    ``importlib.resources`` so it works from a source checkout and an installed wheel alike."""
+    where = importlib.resources.files("lrcam") / "data"
+    for part in parts:
+        where = where / part
+    return Path(str(where))
