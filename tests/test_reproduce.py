@@ -1,13 +1,17 @@
 """`lrcam reproduce --quick`: every part of the paper's experiments runs end to end, and the
 report says what the evaluations said."""
 
+import importlib.resources
 import json
 import re
+from pathlib import Path
 
 import pytest
 
 from lrcam.cli import main
-from lrcam.reproduce import PARTS, Plan
+from lrcam.config import SimConfig
+from lrcam.io import data_path
+from lrcam.reproduce import PARTS, Plan, claims, experiments, lab, report, runner, sections
 from lrcam.training.checkpoint import load_policy_checkpoint
 
 
@@ -26,6 +30,7 @@ def test_quick_report_has_every_part_figure_and_claim(quick):
         assert f"## {title}" in report, title
     assert "lrcam reproduce --out" in report and "--quick" in report
     assert "8 trials x 2 repeats" in report and "seed 0" in report
+    assert "Partial report" not in report
     for name in ("fig2_success.png", "fig2_restrictiveness.png", "fig3_partial.png",
                  "fig4_trajectories.png", "fig5_trajectories.png"):
         assert (quick / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
@@ -81,3 +86,39 @@ def test_plan_validates_its_settings():
         Plan(repeats=0)
     assert set(PARTS) == {"fig2", "fig3", "table1", "reward", "history", "moderate",
                           "trajectories", "training"}
+
+
+def test_every_part_has_its_steps_in_order():
+    assert tuple(runner.STEPS) == PARTS
+
+
+def test_training_cost_reads_the_logs_shipped_in_the_package(tmp_path):
+    shipped = importlib.resources.files("lrcam") / "data" / "training"
+    assert lab.TRAINING_LOGS == data_path("training") == Path(str(shipped))
+    docs = Path(__file__).resolve().parents[1] / "docs" / "results" / "training"
+    for fname in lab.TRAINING_RUNS.values():
+        assert (shipped / fname).is_file(), fname
+        if docs.is_dir():  # a source checkout: the package's copy is the one docs/ links to
+            assert (shipped / fname).read_bytes() == (docs / fname).read_bytes(), fname
+    the_lab = lab.Lab(tmp_path, Plan(), SimConfig(), False, lab.TRAINING_LOGS)
+    rec = experiments.training_cost(the_lab)
+    assert set(rec.runs) == set(lab.TRAINING_RUNS)
+    for run in rec.runs.values():
+        assert run is not None and run.records and run.best is not None
+        assert all("val_score" in d for d in run.records)
+    section = sections.training(rec, the_lab.plan)
+    assert "log not found" not in section.body
+    assert "| HJ reward (paper policy) | it " in section.body
+    (claim,) = claims.training(rec)
+    assert re.fullmatch(r"HJ \d+\.\d\d M, distance (\d+\.\d\d M|never)", claim[2])
+
+
+def test_a_report_of_an_unfinished_run_says_it_is_partial(tmp_path):
+    plan = Plan(parts=("fig2", "training"))
+    done = [sections.Section("fig2", "Fig. 2: x", "body")]
+    report.write(tmp_path, plan, [], done, 1.0, "", {})
+    text = (tmp_path / "report.md").read_text()
+    assert "**Partial report**: 1 of 2 parts finished (not yet: training)." in text
+    done.append(sections.Section("training", "Training cost", "body"))
+    report.write(tmp_path, plan, [], done, 2.0, "", {})
+    assert "Partial report" not in (tmp_path / "report.md").read_text()

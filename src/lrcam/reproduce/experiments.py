@@ -1,0 +1,296 @@
+"""The paper's experiments (Sec. V), run on the shipped policies: one function per part, taking
+a :class:`~lrcam.reproduce.lab.Lab` and returning a plain record of what it measured.
+
+The records hold evaluation results (``EvalResult``), recorded episodes and parsed training
+logs, never text: ``lrcam.reproduce.sections`` and ``figures`` present them. docs/lrcam.md says
+why each experiment is set up as it is.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lrcam import scenarios
+from lrcam.config import SimConfig
+from lrcam.env import TRAVELLING, Trajectory
+from lrcam.evaluation import EvalResult, repeat_keys, run_policy
+from lrcam.metrics import Summary, summarise
+from lrcam.reproduce.lab import CHECKPOINTS, TRAINING_RUNS, Lab
+from lrcam.scenarios.base import EpisodeSpec
+
+Stat = dict[str, float | None]  # {"mean": ..., "std": ...}, None where nothing was measured
+
+BASELINES = ("none", "hj-pairwise", "hj-mip", "hj-rule", "orca")
+ADAPTED = ("no", "yes")  # Table I: before and after ``lrcam adapt``
+OBSERVATIONS: tuple[tuple[str, int | None], ...] = (("all neighbours", None),
+                                                     ("6 most critical", 6))
+UNSEEN_RADII = (1.7, 5.5)
+VARIANTS: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("1 frozen robot", {"num_frozen": 1}),
+    ("2 frozen robots", {"num_frozen": 2}),
+    ("no stop-and-stay (finished robots leave)", {"stop_and_stay": False}),
+)
+THRESHOLDS = (0.90, 0.99)  # training cost: the validation success to reach
+
+
+@dataclass(frozen=True)
+class Baselines:
+    """Fig. 2: every policy (``names``, in column order) at every team size ``counts``."""
+
+    counts: tuple[int, ...]
+    names: list[str]
+    results: list[EvalResult]
+
+    def get(self, name: str, n: int) -> EvalResult:
+        return next(r for r in self.results if r.policy == name and r.agents == n)
+
+
+@dataclass(frozen=True)
+class Adoption:
+    """Fig. 3, one row: K robots use LR-CAM; the success of each group and of all robots."""
+
+    k: int
+    lrcam: Stat
+    others: Stat
+    everyone: Stat
+
+
+@dataclass(frozen=True)
+class PartialAdoption:
+    n: int
+    rows: list[Adoption]  # K = 0..n
+
+
+@dataclass(frozen=True)
+class UnseenTeam:
+    """Table I: ``results[(adapted, observation, radius)]`` for the n-robot task."""
+
+    n: int
+    adapt_s: float
+    results: dict[tuple[str, str, float], EvalResult]
+
+
+@dataclass(frozen=True)
+class Ablation:
+    """Tables II-IV: two policies of one protocol but one change (``ours``, ``theirs``: label and
+    checkpoint key); ``results[(label, gate, N)]``, gate inf = the bare network, None = deployed."""
+
+    key: str
+    ours: tuple[str, str]
+    theirs: tuple[str, str]
+    counts: tuple[int, ...]
+    results: dict[tuple[str, float | None, int], EvalResult]
+
+    @property
+    def rows(self) -> list[tuple[str, str, float | None]]:
+        """(label, checkpoint key, gate): both bare networks, then both deployed policies."""
+        (a, ck_a), (b, ck_b) = self.ours, self.theirs
+        return [(a, ck_a, math.inf), (b, ck_b, math.inf), (a, ck_a, None), (b, ck_b, None)]
+
+
+@dataclass(frozen=True)
+class Moderate:
+    """The moderate scenario at every team size, and the difficult one's variants (one result
+    per policy of ``labels``, in order)."""
+
+    labels: list[str]
+    counts: tuple[int, ...]
+    moderate: dict[tuple[str, int], EvalResult]
+    variants: list[tuple[str, list[EvalResult]]]
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One recorded episode (the first of the evaluation seed) of figure ``fig``."""
+
+    fig: str
+    n: int
+    radius: float
+    spec: EpisodeSpec
+    traj: Trajectory
+    summary: Summary
+
+
+@dataclass(frozen=True)
+class Trajectories:
+    sim: SimConfig
+    seed: int
+    episodes: list[Episode]
+
+
+@dataclass(frozen=True)
+class RunCost:
+    """One training run's validations (``records``), the first to reach each of
+    :data:`THRESHOLDS` (None: never) and the best one."""
+
+    records: list[dict[str, Any]]
+    first: dict[float, dict[str, Any] | None]
+    best: dict[str, Any] | None
+
+
+@dataclass(frozen=True)
+class TrainingCost:
+    logs: Path
+    runs: dict[str, RunCost | None]  # label -> None where the log was not found
+
+
+def fig2_baselines(lab: Lab) -> Baselines:
+    """Fig. 2: success of LR-CAM against the classical baseline (hj-mip) and the others."""
+    counts = lab.sizes((3, 4, 5, 6))
+    pols = [lab.policy(n) for n in BASELINES]
+    pols += [lab.lrcam("paper"), lab.lrcam("paper", "lrcam-shield", shield=True),
+             lab.lrcam("default", "lrcam (default)")]
+    res = [lab.evaluate("fig2", p, "difficult", n, radius=1.7) for n in counts for p in pols]
+    return Baselines(counts, [p.name for p in pols], res)
+
+
+def fig3_partial(lab: Lab) -> PartialAdoption:
+    """Fig. 3: a 5-robot task where K = 0..5 robots use LR-CAM and the others do not."""
+    n = 5
+    missing: Stat = {"mean": None, "std": None}
+    rows = []
+    for k in range(n + 1):
+        if k == 0:
+            r = lab.evaluate("fig3", lab.policy("none", "K=0 (none)"), "difficult", n,
+                             radius=1.7)
+            lr, other = missing, r.stat("success_rate")
+        elif k == n:
+            r = lab.evaluate("fig3", lab.lrcam("paper", f"K={k}"), "difficult", n, radius=1.7)
+            lr, other = r.stat("success_rate"), missing
+        else:
+            pol = lab.lrcam("paper", f"K={k}", lrcam_agents=k)
+            r = lab.evaluate("fig3", pol, "difficult", n, group_size=k, radius=1.7)
+            lr = r.group_stat("lrcam", "success_rate")
+            other = r.group_stat("default", "success_rate")
+        rows.append(Adoption(k, lr, other, r.stat("success_rate")))
+    return PartialAdoption(n, rows)
+
+
+def table1_unseen(lab: Lab) -> UnseenTeam:
+    """Table I: the unseen 8-robot task, all neighbours against the 6 most critical, at r = 1.7
+    and the long-range r = 5.5, with and without ``lrcam adapt`` (to ``out/adapted_8.msgpack``)."""
+    from lrcam.training.adapt import adapt
+
+    n = 8
+    adapted = lab.out / "adapted_8.msgpack"
+    t0 = time.perf_counter()
+    # --quick: a small adaptation batch, validated on as many episodes as the evaluations use
+    # (one compilation fewer).
+    small = {"envs_per_task": 8, "minibatches": 2,
+             "eval_trials": lab.plan.trials} if lab.plan.quick else {}
+    adapt(CHECKPOINTS["paper"], "difficult", n, lab.plan.adapt_iterations, adapted,
+          progress=lab.progress, sim=lab.sim, overrides=small)
+    adapt_s = time.perf_counter() - t0
+    results = {}
+    for adapted_label, ckpt in zip(ADAPTED, (CHECKPOINTS["paper"], adapted), strict=True):
+        for obs_label, top_k in OBSERVATIONS:
+            opts: dict[str, Any] = {"checkpoint": ckpt}
+            if top_k:
+                opts["top_k"] = top_k
+            pol = lab.policy("lrcam", f"lrcam {obs_label}, adapt {adapted_label}", **opts)
+            for radius in UNSEEN_RADII:
+                results[(adapted_label, obs_label, radius)] = lab.evaluate(
+                    "table1", pol, "difficult", n, radius=radius)
+    return UnseenTeam(n, adapt_s, results)
+
+
+def ablation(lab: Lab, key: str, ours: tuple[str, str], theirs: tuple[str, str]) -> Ablation:
+    """Two policies of the same protocol but one change, on N = 4, 5, 6, as deployed (gated)
+    and as bare networks (``--gate inf``, what the ablation trained)."""
+    counts = lab.sizes((4, 5, 6))
+    record = Ablation(key, ours, theirs, counts, {})
+    for lbl, ck, gate in record.rows:
+        opts: dict[str, Any] = {} if gate is None else {"gate": gate}
+        pol = lab.lrcam(ck, lbl if gate is None else f"{lbl}, no gate", **opts)
+        for n in counts:
+            record.results[(lbl, gate, n)] = lab.evaluate(key, pol, "difficult", n, radius=1.7)
+    return record
+
+
+def tables23_reward(lab: Lab) -> Ablation:
+    """Tables II and III: the HJ reward (the paper policy) against the distance reward."""
+    return ablation(lab, "reward", ("HJ reward", "paper"), ("distance reward", "distance"))
+
+
+def table4_history(lab: Lab) -> Ablation:
+    """Table IV: a history of observations (the paper policy) against a single step."""
+    return ablation(lab, "history", ("history", "paper"), ("single step", "single_step"))
+
+
+def moderate_and_variants(lab: Lab) -> Moderate:
+    """The moderate scenario for N = 3..6, and the frozen-robot and stop-and-stay variants of
+    the difficult one (6 robots, r = 1.7)."""
+    pols = [lab.policy(n) for n in ("none", "hj-mip", "hj-rule", "orca")]
+    pols += [lab.lrcam("paper"), lab.lrcam("paper", "lrcam-shield", shield=True)]
+    counts = lab.sizes((3, 4, 5, 6))
+    mod = {(p.name, n): lab.evaluate("moderate", p, "moderate", n) for n in counts for p in pols}
+    variants = [(text, [lab.evaluate("variants", p, "difficult", 6, radius=1.7, **opts)
+                        for p in pols]) for text, opts in VARIANTS]
+    return Moderate([p.name for p in pols], counts, mod, variants)
+
+
+def trajectories(lab: Lab) -> Trajectories:
+    """Fig. 4 and 5: a crowded 6-robot task (r = 1.5) and a long-range 8-robot one (r = 5.5),
+    the first episode of the evaluation seed under the paper policy."""
+    pol = lab.lrcam("paper")
+    episodes = []
+    for fig, n, radius in (("fig4", 6, 1.5), ("fig5", 8, 5.5)):
+        cfg = scenarios.make_config("difficult", num_agents=n, radius=radius)
+        k_spec, k_run = repeat_keys(lab.plan.seed, 0)
+        spec = scenarios.sample(k_spec, cfg, lab.sim, 1)
+        state, traj = run_policy(pol, lab.sim, spec, k_run, record=True)
+        assert traj is not None
+        episodes.append(Episode(fig, n, radius, spec, _until_done(traj), summarise(spec, state)))
+    return Trajectories(lab.sim, lab.plan.seed, episodes)
+
+
+def _until_done(traj: Trajectory) -> Trajectory:
+    """The recording up to one second after the last robot stopped travelling (the rollout
+    runs to the time limit; the idle tail would only stretch the figures)."""
+    status = np.asarray(traj.status)  # [T + 1, B, N]
+    moving = np.flatnonzero((status == TRAVELLING).any(axis=(1, 2)))
+    end = min(status.shape[0], (int(moving[-1]) if moving.size else 0) + 11)
+    return Trajectory(pose=traj.pose[:end], overriding=traj.overriding[: end - 1],
+                      status=traj.status[:end])
+
+
+def training_cost(lab: Lab) -> TrainingCost:
+    """Agent-steps and wall time to reach the thresholds, from the shipped policies' training
+    logs (validation every 20 iterations on seed 10007)."""
+    runs: dict[str, RunCost | None] = {}
+    for label, fname in TRAINING_RUNS.items():
+        path = lab.training_logs / fname
+        runs[label] = run_cost(read_validations(path)) if path.exists() else None
+    return TrainingCost(lab.training_logs, runs)
+
+
+def read_validations(path: Path) -> list[dict[str, Any]]:
+    """The validation records of a training log (``metrics.jsonl``; unreadable lines skipped)."""
+    recs = []
+    for line in path.read_text().splitlines():
+        try:
+            d = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if "val_score" in d:
+            recs.append(d)
+    return recs
+
+
+def run_cost(recs: list[dict[str, Any]]) -> RunCost:
+    first = {t: next((d for d in recs if val_min_success(d) >= t), None) for t in THRESHOLDS}
+    best = max(recs, key=lambda d: d["val_score"]) if recs else None
+    return RunCost(recs, first, best)
+
+
+def val_min_success(d: dict[str, Any]) -> float:
+    """The worst team size's validation success of one record (0 where none is logged)."""
+    vals = [v for k, v in d.items() if k.startswith("val_success_")]
+    return min(vals) if vals else 0.0
