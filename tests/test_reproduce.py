@@ -1,6 +1,7 @@
 """`lrcam reproduce --quick`: every part of the paper's experiments runs end to end, and the
 report says what the evaluations said."""
 
+import importlib
 import importlib.resources
 import json
 import re
@@ -122,3 +123,16 @@ def test_a_report_of_an_unfinished_run_says_it_is_partial(tmp_path):
     done.append(sections.Section("training", "Training cost", "body"))
     report.write(tmp_path, plan, [], done, 2.0, "", {})
     assert "Partial report" not in (tmp_path / "report.md").read_text()
+
+
+def test_the_presenting_modules_never_import_the_experiments():
+    import ast
+
+    for name in ("claims", "sections", "figures", "report"):
+        tree = ast.parse(Path(importlib.import_module(f"lrcam.reproduce.{name}").__file__)
+                         .read_text())
+        imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom | ast.Import)
+                    for a in n.names}
+        imported |= {n.module for n in ast.walk(tree)
+                     if isinstance(n, ast.ImportFrom) and n.module}
+        assert not {"experiments", "lrcam.reproduce.experiments", "runner"} & imported, name

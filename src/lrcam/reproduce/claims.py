@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 
 from lrcam.evaluation import EvalResult
-from lrcam.reproduce import experiments as ex
+from lrcam.reproduce import records
 from lrcam.reproduce.paper import PAPER
 
 Claim = tuple[str, bool, str]
@@ -22,7 +22,7 @@ def mean(r: EvalResult, metric: str = "success_rate") -> float:
     return math.nan if m is None else float(m)
 
 
-def fig2(rec: ex.Baselines) -> list[Claim]:
+def fig2(rec: records.Baselines) -> list[Claim]:
     margins = [mean(rec.get("lrcam", n)) - mean(rec.get("hj-mip", n)) for n in rec.counts]
     above = min(mean(rec.get("lrcam", n)) for n in rec.counts)
     return [
@@ -35,7 +35,7 @@ def fig2(rec: ex.Baselines) -> list[Claim]:
     ]
 
 
-def fig3(rec: ex.PartialAdoption) -> list[Claim]:
+def fig3(rec: records.PartialAdoption) -> list[Claim]:
     base = rec.rows[0].others["mean"] or 0.0
     others = [r.others["mean"] for r in rec.rows[1:rec.n] if r.others["mean"] is not None]
     users = [r.lrcam["mean"] for r in rec.rows[1:] if r.lrcam["mean"] is not None]
@@ -49,7 +49,7 @@ def fig3(rec: ex.PartialAdoption) -> list[Claim]:
     ]
 
 
-def table1(rec: ex.UnseenTeam) -> list[Claim]:
+def table1(rec: records.UnseenTeam) -> list[Claim]:
     top6 = mean(rec.results[("no", "6 most critical", 1.7)])
     allnb = mean(rec.results[("no", "all neighbours", 1.7)])
     ad = mean(rec.results[("yes", "all neighbours", 1.7)])
@@ -69,7 +69,7 @@ def _at_least_and_once_more(a: list[float], b: list[float], higher: bool = True)
         x > y for x, y in zip(a, b, strict=True))
 
 
-def ablation(rec: ex.Ablation, restrictiveness: bool) -> list[Claim]:
+def ablation(rec: records.Ablation, restrictiveness: bool) -> list[Claim]:
     """Ours beats theirs in success (and, where the paper tabulates it, is less restrictive),
     as bare networks and as deployed."""
     (label_a, _), (label_b, _) = rec.ours, rec.theirs
@@ -95,7 +95,7 @@ def _pairs(counts: tuple[int, ...], a: list[float], b: list[float]) -> str:
     return ", ".join(f"N={n}: {x:.3f} vs {y:.3f}" for n, x, y in zip(counts, a, b, strict=True))
 
 
-def training(rec: ex.TrainingCost) -> list[Claim]:
+def training(rec: records.TrainingCost) -> list[Claim]:
     hj, dist = rec.runs.get("HJ reward (paper policy)"), rec.runs.get("distance reward")
     if not (hj and hj.records and dist and dist.records):
         return []

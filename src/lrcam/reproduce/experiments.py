@@ -1,144 +1,45 @@
 """The paper's experiments (Sec. V), run on the shipped policies: one function per part, taking
 a :class:`~lrcam.reproduce.lab.Lab` and returning a plain record of what it measured.
 
-The records hold evaluation results (``EvalResult``), recorded episodes and parsed training
-logs, never text: ``lrcam.reproduce.sections`` and ``figures`` present them. docs/lrcam.md says
-why each experiment is set up as it is.
+The records (``lrcam.reproduce.records``) hold results, recorded episodes and parsed training
+logs, never text: ``claims``, ``sections`` and ``figures`` present them. docs/lrcam.md says why
+each experiment is set up as it is.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from lrcam import scenarios
-from lrcam.config import SimConfig
 from lrcam.env import TRAVELLING, Trajectory
-from lrcam.evaluation import EvalResult, repeat_keys, run_policy
-from lrcam.metrics import Summary, summarise
+from lrcam.evaluation import repeat_keys, run_policy
+from lrcam.metrics import summarise
 from lrcam.reproduce.lab import CHECKPOINTS, TRAINING_RUNS, Lab
-from lrcam.scenarios.base import EpisodeSpec
-
-Stat = dict[str, float | None]  # {"mean": ..., "std": ...}, None where nothing was measured
-
-BASELINES = ("none", "hj-pairwise", "hj-mip", "hj-rule", "orca")
-ADAPTED = ("no", "yes")  # Table I: before and after ``lrcam adapt``
-OBSERVATIONS: tuple[tuple[str, int | None], ...] = (("all neighbours", None),
-                                                     ("6 most critical", 6))
-UNSEEN_RADII = (1.7, 5.5)
-VARIANTS: tuple[tuple[str, dict[str, Any]], ...] = (
-    ("1 frozen robot", {"num_frozen": 1}),
-    ("2 frozen robots", {"num_frozen": 2}),
-    ("no stop-and-stay (finished robots leave)", {"stop_and_stay": False}),
+from lrcam.reproduce.records import (
+    ADAPTED,
+    BASELINES,
+    OBSERVATIONS,
+    THRESHOLDS,
+    UNSEEN_RADII,
+    VARIANTS,
+    Ablation,
+    Adoption,
+    Baselines,
+    Episode,
+    Moderate,
+    PartialAdoption,
+    RunCost,
+    Stat,
+    TrainingCost,
+    Trajectories,
+    UnseenTeam,
+    val_min_success,
 )
-THRESHOLDS = (0.90, 0.99)  # training cost: the validation success to reach
-
-
-@dataclass(frozen=True)
-class Baselines:
-    """Fig. 2: every policy (``names``, in column order) at every team size ``counts``."""
-
-    counts: tuple[int, ...]
-    names: list[str]
-    results: list[EvalResult]
-
-    def get(self, name: str, n: int) -> EvalResult:
-        return next(r for r in self.results if r.policy == name and r.agents == n)
-
-
-@dataclass(frozen=True)
-class Adoption:
-    """Fig. 3, one row: K robots use LR-CAM; the success of each group and of all robots."""
-
-    k: int
-    lrcam: Stat
-    others: Stat
-    everyone: Stat
-
-
-@dataclass(frozen=True)
-class PartialAdoption:
-    n: int
-    rows: list[Adoption]  # K = 0..n
-
-
-@dataclass(frozen=True)
-class UnseenTeam:
-    """Table I: ``results[(adapted, observation, radius)]`` for the n-robot task."""
-
-    n: int
-    adapt_s: float
-    results: dict[tuple[str, str, float], EvalResult]
-
-
-@dataclass(frozen=True)
-class Ablation:
-    """Tables II-IV: two policies of one protocol but one change (``ours``, ``theirs``: label and
-    checkpoint key); ``results[(label, gate, N)]``, gate inf = the bare network, None = deployed."""
-
-    key: str
-    ours: tuple[str, str]
-    theirs: tuple[str, str]
-    counts: tuple[int, ...]
-    results: dict[tuple[str, float | None, int], EvalResult]
-
-    @property
-    def rows(self) -> list[tuple[str, str, float | None]]:
-        """(label, checkpoint key, gate): both bare networks, then both deployed policies."""
-        (a, ck_a), (b, ck_b) = self.ours, self.theirs
-        return [(a, ck_a, math.inf), (b, ck_b, math.inf), (a, ck_a, None), (b, ck_b, None)]
-
-
-@dataclass(frozen=True)
-class Moderate:
-    """The moderate scenario at every team size, and the difficult one's variants (one result
-    per policy of ``labels``, in order)."""
-
-    labels: list[str]
-    counts: tuple[int, ...]
-    moderate: dict[tuple[str, int], EvalResult]
-    variants: list[tuple[str, list[EvalResult]]]
-
-
-@dataclass(frozen=True)
-class Episode:
-    """One recorded episode (the first of the evaluation seed) of figure ``fig``."""
-
-    fig: str
-    n: int
-    radius: float
-    spec: EpisodeSpec
-    traj: Trajectory
-    summary: Summary
-
-
-@dataclass(frozen=True)
-class Trajectories:
-    sim: SimConfig
-    seed: int
-    episodes: list[Episode]
-
-
-@dataclass(frozen=True)
-class RunCost:
-    """One training run's validations (``records``), the first to reach each of
-    :data:`THRESHOLDS` (None: never) and the best one."""
-
-    records: list[dict[str, Any]]
-    first: dict[float, dict[str, Any] | None]
-    best: dict[str, Any] | None
-
-
-@dataclass(frozen=True)
-class TrainingCost:
-    logs: Path
-    runs: dict[str, RunCost | None]  # label -> None where the log was not found
 
 
 def fig2_baselines(lab: Lab) -> Baselines:
@@ -288,9 +189,3 @@ def run_cost(recs: list[dict[str, Any]]) -> RunCost:
     first = {t: next((d for d in recs if val_min_success(d) >= t), None) for t in THRESHOLDS}
     best = max(recs, key=lambda d: d["val_score"]) if recs else None
     return RunCost(recs, first, best)
-
-
-def val_min_success(d: dict[str, Any]) -> float:
-    """The worst team size's validation success of one record (0 where none is logged)."""
-    vals = [v for k, v in d.items() if k.startswith("val_success_")]
-    return min(vals) if vals else 0.0

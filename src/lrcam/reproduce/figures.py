@@ -7,11 +7,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from lrcam.reproduce import experiments as ex
+from lrcam.reproduce import records
 from lrcam.reproduce.lab import Plan
 
 
-def fig2(rec: ex.Baselines, plan: Plan, out: Path) -> None:
+def fig2(rec: records.Baselines, plan: Plan, out: Path) -> None:
     from lrcam import plotting
 
     title = f"difficult r = 1.7, {plan.trials} trials x {plan.repeats} repeats, seed {plan.seed}"
@@ -21,7 +21,7 @@ def fig2(rec: ex.Baselines, plan: Plan, out: Path) -> None:
                               "restrictiveness factor", title)
 
 
-def fig3(rec: ex.PartialAdoption, plan: Plan, out: Path) -> None:
+def fig3(rec: records.PartialAdoption, plan: Plan, out: Path) -> None:
     from lrcam import plotting
 
     plotting.plot_grouped_bars(
@@ -32,7 +32,7 @@ def fig3(rec: ex.PartialAdoption, plan: Plan, out: Path) -> None:
         f"difficult r = 1.7, {rec.n} robots, K of them use LR-CAM")
 
 
-def trajectories(rec: ex.Trajectories, plan: Plan, out: Path) -> None:
+def trajectories(rec: records.Trajectories, plan: Plan, out: Path) -> None:
     from lrcam import plotting
 
     for e in rec.episodes:

@@ -9,8 +9,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lrcam.evaluation import EvalResult
-from lrcam.reproduce import claims
-from lrcam.reproduce import experiments as ex
+from lrcam.reproduce import claims, records
 from lrcam.reproduce.lab import CHECKPOINTS, Plan
 from lrcam.reproduce.paper import PAPER
 
@@ -63,7 +62,7 @@ def _paper_ckpt() -> str:
     return CHECKPOINTS["paper"].name
 
 
-def fig2(rec: ex.Baselines, plan: Plan) -> Section:
+def fig2(rec: records.Baselines, plan: Plan) -> Section:
     def rows(metric: str) -> list[list[str]]:
         return [[str(n)] + [_ms(rec.get(name, n).stat(metric)) for name in rec.names]
                 for n in rec.counts]
@@ -79,7 +78,7 @@ def fig2(rec: ex.Baselines, plan: Plan) -> Section:
         + table(["N", *rec.names], rows("restrictiveness"))
         + "\n![success](fig2_success.png)\n\n![restrictiveness](fig2_restrictiveness.png)\n\n"
         + "Command: "
-        + _eval_cmd(plan, ",".join(ex.BASELINES) + ",lrcam,lrcam-shield", "difficult",
+        + _eval_cmd(plan, ",".join(records.BASELINES) + ",lrcam,lrcam-shield", "difficult",
                     "3,4,5,6", f"--radius 1.7 --checkpoint {_paper_ckpt()}")
         + " (the checkpoint path is `lrcam/data/` in the package).\n"
     )
@@ -87,7 +86,7 @@ def fig2(rec: ex.Baselines, plan: Plan) -> Section:
                    claims=claims.fig2(rec))
 
 
-def fig3(rec: ex.PartialAdoption, plan: Plan) -> Section:
+def fig3(rec: records.PartialAdoption, plan: Plan) -> Section:
     rows = [[str(r.k), _ms(r.lrcam), _ms(r.others), _ms(r.everyone)] for r in rec.rows]
     body = (
         f"Difficult scenario, r = 1.7 m, {rec.n} robots; robots 0..K-1 use LR-CAM (paper "
@@ -109,12 +108,12 @@ def fig3(rec: ex.PartialAdoption, plan: Plan) -> Section:
     return Section("fig3", "Fig. 3: partial adoption (5 robots)", body, claims=claims.fig3(rec))
 
 
-def table1(rec: ex.UnseenTeam, plan: Plan) -> Section:
+def table1(rec: records.UnseenTeam, plan: Plan) -> Section:
     rows = []
-    for adapted in ex.ADAPTED:
-        for obs, _ in ex.OBSERVATIONS:
+    for adapted in records.ADAPTED:
+        for obs, _ in records.OBSERVATIONS:
             cells = []
-            for radius in ex.UNSEEN_RADII:
+            for radius in records.UNSEEN_RADII:
                 r = rec.results[(adapted, obs, radius)]
                 cells += [_versus(r, "success_rate", PAPER["table1"][obs]),
                           _ms(r.stat("restrictiveness"))]
@@ -178,7 +177,7 @@ _ABLATIONS = {
 }
 
 
-def ablation(rec: ex.Ablation, plan: Plan) -> Section:
+def ablation(rec: records.Ablation, plan: Plan) -> Section:
     """Tables II-IV (which one: ``rec.key``): both policies bare and deployed, ours | paper."""
     text = _ABLATIONS[rec.key]
     (label_a, ck_a), (label_b, ck_b) = rec.ours, rec.theirs
@@ -207,7 +206,7 @@ def ablation(rec: ex.Ablation, plan: Plan) -> Section:
                    claims=claims.ablation(rec, restrictiveness=text.paper_restr is not None))
 
 
-def moderate(rec: ex.Moderate, plan: Plan) -> Section:
+def moderate(rec: records.Moderate, plan: Plan) -> Section:
     def rows(metric: str) -> list[list[str]]:
         return [[str(n)] + [_ms(rec.moderate[(lbl, n)].stat(metric)) for lbl in rec.labels]
                 for n in rec.counts]
@@ -229,7 +228,7 @@ def moderate(rec: ex.Moderate, plan: Plan) -> Section:
     return Section("moderate", "Moderate scenario, frozen robots, stop-and-stay", body)
 
 
-def trajectories(rec: ex.Trajectories, plan: Plan) -> Section:
+def trajectories(rec: records.Trajectories, plan: Plan) -> Section:
     parts = []
     for e in rec.episodes:
         s, fig = e.summary, e.fig
@@ -247,21 +246,21 @@ def trajectories(rec: ex.Trajectories, plan: Plan) -> Section:
     return Section("trajectories", "Fig. 4 and 5: trajectories", body)
 
 
-def training(rec: ex.TrainingCost, plan: Plan) -> Section:
+def training(rec: records.TrainingCost, plan: Plan) -> Section:
     rows = []
     for label, run in rec.runs.items():
         if run is None:
             rows.append([label, "log not found", "", "", "", ""])
             continue
         cells = [label]
-        for threshold in ex.THRESHOLDS:
+        for threshold in records.THRESHOLDS:
             hit = run.first[threshold]
             cells.append("not reached" if hit is None else
                          f"it {hit['iteration']}: {hit['agent_steps'] / 1e6:.2f} M, "
                          f"{hit['wall_s'] / 60:.1f} min")
         best = run.best
         cells.append("" if best is None else f"it {best['iteration']} "
-                     f"(min val success {ex.val_min_success(best):.3f})")
+                     f"(min val success {records.val_min_success(best):.3f})")
         cells.append(str(run.records[-1]["iteration"]) if run.records else "")
         rows.append(cells)
     body = (
