@@ -72,7 +72,7 @@ class Plan:
 
     @property
     def planned(self) -> tuple[str, ...]:
-        """The parts this plan runs, in the report's order of running."""
+        """The parts this plan runs, in order (all of :data:`PARTS` when none is named)."""
         return self.parts or PARTS
 
 
