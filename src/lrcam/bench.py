@@ -25,15 +25,10 @@ import numpy as np
 from lrcam import env, reachability, scenarios
 from lrcam.config import PROFILES, SimConfig
 from lrcam.control import ControlStep
-from lrcam.policies.hj_common import load_hj
 from lrcam.ros.kinematics import arc_step, quaternion_from_yaw
 from lrcam.ros.team import TeamFilter, TickResult
-from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import load_config
-from lrcam.training.ppo import TrainState, make_optimizer, update
-from lrcam.training.rewards import RewardConfig
-from lrcam.training.rollout import collect_groups, start_groups
-from lrcam.training.train import sample_tasks, tasks_of, team_groups
+from lrcam.training.loop import new_run, run_iteration
 
 # ----------------------------------------------------------------------------------------------
 # timing: the one helper every benchmark uses
@@ -268,34 +263,18 @@ def bench_hj(batch: int = 100_000, repeats: int = 20, with_peer: bool = True) ->
 
 
 def bench_train(config: str | None = None, iterations: int = 3) -> dict[str, Any]:
-    """Alive agent-steps per second of one training iteration (collection and the meta-update),
-    the median over ``iterations`` timed iterations after the first, which compiles and is
-    reported on its own (``first_iteration_s``). A copy of the loop of
-    :func:`lrcam.training.train.train` without evaluation or checkpoints."""
+    """Alive agent-steps per second of one training iteration (collection and the meta-update,
+    :func:`lrcam.training.loop.run_iteration`, as ``lrcam train`` runs it without validation or
+    checkpoints), the median over ``iterations`` timed iterations after the first, which
+    compiles and is reported on its own (``first_iteration_s``)."""
     cfg = load_config(config)
-    sim = SimConfig()
-    tasks = tasks_of(cfg)
-    num_tasks = tuple(len(g) for g in team_groups(tasks))
-    table, _ = load_hj(sim)
-    agent = ckpt.make_agent(cfg)
-    params = agent.nets.init(jax.random.key(0))
-    ts = TrainState(params, make_optimizer(cfg).init(params), jax.random.key(1))
-    rc = RewardConfig(cfg.reward, cfg.danger_weight, cfg.reward_scale)
-
-    spec0 = sample_tasks(cfg, sim, tasks, np.random.default_rng(0), jax.random.key(0))
-    carry = start_groups(agent, params, table, sim, spec0, jax.random.key(0))
-    index = itertools.count()
+    run = new_run(cfg, SimConfig())
     steps: list[int] = []  # alive agent-steps of each iteration
 
     def iteration() -> None:
-        nonlocal ts, carry
-        i = next(index)
-        spec = sample_tasks(cfg, sim, tasks, np.random.default_rng(i), jax.random.key(i))
-        batches, carry = collect_groups(agent, ts.params, table, sim, rc, carry, spec,
-                                        jax.random.key(i), cfg.steps)
-        ts, stats = update(agent, cfg, num_tasks, ts, batches, jnp.float32(1.0))
-        jax.block_until_ready(stats["loss"])
-        steps.append(sum(int(np.asarray(b.alive).sum()) for b in batches))
+        before = run.prog["agent_steps"]
+        _, stats = run_iteration(run)  # statistics come back as floats: the work is done
+        steps.append(run.prog["agent_steps"] - before)
 
     timing = time_calls(iteration, iterations + 1, warmup=0)  # iteration 0 compiles
     compile_s, *times = timing.times

@@ -46,6 +46,26 @@ class Carry(NamedTuple):
     age: Array  # [B] steps since the episode began
 
 
+class Transition(NamedTuple):
+    """One step of every robot of a group, as the scan of :func:`collect` emits it."""
+
+    features: Array  # [B, N, M, F] the frame the robot acted on
+    mask: Array  # [B, N, M]
+    noise: Array  # [B, N, Z] latent noise used when acting
+    age: Array  # [B] steps since the episode began
+    prev_actions: Array  # [B, N, A] actions before this step, newest first
+    action: Array  # [B, N]
+    logp: Array  # [B, N]
+    logits: Array  # [B, N, 3]
+    value: Array  # [B, N] target critic
+    reward: Array  # [B, N] (scaled)
+    alive: Array  # [B, N] travelling when the step began
+    terminal: Array  # [B, N] its episode ended on this step
+    reached: Array  # [B, N]
+    collided: Array  # [B, N]
+    timed_out: Array  # [B, N]
+
+
 class Batch(NamedTuple):
     """Time-major chunk data; T steps, B episodes, N robot slots, H frames of history."""
 
@@ -114,7 +134,7 @@ def collect(
     slots = agent.obs.slots(n)
     z_empty = empty_latent(agent.nets, params)
 
-    def body(c: Carry, k: Array) -> tuple[Carry, tuple]:
+    def body(c: Carry, k: Array) -> tuple[Carry, Transition]:
         k_act, k_reset = jax.random.split(k)
         st, spec, fr, mem = c.state, c.spec, c.frame, c.memory
         alive = st.status == TRAVELLING
@@ -129,9 +149,9 @@ def collect(
         fr_next = frame(agent.obs, sim, spec, nxt, table, slots)
         reward = lrcam_reward(reward_cfg, sim, fr, fr_next, action, info) * alive
         terminal = alive & (nxt.status != TRAVELLING)
-        out = (fr.features, fr.mask, extras["noise"], c.age, extras["prev_actions"], action,
-               logp, extras["logits"], value, reward, alive, terminal, info.reached,
-               info.collided, info.timed_out)
+        out = Transition(fr.features, fr.mask, extras["noise"], c.age, extras["prev_actions"],
+                         action, logp, extras["logits"], value, reward, alive, terminal,
+                         info.reached, info.collided, info.timed_out)
         # Replace finished episodes with fresh ones. On most steps no episode ends, and then
         # the state, spec, frame and memory are the ones just computed: skip the second frame.
         done = info.done
@@ -163,26 +183,26 @@ def collect(
         return Carry(new_state, new_spec, new_mem, fr_new, hist_f, hist_m, hist_z, age), out
 
     keys = jax.random.split(key, num_steps + 1)
-    last, outs = jax.lax.scan(body, carry, keys[:-1])
+    last, tr = jax.lax.scan(body, carry, keys[:-1])
     # Bootstrap value of the robots still travelling when the chunk ends.
     _, _, extras = act_step(agent, params, last.frame, last.memory, keys[-1], greedy=True)
     v_last = agent.nets.value(params, extras["z_aug"], target=True)
     batch = Batch(
-        features=jnp.concatenate([carry.hist_features, outs[0]]),
-        masks=jnp.concatenate([carry.hist_masks, outs[1]]),
-        noise=jnp.concatenate([carry.hist_noise, outs[2]]),
-        age=outs[3],
-        prev_actions=outs[4],
-        actions=outs[5],
-        logp=outs[6],
-        logits=outs[7],
-        values=jnp.concatenate([outs[8], v_last[None]]),
-        rewards=outs[9],
-        alive=outs[10],
-        terminal=outs[11],
-        reached=outs[12],
-        collided=outs[13],
-        timed_out=outs[14],
+        features=jnp.concatenate([carry.hist_features, tr.features]),
+        masks=jnp.concatenate([carry.hist_masks, tr.mask]),
+        noise=jnp.concatenate([carry.hist_noise, tr.noise]),
+        age=tr.age,
+        prev_actions=tr.prev_actions,
+        actions=tr.action,
+        logp=tr.logp,
+        logits=tr.logits,
+        values=jnp.concatenate([tr.value, v_last[None]]),
+        rewards=tr.reward,
+        alive=tr.alive,
+        terminal=tr.terminal,
+        reached=tr.reached,
+        collided=tr.collided,
+        timed_out=tr.timed_out,
     )
     return batch, last
 
