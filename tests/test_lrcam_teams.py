@@ -13,11 +13,12 @@ import pytest
 from lrcam import scenarios
 from lrcam.config import SimConfig
 from lrcam.evaluation import run_policy
+from lrcam.learned.agent import max_team_size
+from lrcam.learned.checkpoint import load_policy_checkpoint
 from lrcam.metrics import summarise
 from lrcam.policies import make_policy
-from lrcam.policies.lrcam import max_team_size, shipped_checkpoint
+from lrcam.policies.lrcam import shipped_checkpoint
 from lrcam.scenarios import pad_spec
-from lrcam.training.checkpoint import load_policy_checkpoint
 
 SIM = SimConfig()
 EPISODES = 64
