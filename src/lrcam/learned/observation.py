@@ -11,13 +11,9 @@ arena, neighbours cut by ``top_k``) have ``mask = False`` and sort to the front,
 skips them without touching its state, so padding never changes the encoding of a frame.
 
 A frame has at least two slots, and a robot with a *single* neighbour in view (a pair, or a team
-whose other robots have left) lists that neighbour twice. An LSTM fed a one-element sequence
-reads the critical neighbour straight from its zero state, a state no frame with two or more
-neighbours ever visits: the networks trained on teams of 3 or more never overrode for a lone
-neighbour, and a head-on pair collided (issue 11; the same networks avoided it at once when the
-neighbour was listed twice). Two identical entries ask for the same manoeuvre as one robot
-there, and keep the single-neighbour frame inside what training covers. Measurements:
-docs/lrcam.md.
+whose others have left) lists that neighbour twice, so the LSTM never reads a lone neighbour
+from its zero state, an input no training with 2+ neighbours covers (the cause, the fix and the
+measurements: docs/lrcam.md, "A single neighbour").
 """
 
 from __future__ import annotations

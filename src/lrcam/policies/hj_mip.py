@@ -2,26 +2,12 @@
 ("Multi-vehicle collision avoidance via Hamilton-Jacobi reachability and mixed integer
 programming", 2016, arXiv 1603.05200), the paper's classical baseline.
 
-Each step and episode:
-
-1. Directed conflicts p_ij = [V_ij <= eps] for travelling robots i and neighbours j.
-2. Binary b_ij ("robot i avoids robot j"), allowed only where p_ij; each robot avoids at most one
-   other: sum_j b_ij <= 1 (a Dubins car has one turn rate, so it can honour one pairwise
-   avoidance control at a time; this is the constraint that makes the problem combinatorial).
-3. A conflict between i and j (p_ij or p_ji) is *covered* when one of them avoids the other:
-   binary c_ij <= b_ij + b_ji. Maximise sum w_ij c_ij: as many conflicts covered as possible,
-   ties broken towards the most critical ones (smallest min(V_ij, V_ji)). The weights are
-   1 + rank / (P + 1) for P conflicts, so covering one more conflict always outweighs any
-   reordering of which ones (a lexicographic objective in one MIP).
-4. Solved with HiGHS. Robots with an assignment apply the one-step-optimal avoidance turn
-   against their assigned robot; a robot with a conflict but no assignment falls back to the
-   pairwise rule (its most critical neighbour); the others follow their default controllers.
-
-Where this differs from the paper: Chen et al. state the 3-vehicle case with a "safety level"
-ordering and a feasibility MIP; we use the maximum-coverage objective above for any N, the
-one-step worst-case turn of lrcam's discrete-time filter instead of the continuous bang-bang law,
-and skip the solver when each robot's most critical pairing already covers every conflict (then
-that pairing is optimal: nothing is left to cover).
+Each step and episode: directed conflicts p_ij = [V_ij <= eps]; binary b_ij ("i avoids j") with
+at most one per robot; maximise the weighted number of covered conflicts (c_ij <= b_ij + b_ji),
+most critical first, with HiGHS. Assigned robots take the one-step-optimal avoidance turn
+against their assigned robot, conflicted but unassigned ones the pairwise rule, the others
+their default. The weights, the solver skip, and where this differs from the paper:
+docs/baselines.md.
 """
 
 from __future__ import annotations
