@@ -27,7 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from functools import partial
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, TypeVar
 
 import jax
 import jax.numpy as jnp
@@ -36,8 +36,10 @@ from jax import Array
 
 from lrcam import controllers
 from lrcam.config import SimConfig
-from lrcam.dynamics import unicycle_step, wrap_angle
+from lrcam.dynamics import pairwise_relative_states, unicycle_step, wrap_angle
 from lrcam.scenarios.base import EpisodeSpec
+
+ArrayT = TypeVar("ArrayT", Array, np.ndarray)
 
 # Robot status codes.
 TRAVELLING, REACHED, COLLIDED, TIMEOUT, FROZEN, ABSENT = 0, 1, 2, 3, 4, 5
@@ -97,15 +99,24 @@ def in_arena(status: Array, spec: EpisodeSpec) -> Array:
     return (status != ABSENT) & ~left
 
 
-def _squared_distances(pos: Array) -> Array:
-    diff = pos[..., :, None, :] - pos[..., None, :, :]
+def neighbour_mask(arena: ArrayT) -> ArrayT:
+    """Whom each robot counts as a neighbour [..., N, N] from ``arena`` [..., N]: row i, column j
+    is True when robot j is in the arena and is not i. Plain array arithmetic, so it serves
+    numpy arrays as well (the host policy ORCA)."""
+    n = arena.shape[-1]
+    return arena[..., None, :] & ~np.eye(n, dtype=bool)
+
+
+def _squared_distances(pos: Array, seen: Array | None = None) -> Array:
+    """|seen_j - pos_i|^2 [..., N, N] (row i, column j); ``seen`` defaults to ``pos``."""
+    seen = pos if seen is None else seen
+    diff = pos[..., :, None, :] - seen[..., None, :, :]
     return jnp.sum(diff * diff, axis=-1)
 
 
 def _min_separation(dist2: Array, arena: Array) -> Array:
     """Closest pair among robots in the arena [B] from squared distances [B, N, N]."""
-    n = dist2.shape[1]
-    pair = arena[:, :, None] & arena[:, None, :] & ~jnp.eye(n, dtype=bool)
+    pair = arena[:, :, None] & neighbour_mask(arena)
     return jnp.sqrt(jnp.min(jnp.where(pair, dist2, jnp.inf), axis=(1, 2)))
 
 
@@ -116,6 +127,29 @@ def observe(sim: SimConfig, state: EnvState) -> Array:
     scale = jnp.array([sim.pos_noise, sim.pos_noise, sim.heading_noise], pose.dtype)
     noisy = pose + noise * scale
     return noisy.at[..., 2].set(wrap_angle(noisy[..., 2]))
+
+
+class Neighbours(NamedTuple):
+    """Every robot's view of the others, row i = the observer, column j = the robot it sees."""
+
+    x: Array  # relative states x_ij [B, N, N, 3]: j in i's body frame (pairwise_relative_states)
+    dist: Array  # centre distances L2_ij [B, N, N] [m]
+    mask: Array  # [B, N, N] bool: j is a neighbour of i (in the arena, not i itself)
+
+    def nearest(self) -> Array:
+        """min_j L2_ij over each robot's neighbours [B, N]; +inf when it has none."""
+        return jnp.min(jnp.where(self.mask, self.dist, jnp.inf), axis=-1)
+
+
+def neighbours(sim: SimConfig, spec: EpisodeSpec, state: EnvState, observed: bool = True
+               ) -> Neighbours:
+    """Whom each robot sees and where: its own true pose against the others' poses as it
+    observes them (:func:`observe`, this step's noise) or, with ``observed=False``, as they are
+    (rewards and metrics on true poses)."""
+    seen = observe(sim, state) if observed else state.pose
+    x = pairwise_relative_states(state.pose, seen)
+    dist = jnp.sqrt(_squared_distances(state.pose[..., :2], seen[..., :2]))
+    return Neighbours(x=x, dist=dist, mask=neighbour_mask(in_arena(state.status, spec)))
 
 
 @partial(jax.jit, static_argnums=0)
@@ -186,9 +220,8 @@ def step(
 
     # Collisions: a travelling robot closer than d to anything else in the arena.
     arena = in_arena(state.status, spec)
-    n = pose.shape[1]
     dist2 = _squared_distances(pose[..., :2])
-    close = (dist2 < sim.danger_radius**2) & arena[:, None, :] & ~jnp.eye(n, dtype=bool)
+    close = (dist2 < sim.danger_radius**2) & neighbour_mask(arena)
     collided = travelling & jnp.any(close, axis=-1)
 
     to_goal = pose[..., :2] - spec.goal

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from lrcam.config import SimConfig
-from lrcam.env import TRAVELLING, EnvState, StepInfo, in_arena
+from lrcam.env import TRAVELLING, EnvState, StepInfo, neighbours
 from lrcam.scenarios.base import EpisodeSpec
 
 # Reward terms of the paper's reward (its eq. for the HJ-based reward and the ablation's).
@@ -28,14 +28,9 @@ DEFAULT_DANGER_GAIN = 10.0  # k
 SAFE_DISTANCE_M = 1.0
 
 
-def min_distance_to_others(spec: EpisodeSpec, state: EnvState) -> Array:
+def min_distance_to_others(sim: SimConfig, spec: EpisodeSpec, state: EnvState) -> Array:
     """min_j L2_ij over the other robots in the arena [B, N]; +inf when there is none."""
-    pos = state.pose[..., :2]
-    diff = pos[..., :, None, :] - pos[..., None, :, :]
-    dist = jnp.sqrt(jnp.sum(diff * diff, axis=-1))
-    n = pos.shape[-2]
-    other = in_arena(state.status, spec)[:, None, :] & ~jnp.eye(n, dtype=bool)
-    return jnp.min(jnp.where(other, dist, jnp.inf), axis=-1)
+    return neighbours(sim, spec, state, observed=False).nearest()
 
 
 def distance_reward(
@@ -72,8 +67,8 @@ def distance_reward(
     Shapes: action [B, N] int; returns [B, N] float32, 0 for robots that were not travelling.
     """
     acted = prev_state.status == TRAVELLING
-    calm = min_distance_to_others(spec, prev_state) >= SAFE_DISTANCE_M
-    gap = min_distance_to_others(spec, state) - sim.danger_radius
+    calm = min_distance_to_others(sim, spec, prev_state) >= SAFE_DISTANCE_M
+    gap = min_distance_to_others(sim, spec, state) - sim.danger_radius
     reward = jnp.where(calm & (action != 0), DEVIATION_PENALTY, 0.0)
     danger = gap <= 0.0
     reward = jnp.where(danger, k * jnp.where(danger, gap, 0.0), reward)

@@ -30,7 +30,7 @@ Observations
     - then, for every other robot j in increasing index order (j = 0..N-1, skipping i), the
       relative state ``x_ij = (R(-theta_i)(p_j - p_i), wrap(theta_j - theta_i))`` of
       :func:`lrcam.dynamics.relative_state`, with i's own pose true and j's pose as the others see
-      it (:func:`lrcam.env.observe`: white Gaussian noise, one draw per step);
+      it (:func:`lrcam.env.neighbours`: white Gaussian noise, one draw per step);
     - a robot no longer in the arena (it reached its goal in an episode without stop-and-stay)
       is reported as ``(1e4, 0, 0)``: far ahead, out of anyone's way.
 
@@ -79,7 +79,7 @@ from pettingzoo import ParallelEnv
 from lrcam import env as lenv
 from lrcam import scenarios
 from lrcam.config import SimConfig
-from lrcam.dynamics import pairwise_relative_states, relative_state
+from lrcam.dynamics import relative_state
 from lrcam.reward import DEFAULT_DANGER_GAIN, distance_reward
 from lrcam.scenarios.base import ABSENT_PARK_M, EpisodeSpec, ScenarioConfig
 
@@ -95,11 +95,9 @@ def observations(sim: SimConfig, spec: EpisodeSpec, state: lenv.EnvState) -> Arr
     """Every robot's observation [B, N, 2 + 3 (N-1)] (layout in the module docstring)."""
     pose = state.pose
     b, n = pose.shape[:2]
-    seen = lenv.observe(sim, state)
-    rel = pairwise_relative_states(pose, seen)  # [B, N, N, 3], row i = observer
-    gone = ~lenv.in_arena(state.status, spec)
-    far = jnp.array([ABSENT_PARK_M, 0.0, 0.0], rel.dtype)
-    rel = jnp.where(gone[:, None, :, None], far, rel)
+    nb = lenv.neighbours(sim, spec, state)  # row i = observer; the diagonal is dropped below
+    far = jnp.array([ABSENT_PARK_M, 0.0, 0.0], nb.x.dtype)
+    rel = jnp.where(nb.mask[..., None], nb.x, far)
     idx = jnp.asarray(_others_index(n))[None, :, :, None]
     rel = jnp.take_along_axis(rel, idx, axis=2)  # [B, N, N-1, 3]
     goal_pose = jnp.concatenate([spec.goal, jnp.zeros_like(spec.goal[..., :1])], axis=-1)

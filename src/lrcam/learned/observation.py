@@ -32,7 +32,6 @@ from jax import Array
 from lrcam import env
 from lrcam import reachability as hj
 from lrcam.config import SimConfig
-from lrcam.dynamics import pairwise_relative_states
 from lrcam.env import EnvState
 from lrcam.scenarios.base import EpisodeSpec
 
@@ -83,13 +82,9 @@ def frame(
     slots: int,
 ) -> Frame:
     """Every robot's frame for the current step, [B, N, M, F]."""
-    observed = env.observe(sim, state)
-    x = pairwise_relative_states(state.pose, observed)  # [B, N, N, 3]
-    v = hj.values(table, x)
-    n = x.shape[1]
-    neighbour = env.in_arena(state.status, spec)[:, None, :] & ~jnp.eye(n, dtype=bool)
-    v = jnp.where(neighbour, v, jnp.inf)
-    return frame_from_pairs(cfg, x, v, slots)
+    nb = env.neighbours(sim, spec, state)
+    v = jnp.where(nb.mask, hj.values(table, nb.x), jnp.inf)
+    return frame_from_pairs(cfg, nb.x, v, slots)
 
 
 def frame_from_pairs(cfg: ObservationConfig, x: Array, v: Array, slots: int) -> Frame:

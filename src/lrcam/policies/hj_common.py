@@ -18,7 +18,6 @@ from jax import Array
 from lrcam import env
 from lrcam import reachability as hj
 from lrcam.config import SimConfig
-from lrcam.dynamics import pairwise_relative_states
 from lrcam.env import EnvState
 from lrcam.scenarios.base import EpisodeSpec
 
@@ -42,13 +41,10 @@ def load_hj(sim: SimConfig) -> tuple[hj.ValueTable, float]:
 
 def pair_states(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: hj.ValueTable
                 ) -> tuple[Array, Array]:
-    """(x [B, N, N, 3], V [B, N, N]) with V = +inf where j is not a neighbour of i."""
-    observed = env.observe(sim, state)
-    x = pairwise_relative_states(state.pose, observed)
-    v = hj.values(table, x)
-    n = x.shape[1]
-    neighbour = env.in_arena(state.status, spec)[:, None, :] & ~jnp.eye(n, dtype=bool)
-    return x, jnp.where(neighbour, v, INF)
+    """(x [B, N, N, 3], V [B, N, N]) with V = +inf where j is not a neighbour of i
+    (:func:`lrcam.env.neighbours`)."""
+    nb = env.neighbours(sim, spec, state)
+    return nb.x, jnp.where(nb.mask, hj.values(table, nb.x), INF)
 
 
 def most_critical(x: Array, v: Array) -> tuple[Array, Array, Array]:

@@ -66,6 +66,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from functools import partial
 from typing import Any
 
 import jax
@@ -75,7 +76,7 @@ import pyrvo
 
 from lrcam import env
 from lrcam.config import SimConfig
-from lrcam.env import ABSENT, REACHED, TRAVELLING, PolicyInput
+from lrcam.env import TRAVELLING, PolicyInput
 from lrcam.policies import Policy
 from lrcam.scenarios.base import EpisodeSpec
 
@@ -83,7 +84,14 @@ _STATIC_AS = ("obstacle", "agent")
 # ORCA velocities shorter than this count as "stop" (no direction to turn to) [m/s].
 _MIN_SPEED = 1e-6
 
-_observe_jit = jax.jit(env.observe, static_argnums=0)
+
+
+@partial(jax.jit, static_argnums=0)
+def _view(sim: SimConfig, spec: EpisodeSpec, state: env.EnvState) -> tuple[jax.Array, jax.Array]:
+    """What ORCA reads from the device, in one call: the observed poses [B, N, 3] and the robots
+    in the arena [B, N]. Whom a robot counts as a neighbour then follows env.neighbour_mask on
+    the host, where the distances stay in float64 beside ORCA's own geometry."""
+    return env.observe(sim, state), env.in_arena(state.status, spec)
 
 
 @dataclass(frozen=True)
@@ -162,7 +170,6 @@ class OrcaPolicy:
         self._spec: EpisodeSpec | None = None
         self._episodes: dict[int, _Episode] = {}
         self._speed: np.ndarray | None = None  # last applied speed [B, N]
-        self._stay = np.zeros(0, bool)
 
     def _setup(self, sim: SimConfig) -> None:
         cfg, p = self.cfg, sim.profile
@@ -187,17 +194,16 @@ class OrcaPolicy:
         self._spec = spec
         self._episodes = {}
         self._speed = None
-        self._stay = np.asarray(spec.stop_and_stay, bool)
 
     def act(self, params: Any, inp: PolicyInput, memory: Any, key: jax.Array
             ) -> tuple[jax.Array, jax.Array, Any]:
         sim, spec, state, default = inp
         if spec is not self._spec or sim != self._sim:
             self.reset(sim, spec)
-        status = np.asarray(state.status)
+        status, pose = np.asarray(state.status), np.asarray(state.pose)
+        observed, arena = (np.asarray(a) for a in _view(sim, spec, state))
         dflt = np.asarray(default, np.float32)
-        command, overriding = self.commands(sim, status, np.asarray(state.pose),
-                                            np.asarray(_observe_jit(sim, state)), dflt)
+        command, overriding = self.commands(sim, status, pose, observed, arena, dflt)
         return jnp.asarray(command), jnp.asarray(overriding), memory
 
     # -- the work, on numpy arrays ---------------------------------------------------------
@@ -208,15 +214,14 @@ class OrcaPolicy:
         status: np.ndarray,
         pose: np.ndarray,
         observed: np.ndarray,
+        arena: np.ndarray,
         default: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray]:
         """(command [B, N, 2], overriding [B, N]) from true poses (own heading), observed poses
-        (what ORCA sees) and default commands."""
+        (what ORCA sees), the robots in the arena and default commands."""
         p, dt = sim.profile, sim.dt
         b, n = status.shape
         travelling = status == TRAVELLING
-        left = (status == REACHED) & ~self._stay[:, None]
-        arena = (status != ABSENT) & ~left
         if self._speed is None or self._speed.shape != (b, n):
             # Before the first step a robot is taken to be moving as its default says.
             self._speed = np.clip(default[..., 0], 0.0, p.v_max)
@@ -225,7 +230,7 @@ class OrcaPolicy:
         xy = observed[..., :2].astype(np.float64)
         diff = xy[:, :, None, :] - xy[:, None, :, :]
         dist2 = np.einsum("bijk,bijk->bij", diff, diff)
-        near = (dist2 < self.reach**2) & arena[:, None, :] & ~np.eye(n, dtype=bool)
+        near = (dist2 < self.reach**2) & env.neighbour_mask(arena)
         need = travelling & near.any(axis=-1)
 
         command = default.copy()
