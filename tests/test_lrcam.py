@@ -14,10 +14,10 @@ from lrcam.env import StepInfo
 from lrcam.learned import checkpoint as policy_ckpt
 from lrcam.learned.model import ModelConfig, Networks
 from lrcam.learned.observation import Frame, ObservationConfig, frame_from_pairs
+from lrcam.rewards import RewardConfig, lrcam_reward
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import TrainConfig, load_config
 from lrcam.training.ppo import actor_terms, gae, maml_loss
-from lrcam.training.rewards import RewardConfig, lrcam_reward
 
 SIM = SimConfig()
 OBS = ObservationConfig()

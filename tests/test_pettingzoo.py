@@ -17,7 +17,7 @@ from lrcam import env as lenv
 from lrcam.config import SimConfig
 from lrcam.dynamics import relative_state
 from lrcam.interfaces import LrcamParallelEnv
-from lrcam.reward import COLLISION_REWARD, DEVIATION_PENALTY, GOAL_REWARD, distance_reward
+from lrcam.rewards import COLLISION_REWARD, DEVIATION_PENALTY, GOAL_REWARD, distance_reward
 
 EXACT = SimConfig(pos_noise=0.0, heading_noise=0.0)
 FROZEN_WARNING = "No agents present but not all possible_agents are terminated or truncated"

@@ -15,10 +15,10 @@ from lrcam.cli import main
 from lrcam.config import SimConfig
 from lrcam.learned import checkpoint as policy_ckpt
 from lrcam.policies.hj_common import load_hj
+from lrcam.rewards import RewardConfig
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import TrainConfig
 from lrcam.training.ppo import MiniBatch, gae, mean_task_loss, split_tasks
-from lrcam.training.rewards import RewardConfig
 from lrcam.training.rollout import collect_groups, start_groups
 from lrcam.training.train import sample_tasks, tasks_of, team_groups, train
 

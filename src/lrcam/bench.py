@@ -26,12 +26,12 @@ from lrcam import env, reachability, scenarios
 from lrcam.config import PROFILES, SimConfig
 from lrcam.control import ControlStep
 from lrcam.policies.hj_common import load_hj
+from lrcam.rewards import RewardConfig
 from lrcam.ros.kinematics import arc_step, quaternion_from_yaw
 from lrcam.ros.team import TeamFilter, TickResult
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import load_config
 from lrcam.training.ppo import TrainState, make_optimizer, update
-from lrcam.training.rewards import RewardConfig
 from lrcam.training.rollout import collect_groups, start_groups
 from lrcam.training.train import sample_tasks, tasks_of, team_groups
 

@@ -37,7 +37,7 @@ Observations
     Headings lie in [-pi, pi]; positions are unbounded.
 
 Rewards
-    :func:`lrcam.reward.distance_reward`, the paper's naive distance reward, exactly as the paper
+    :func:`lrcam.rewards.distance_reward`, the paper's naive distance reward, exactly as the paper
     writes it (see there): -300 on a collision, +300 on reaching the goal, ``k * min_j (L2_ij -
     d)`` if some ``L2_ij <= d``, -5 for not following the default controller while every other
     robot is at least 1 m away, else 0. ``k`` is ``danger_gain`` (default 10).
@@ -80,7 +80,7 @@ from lrcam import env as lenv
 from lrcam import scenarios
 from lrcam.config import SimConfig
 from lrcam.dynamics import relative_state
-from lrcam.reward import DEFAULT_DANGER_GAIN, distance_reward
+from lrcam.rewards import DEFAULT_DANGER_GAIN, distance_reward
 from lrcam.scenarios.base import ABSENT_PARK_M, EpisodeSpec, ScenarioConfig
 
 AgentID = str

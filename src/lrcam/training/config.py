@@ -16,10 +16,10 @@ from lrcam.io import read_toml
 from lrcam.learned.agent import DEFAULT_GATE
 from lrcam.learned.model import ModelConfig
 from lrcam.learned.observation import ObservationConfig
+from lrcam.rewards import DEFAULT_DANGER_GAIN, REWARD_KINDS
 
 META_MODES = ("fomaml", "maml", "multitask")
 TRAIN_SCENARIOS = ("difficult", "moderate", "crossing")
-REWARDS = ("hj", "distance")
 
 
 @dataclass(frozen=True)
@@ -87,7 +87,7 @@ class TrainConfig:
     steps: int = 64
 
     reward: str = "hj"
-    danger_weight: float = 10.0
+    danger_weight: float = DEFAULT_DANGER_GAIN
     reward_scale: float = 0.01
 
     gamma: float = 0.99
@@ -137,8 +137,8 @@ class TrainConfig:
         if not (0 < a_lo <= a_hi <= 180):
             raise ValueError(f"crossing_angle_range must be 0 < lo <= hi <= 180 deg, got "
                              f"{self.crossing_angle_range!r}")
-        if self.reward not in REWARDS:
-            raise ValueError(f"reward must be one of {REWARDS}, got {self.reward!r}")
+        if self.reward not in REWARD_KINDS:
+            raise ValueError(f"reward must be one of {REWARD_KINDS}, got {self.reward!r}")
         if self.meta not in META_MODES:
             raise ValueError(f"meta must be one of {META_MODES}, got {self.meta!r}")
         lo, hi = self.radius_range

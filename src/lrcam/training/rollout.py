@@ -29,8 +29,8 @@ from lrcam.env import TRAVELLING, EnvState
 from lrcam.learned.agent import Agent, Memory, act_step, empty_latent, init_memory
 from lrcam.learned.model import Params
 from lrcam.learned.observation import Frame, frame
+from lrcam.rewards import RewardConfig, lrcam_reward
 from lrcam.scenarios.base import EpisodeSpec
-from lrcam.training.rewards import RewardConfig, lrcam_reward
 
 
 class Carry(NamedTuple):

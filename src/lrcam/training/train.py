@@ -34,11 +34,11 @@ from lrcam.learned.agent import Agent
 from lrcam.learned.checkpoint import CheckpointError, save_policy
 from lrcam.policies.hj_common import load_hj
 from lrcam.policies.lrcam import make_policy
+from lrcam.rewards import RewardConfig
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import TrainConfig
 from lrcam.training.ppo import TrainState, make_optimizer, update
-from lrcam.training.rewards import RewardConfig
 from lrcam.training.rollout import Batch, Carry, collect_groups, start_groups
 
 VALIDATION_SEED = 10_007  # validation episodes; `lrcam evaluate` defaults to seed 0
