@@ -1,65 +1,14 @@
 """A PettingZoo ``ParallelEnv`` over one episode of the batched lrcam simulator.
 
-    from lrcam.interfaces import LrcamParallelEnv
+Contract: agents ``robot_0..robot_{N-1}`` (slot i), ``agents`` = the robots still travelling
+(frozen robots never are); actions ``Discrete(3)`` (0 = follow the default controller, 1 / 2 =
+turn left / right at full rate); observation float32 ``[2 + 3 (N - 1)]``: the goal in the robot's
+body frame, then x_ij of every other robot j in index order (:func:`lrcam.env.neighbours`; one
+no longer in the arena reads ``(1e4, 0, 0)``); reward :func:`lrcam.rewards.distance_reward`;
+``reset(seed=s)`` fixes the episode and the noise; ``render_mode="rgb_array"`` only.
 
-    env = LrcamParallelEnv("difficult", num_agents=4)
-    obs, infos = env.reset(seed=0)
-    while env.agents:
-        actions = {agent: 0 for agent in env.agents}  # 0 = follow the default controller
-        obs, rewards, terminations, truncations, infos = env.step(actions)
-
-Agents and actions
-    ``possible_agents`` is always ``["robot_0", ..., "robot_{N-1}"]``, robot i being slot i of
-    the episode. ``agents`` holds the robots still travelling: a robot leaves it once it has
-    reached its goal or collided (``terminations``) or run out of time (``truncations``); the
-    step on which that happens is the last one that reports it. Frozen robots (the scenario's
-    ``num_frozen``; which ones is random per episode) never move and are never in ``agents``:
-    they are obstacles, not learners. (``pettingzoo.test.parallel_api_test`` passes; with frozen
-    robots it warns once that not every possible agent ended terminated or truncated, which is
-    what is meant: a frozen robot never started.)
-
-    Each agent's action space is ``Discrete(3)``, the paper's actions: 0 = follow its own default
-    controller, 1 = ``[v_max, +w_max]`` (turn left, counter-clockwise under ROS REP-103), 2 =
-    ``[v_max, -w_max]`` (turn right). A live agent missing from the action dict follows its
-    default controller; actions for robots that already finished are ignored.
-
-Observations
-    A float32 vector of length ``2 + 3 (N - 1)`` per agent i:
-
-    - ``[0:2]``: its goal in its own body frame, ``R(-theta_i) (g_i - p_i)`` (true own pose);
-    - then, for every other robot j in increasing index order (j = 0..N-1, skipping i), the
-      relative state ``x_ij = (R(-theta_i)(p_j - p_i), wrap(theta_j - theta_i))`` of
-      :func:`lrcam.dynamics.relative_state`, with i's own pose true and j's pose as the others see
-      it (:func:`lrcam.env.neighbours`: white Gaussian noise, one draw per step);
-    - a robot no longer in the arena (it reached its goal in an episode without stop-and-stay)
-      is reported as ``(1e4, 0, 0)``: far ahead, out of anyone's way.
-
-    Headings lie in [-pi, pi]; positions are unbounded.
-
-Rewards
-    :func:`lrcam.rewards.distance_reward`, the paper's naive distance reward, exactly as the paper
-    writes it (see there): -300 on a collision, +300 on reaching the goal, ``k * min_j (L2_ij -
-    d)`` if some ``L2_ij <= d``, -5 for not following the default controller while every other
-    robot is at least 1 m away, else 0. ``k`` is ``danger_gain`` (default 10).
-
-Info
-    ``{"status": name}`` per reported agent, one of :data:`lrcam.env.STATUS_NAMES`.
-
-Seeding
-    ``reset(seed=s)`` draws the episode (``scenarios.sample(key, cfg, sim, 1)``) and the
-    observation noise from ``s``; the same seed gives the same episode and the same
-    observations. ``reset()`` without a seed goes on to a new episode. ``options={"spec": spec}``
-    runs a given one-episode :class:`~lrcam.scenarios.base.EpisodeSpec` (B = 1, N robots)
-    instead of a sampled one; other option keys are ignored.
-
-Speed
-    The whole step (default controllers, physics, collision check, reward, observations) is one
-    ``jax.jit``-compiled call, compiled once per simulator config and team size and shared by
-    every instance; a step then costs one dispatch and one copy back to the host.
-
-Rendering
-    ``render_mode="rgb_array"``: :meth:`render` returns an RGB image (uint8 [H, W, 3]) of the
-    arena drawn with matplotlib. No other mode (no window).
+Usage, the layout in full, the reward's cases and the reasons (frozen robots, one jitted step):
+docs/interfaces.md.
 """
 
 from __future__ import annotations

@@ -1,65 +1,17 @@
 """The ``orca`` baseline: Optimal Reciprocal Collision Avoidance (van den Berg et al. 2011) through
 pyrvo (RVO2), with its holonomic velocity turned into a unicycle command.
 
-Each step, for every episode in which some travelling robot has another robot within reach:
+Contract: a host policy (``jittable=False``) with the one policy call. Each step ORCA sees every
+robot in the arena at its observed position (:func:`lrcam.env.observe`); travelling robots are
+agents whose preferred velocity is what their default command implies, the others stand still
+(zero-velocity agents, or polygons with ``static_as="obstacle"``). ORCA's velocity becomes
+``(v, w)`` within the profile's limits; a robot overrides only when that differs from its default
+by more than ``tol_v`` / ``tol_w``, and a robot with nobody within ORCA's reach gets its default
+without a call into ORCA. :class:`OrcaConfig` holds the options and their defaults.
 
-1. ORCA gets every robot in the arena at its *observed* position (:func:`lrcam.env.observe`).
-   Travelling robots are ORCA agents. Robots that are not travelling (frozen, collided, reached
-   and staying) are, by default, agents with zero velocity and zero preferred velocity
-   (``static_as="agent"``), whose own ORCA answer is ignored; ``static_as="obstacle"`` makes
-   them polygon obstacles instead. In theory the polygon is right (the travelling robot takes
-   full responsibility, not half), but measured on moderate N = 6 with 2 frozen robots (100
-   trials, 3 seeds) the agents did as well or better in success, restrictiveness and closest
-   approach: RVO2 treats obstacle constraints as hard, and where they conflict with the other
-   robots' constraints it gives way on the robots. Without frozen robots both are the same.
-2. An agent's current velocity is its robot's last applied speed along its heading. Its
-   preferred velocity is what its default command implies: the default speed along the heading
-   it will have after this step's default turn, ``v_d (cos, sin)(theta + w_d dt)``. Unlike
-   "v_max towards the goal", this is right for any default controller (goal reaching, pure
-   pursuit, a parked or human-driven robot), and the rule below turns it back into exactly the
-   default command, so a robot with nobody near is never flagged as overriding.
-3. ORCA's new velocity ``u`` becomes ``(v, w)``. With heading error ``e = wrap(angle(u) - theta)``,
-   ``w = clip(turn_fraction * e / dt, +-w_max)`` (turn as far towards ``u`` as one step allows),
-   and ``v = clip(|u| cos(e - w dt)^+, 0, v_max)``: the part of ``u`` along the heading the robot
-   will have after the turn (0 when ``u`` points behind it). When ``u`` is (almost) zero the
-   robot stops and turns as its default would. With ``full_speed`` the robot drives at v_max
-   and takes only ORCA's direction.
-4. The robot overrides when that command differs from its default command by more than
-   ``tol_v`` in v or ``tol_w`` in w. Otherwise it gets its default command exactly.
-
-Defaults (``OrcaConfig``) were chosen by sweeps on seeds 777/778 (not the evaluation seed 0),
-difficult N = 3 to 10 and moderate N = 6. The margin matters most: with an ORCA radius of exactly
-d/2, ORCA holds pairs at exactly d and nearly every robot of difficult N = 6 collides (noise and
-the unicycle's lag). A margin of 0.05 m fixed that. Of the horizons 0.25 to 3 s, the shortest
-was about as safe as the longer ones and the least restrictive for N >= 5 (at N = 3 and 4 a
-0.5 s horizon was slightly less restrictive). The robots can stop within one step, so ORCA
-needs little foresight to stay clear. :func:`make_orca_full_speed` (``full_speed``, 3 s horizon)
-is the constant-speed variant to compare with the HJ methods on their own terms.
-
-Robots with no other robot in the arena within reach of ORCA (``neighbor_dist``, and for
-``static_as="obstacle"`` the obstacle range ``time_horizon_obst * v_max + radius +
-circumradius``) follow their default without a call into ORCA, which is also what ORCA would
-return for them. pyrvo can set positions and velocities, so each episode keeps one
-``RVOSimulator`` and rebuilds it only when its set of agents / static robots changes. Measured
-here: about 25 us per episode-step for six robots, against about 45 us when rebuilding every
-step. A static robot's obstacle polygon sits at its observed position of the step on which the
-simulator was (re)built.
-
-Caveats (ORCA is a holonomic method and lrcam's robots are Dubins cars):
-
-- A unicycle cannot take ORCA's velocity at once. It lags by up to a turn of ``w_max dt`` per
-  step, so ORCA's collision-free guarantee does not carry over. ``radius_margin`` (an inflated
-  ORCA radius, as in non-holonomic ORCA) absorbs that lag and the position noise.
-- ORCA may slow a robot down or stop it, but the HJ methods and the paper's game assume that
-  every moving robot drives at v_max. So the default ``orca`` has a freedom (speed) that the HJ
-  baselines lack, and it pays in time to goal. ``full_speed`` removes that freedom.
-- Reciprocal avoidance is symmetric, so a perfectly symmetric circle swap deadlocks. Without
-  noise, four robots on a circle stop at the centre until the time limit (a test checks this).
-  The scenarios' start perturbations and the observation noise break such ties.
-- One ``RVOSimulator`` serves all robots of an episode, so a robot's own position in its ORCA
-  problem is the noisy observed one (1 cm noise by default), although lrcam robots know their
-  own pose exactly. Velocities are taken as known, since ORCA assumes they can be observed.
-- ORCA runs on the host, one episode at a time, so it is slower than the jitted policies.
+The unicycle conversion, the reasons for each default (sweeps on seeds 777/778), the speed-up of
+keeping one ``RVOSimulator`` per episode and the caveats of a holonomic method on Dubins cars are
+in docs/baselines.md ("`orca`: how it is built and why").
 """
 
 from __future__ import annotations
