@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+from contextlib import contextmanager
+from pathlib import Path
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -30,3 +34,23 @@ def make_spec(
     wps = None if waypoints is None else jnp.asarray(np.asarray(waypoints, np.float32)[None])
     return finish_spec(sim, start, goal, ctrl, frz, stop_and_stay, waypoints=wps,
                        time_limit=time_limit)
+
+
+@contextmanager
+def umask(mask: int):
+    """Run the block under another umask (process-wide; the tests run in one thread)."""
+    old = os.umask(mask)
+    try:
+        yield
+    finally:
+        os.umask(old)
+
+
+def plain_mode(folder: Path) -> int:
+    """The permissions ``open(..., "w")`` gives a new file in ``folder`` now."""
+    plain = folder / "plain.txt"
+    with open(plain, "w") as fh:
+        fh.write("x")
+    mode = plain.stat().st_mode & 0o777
+    plain.unlink()
+    return mode

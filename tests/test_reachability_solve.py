@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from helpers import plain_mode, umask
 from lrcam import reachability as R
 from lrcam.config import PROFILES, RobotProfile
 
@@ -141,6 +142,16 @@ def test_checkpoint_resumes_a_finished_solve(tmp_path):
     assert not np.array_equal(other.values, first.values)
 
 
+def test_checkpoint_file_has_the_permissions_of_a_plain_write(tmp_path):
+    ckpt = tmp_path / "ckpt.npz"
+    with umask(0o027):
+        R.solve_value(BURGER, 0.3, R.SolveConfig(shape=(SMALL,) * 3), progress=False,
+                      checkpoint=ckpt)
+        want = plain_mode(tmp_path)
+    assert want == 0o640 and ckpt.stat().st_mode & 0o777 == want
+    assert [p.name for p in tmp_path.iterdir()] == ["ckpt.npz"]
+
+
 # ------------------------------------------------------------------------------------------------
 # cache
 
@@ -189,14 +200,14 @@ def test_cache_key_changes_with_every_parameter_that_changes_the_result(cache):
 
 def test_cached_table_is_reused(small, cache):
     path = R.cache_path(BURGER, 0.3, R.SolveConfig(shape=(SMALL,) * 3))
-    assert path.exists() and oct(path.stat().st_mode & 0o777) == "0o644"
+    assert path.exists() and path.stat().st_mode & 0o777 == plain_mode(cache)
     stamp = path.stat().st_mtime_ns
     ctx = no_warnings()
     again = R.load_table(BURGER, grid=SMALL)
     ctx.__exit__(None, None, None)
     assert path.stat().st_mtime_ns == stamp  # not rewritten, so not recomputed
     np.testing.assert_array_equal(np.asarray(again.values), np.asarray(small.values))
-    assert not list(cache.glob("*.tmp"))  # atomic writes leave nothing behind
+    assert not [p.name for p in cache.iterdir() if p.name.startswith(".")]  # no temporary file
 
 
 def test_corrupt_cache_file_is_recomputed_with_a_warning(small, cache):
@@ -288,6 +299,32 @@ def test_user_given_broken_table_is_a_value_error_naming_the_file(small, tmp_pat
     with pytest.raises(ValueError, match=match) as err:
         R.read_user_table(bad)
     assert str(bad) in str(err.value)
+
+
+def test_saved_table_has_the_permissions_of_a_plain_write(small, tmp_path):
+    with umask(0o027):
+        path = R.save_table(small, tmp_path / "t.npz")
+        want = plain_mode(tmp_path)
+    assert want == 0o640 and path.stat().st_mode & 0o777 == want
+    with umask(0o022):
+        R.save_table(small, path)  # replacing a file: the umask of now, as open(path, "w")
+        assert path.stat().st_mode & 0o777 == plain_mode(tmp_path) == 0o644
+
+
+def test_failed_table_write_leaves_the_old_file_and_no_temporary_file(small, tmp_path,
+                                                                      monkeypatch):
+    path = R.save_table(small, tmp_path / "t.npz")
+    before = path.read_bytes()
+
+    def fail(fh, **arrays):
+        fh.write(b"PK half a zip")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(np, "savez_compressed", fail)
+    with pytest.raises(OSError, match="No space left"):
+        R.save_table(small, path)
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["t.npz"]
 
 
 def test_user_given_table_for_another_problem_is_a_value_error(small, tmp_path):

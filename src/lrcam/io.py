@@ -3,36 +3,61 @@ package's shipped data files, and TOML reading with one-line errors."""
 
 from __future__ import annotations
 
+import errno
 import importlib.resources
 import os
-import tempfile
+import secrets
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 
-def _read_umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+def _create_beside(path: Path) -> Path:
+    """A new empty file in ``path``'s folder (so the rename never crosses a device), named
+    ``.NAME.RANDOM.SUFFIX``: hidden, and ending like ``path`` so that a writer which appends a
+    suffix to a name it does not recognise (``np.savez``) leaves it alone. Created with mode 0666
+    less the umask, the permissions a plain ``open(path, "w")`` gives."""
+    for _ in range(100):
+        tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}{path.suffix}")
+        try:
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
+        except FileExistsError:
+            continue
+        return tmp
+    raise FileExistsError(errno.EEXIST, "no free temporary name beside it", str(path))
 
 
-_UMASK = _read_umask()
+def _name_target(err: OSError, tmp: Path, path: Path) -> None:
+    """An error about the temporary file names the file the user asked for instead."""
+    if err.filename == str(tmp):
+        err.filename = str(path)
+    if err.filename2 == str(tmp):
+        err.filename2 = str(path)
 
 
 def atomic_write(path: str | Path, write: Callable[[str], None]) -> None:
-    """Call ``write(tmp_path)`` on a temporary file next to ``path``, then rename it into place."""
+    """Call ``write(tmp)`` on a new empty file beside ``path``, then rename it to ``path``.
+
+    A reader sees the old file or the whole new one, never half of it. The new file has the
+    permissions a plain ``open(path, "w")`` would give it (0666 less the umask). On any failure,
+    an interrupt included, the temporary file is removed and ``path`` is left as it was; an
+    ``OSError`` names ``path``, never the temporary file.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    os.close(fd)
     try:
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the file normal permissions
-        write(tmp)
+        tmp = _create_beside(path)
+    except OSError as err:
+        err.filename = str(path)
+        raise
+    try:
+        write(str(tmp))
         os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+    except BaseException as err:
+        tmp.unlink(missing_ok=True)
+        if isinstance(err, OSError):
+            _name_target(err, tmp, path)
         raise
 
 

@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -35,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from lrcam.config import RobotProfile
+from lrcam.io import atomic_write
 
 ACCURACIES = ("low", "medium", "high", "very_high")
 # The smallest grid we accept per axis: WENO5 needs a 3-cell stencil each side, and fewer cells
@@ -170,15 +169,11 @@ def _check_edges(values: np.ndarray, config: SolveConfig, profile: RobotProfile,
 def _save_checkpoint(
     path: Path, values: np.ndarray, chunks: int, deltas: list[float], key: str
 ) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as fh:
             np.savez(fh, values=values, chunks=chunks, deltas=np.asarray(deltas), key=key)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+
+    atomic_write(path, write)
 
 
 def _load_checkpoint(path: Path, key: str) -> tuple[np.ndarray, int, list[float]] | None:

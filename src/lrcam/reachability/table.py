@@ -21,7 +21,6 @@ import dataclasses
 import json
 import math
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +30,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
+
+from lrcam.io import atomic_write
 
 FORMAT_VERSION = 1
 
@@ -167,19 +168,15 @@ def matches(meta: TableMeta, expect: dict[str, Any]) -> list[str]:
 
 
 def save_table(table: ValueTable, path: str | os.PathLike[str]) -> Path:
-    """Write ``table`` to ``path`` atomically (temp file in the same folder, then os.replace)."""
+    """Write ``table`` to ``path`` atomically (:func:`lrcam.io.atomic_write`)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     values = np.asarray(table.values, dtype=np.float32)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as fh:
             np.savez_compressed(fh, values=values, meta=np.array(table.meta.to_json()))
-        os.chmod(tmp, 0o644)  # mkstemp makes it owner-only; a table is not a secret
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+
+    atomic_write(path, write)
     return path
 
 
