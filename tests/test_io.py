@@ -72,3 +72,21 @@ def test_data_path_is_the_package_data_folder():
     assert folder == Path(lrcam.__file__).resolve().parent / "data"
     assert io.data_path("lrcam_burger.msgpack").is_file()
     assert io.data_path("training").is_dir()
+
+
+def test_the_data_folder_is_found_one_way():
+    """Only lrcam.io looks the package's data folder up (no ``__file__`` arithmetic, no second
+    importlib.resources expression), and the shipped files are found through it."""
+    import lrcam
+    from lrcam import reachability
+    from lrcam.policies.lrcam import shipped_checkpoint
+
+    src = Path(lrcam.__file__).resolve().parent
+    others = [
+        str(p.relative_to(src)) for p in src.rglob("*.py")
+        if p.name != "io.py" or p.parent != src
+        if "__file__" in p.read_text() or "importlib.resources" in p.read_text()
+    ]
+    assert others == []
+    assert shipped_checkpoint() == io.data_path("lrcam_burger.msgpack")
+    assert reachability.shipped_path() == io.data_path("hj_burger_d0.3_101.npz")

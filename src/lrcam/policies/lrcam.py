@@ -104,7 +104,9 @@ def _init_fn(agent: Agent) -> Any:
 
 
 def shipped_checkpoint() -> Path:
-    return Path(__file__).resolve().parent.parent / "data" / "lrcam_burger.msgpack"
+    from lrcam.io import data_path
+
+    return data_path("lrcam_burger.msgpack")
 
 
 def make(

@@ -16,7 +16,6 @@ other parameters is recomputed with a warning, never used; a broken file the *us
 from __future__ import annotations
 
 import hashlib
-import importlib.resources
 import json
 import math
 import os
@@ -28,6 +27,7 @@ import hj_reachability as hj
 import jax.numpy as jnp
 
 from lrcam.config import DANGER_RADIUS_M, DT_S, PROFILES, RobotProfile, load_profile
+from lrcam.io import data_path
 from lrcam.reachability.filter import eps_from_drop, max_one_step_drop
 from lrcam.reachability.solve import SolveConfig, SolveResult, solve_value
 from lrcam.reachability.table import (
@@ -96,7 +96,7 @@ def cache_path(profile: RobotProfile, danger_radius: float, config: SolveConfig)
 
 
 def shipped_path() -> Path:
-    return Path(str(importlib.resources.files("lrcam") / "data" / SHIPPED_FILE))
+    return data_path(SHIPPED_FILE)
 
 
 def table_from_result(
