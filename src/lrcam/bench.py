@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from lrcam import env, reachability, scenarios
+from lrcam.checks import positive_int
 from lrcam.config import PROFILES, SimConfig
 from lrcam.control import ControlStep
 from lrcam.policies.hj_common import load_hj
@@ -55,8 +56,7 @@ def time_calls(fn: Callable[[], Any], repeats: int, warmup: int = 1,
     """Call ``fn()`` ``warmup`` times untimed, then ``repeats`` times timed. ``setup()``, if given,
     runs untimed before every call, warm-ups included. ``fn`` must finish its work before it
     returns (JAX: ``jax.block_until_ready``)."""
-    if repeats < 1:
-        raise ValueError(f"repeats must be >= 1, got {repeats}")
+    positive_int(repeats, "repeats")
     for _ in range(warmup):
         if setup is not None:
             setup()
@@ -102,10 +102,8 @@ def bench_sim(
     """Agent-steps per second of the batched simulator (default controllers, difficult scenario,
     observation noise and collision checks included), and of VMAS's ``navigation`` scenario with
     the same number of environments and agents on the CPU."""
-    if num_agents < 1:
-        raise ValueError(f"number of agents must be >= 1, got {num_agents}")
-    if num_envs < 1:
-        raise ValueError(f"number of environments must be >= 1, got {num_envs}")
+    positive_int(num_agents, "number of agents")
+    positive_int(num_envs, "number of environments")
     sim = SimConfig()
     # The paper's r = 1.7 m, or the smallest circle that fits the team 2d apart.
     radius = max(1.7, sim.danger_radius / math.sin(math.pi / max(num_agents, 2)))

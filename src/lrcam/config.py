@@ -7,21 +7,16 @@ dataclasses are frozen and hashable so that they can be passed to ``jax.jit`` as
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from lrcam.checks import non_negative_float, positive_float
 
 # The paper's collision radius d: two robots whose centres are closer than this have collided.
 DANGER_RADIUS_M = 0.3
 # Control period: 10 Hz, the rate of a ROS control loop on a TurtleBot3.
 DT_S = 0.1
-
-
-def _positive(name: str, value: float) -> float:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    return float(value)
 
 
 @dataclass(frozen=True)
@@ -38,9 +33,9 @@ class RobotProfile:
     radius_m: float  # footprint radius [m]
 
     def __post_init__(self) -> None:
-        _positive("v_max", self.v_max)
-        _positive("w_max", self.w_max)
-        _positive("radius", self.radius_m)
+        positive_float(self.v_max, "v_max")
+        positive_float(self.w_max, "w_max")
+        positive_float(self.radius_m, "radius")
         if not self.name:
             raise ValueError("profile name must not be empty")
 
@@ -79,9 +74,9 @@ def load_profile(
         raise ValueError(f"unknown robot profile {spec!r} (built-in: {names}; or a .toml file)")
     changes: dict[str, Any] = {}
     if v_max is not None:
-        changes["v_max"] = _positive("v_max", v_max)
+        changes["v_max"] = positive_float(v_max, "v_max")
     if w_max is not None:
-        changes["w_max"] = _positive("w_max", w_max)
+        changes["w_max"] = positive_float(w_max, "w_max")
     if changes:
         changes["name"] = f"{profile.name}-custom"
         profile = dataclasses.replace(profile, **changes)
@@ -140,10 +135,8 @@ class SimConfig:
     lookahead: float = 0.3
 
     def __post_init__(self) -> None:
-        for name in ("danger_radius", "dt", "goal_tolerance", "time_limit_factor", "lookahead"):
-            _positive(name, getattr(self, name))
-        _positive("goal_gain", self.goal_gain)
+        for name in ("danger_radius", "dt", "goal_tolerance", "time_limit_factor", "lookahead",
+                     "goal_gain"):
+            positive_float(getattr(self, name), name)
         for name in ("pos_noise", "heading_noise", "min_time_limit"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
+            non_negative_float(getattr(self, name), name)

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from lrcam import reachability as hj
+from lrcam.checks import positive_int
 from lrcam.config import SimConfig
 from lrcam.env import FROZEN, TRAVELLING, EnvState, EpisodeStats, PolicyInput
 from lrcam.policies import make_policy
@@ -34,8 +35,7 @@ class ControlStep:
 
     def __init__(self, sim: SimConfig, policy: str = "lrcam", num_robots: int = 2,
                  **options: Any) -> None:
-        if num_robots < 1:
-            raise ValueError(f"num_robots must be >= 1, got {num_robots}")
+        positive_int(num_robots, "num_robots")
         self.sim = dataclasses.replace(sim, pos_noise=0.0, heading_noise=0.0)
         self.n = num_robots
         opts = {k: v for k, v in options.items() if v is not None}

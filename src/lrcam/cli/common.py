@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
+from lrcam import checks
 from lrcam.io import atomic_write_text
+
+T = TypeVar("T")
 
 DEFAULT_TEAM_SIZES = [3, 4, 5, 6]
 
@@ -35,36 +38,28 @@ class Parser(argparse.ArgumentParser):
 # argument types
 
 
+def _argument(parse: Callable[[str], T], text: str) -> T:
+    """``parse(text)`` with its ValueError as argparse's usage error (argparse would otherwise
+    replace the message with "invalid ... value")."""
+    try:
+        return parse(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
 def positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
-def _float(text: str, expected: str) -> float:
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+    return _argument(lambda t: checks.positive_int(checks.read_int(t)), text)
 
 
 def positive_float(text: str) -> float:
-    value = _float(text, "a number")
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
+    return _argument(lambda t: checks.positive_float(checks.read_number(t)), text)
 
 
 def gate_value(text: str) -> float:
     """A positive number or inf (the LR-CAM gate: inf turns it off)."""
-    value = _float(text, "a number or inf")
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number or inf, got {text}")
-    return value
+    return _argument(
+        lambda t: checks.positive_or_inf(checks.read_number(t, "a number or inf")), text
+    )
 
 
 def agent_list(text: str) -> list[int]:

@@ -32,6 +32,7 @@ import hj_reachability as hj
 import jax.numpy as jnp
 import numpy as np
 
+from lrcam.checks import positive_float, positive_int
 from lrcam.config import RobotProfile
 from lrcam.io import atomic_write
 
@@ -92,17 +93,12 @@ class SolveConfig:
         if self.accuracy not in ACCURACIES:
             raise ValueError(f"accuracy must be one of {ACCURACIES}, got {self.accuracy!r}")
         for name in ("extent", "chunk_s", "tol", "window_s", "max_horizon_s"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+            positive_float(getattr(self, name), name)
         if self.window_s < self.chunk_s:
             raise ValueError(
                 f"window_s ({self.window_s}) must be at least chunk_s ({self.chunk_s})"
             )
-        if not (isinstance(self.edge_margin_cells, int) and self.edge_margin_cells >= 1):
-            raise ValueError(
-                f"edge_margin_cells must be a positive integer, got {self.edge_margin_cells!r}"
-            )
+        positive_int(self.edge_margin_cells, "edge_margin_cells")
 
     @property
     def window_chunks(self) -> int:
@@ -211,9 +207,7 @@ def solve_value(
         ConvergenceError: not converged within ``max_horizon_s``.
     """
     config = config or SolveConfig()
-    d = float(danger_radius)
-    if not (math.isfinite(d) and d > 0):
-        raise ValueError(f"danger radius must be a positive finite number, got {danger_radius!r}")
+    d = positive_float(float(danger_radius), "danger radius")
     grid = make_grid(config)
     dynamics = make_dynamics(profile)
     settings = hj.SolverSettings.with_accuracy(

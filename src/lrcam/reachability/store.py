@@ -26,6 +26,7 @@ from typing import Any
 import hj_reachability as hj
 import jax.numpy as jnp
 
+from lrcam.checks import positive_float
 from lrcam.config import DANGER_RADIUS_M, DT_S, PROFILES, RobotProfile, load_profile
 from lrcam.io import data_path
 from lrcam.reachability.filter import eps_from_drop, max_one_step_drop
@@ -205,9 +206,7 @@ def load_table(
     """
     if profile is None or isinstance(profile, str):
         profile = load_profile(profile)
-    d = float(danger_radius)
-    if not (math.isfinite(d) and d > 0):
-        raise ValueError(f"danger radius must be a positive finite number, got {danger_radius!r}")
+    d = positive_float(float(danger_radius), "danger radius")
     config = _config(grid, extent, config)
     expect = expected_meta(profile, d, config)
     if is_shipped(profile, d, config):

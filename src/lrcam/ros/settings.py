@@ -10,11 +10,12 @@ ValueError naming where it came from. No ROS import here: the getter is passed i
 from __future__ import annotations
 
 import argparse
-import math
 import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
+
+from lrcam import checks
 
 # A ROS 1 graph name without a leading slash: segments of [A-Za-z][A-Za-z0-9_]* joined by '/'.
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*$")
@@ -48,35 +49,16 @@ def topic_name(value: Any) -> str:
     return name
 
 
-def _float(value: Any, expected: str) -> float:
-    """float(value), refusing booleans (YAML's true/false would pass as 1/0)."""
-    if isinstance(value, bool):
-        raise ValueError(f"expected {expected}, got {value!r}")
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"expected {expected}, got {value!r}") from None
-
-
 def number(value: Any) -> float:
-    x = _float(value, "a number")
-    if not math.isfinite(x):
-        raise ValueError(f"expected a finite number, got {value!r}")
-    return x
+    return checks.finite_float(checks.read_number(value))
 
 
 def positive(value: Any) -> float:
-    x = number(value)
-    if x <= 0:
-        raise ValueError(f"must be a positive number, got {value!r}")
-    return x
+    return checks.positive_float(checks.read_number(value))
 
 
 def non_negative(value: Any) -> float:
-    x = number(value)
-    if x < 0:
-        raise ValueError(f"must be >= 0, got {value!r}")
-    return x
+    return checks.non_negative_float(checks.read_number(value))
 
 
 def optional_positive(value: Any) -> float | None:
@@ -91,10 +73,10 @@ def optional_gate(value: Any) -> float | None:
     """A positive number or inf (the LR-CAM gate; None = the policy's default)."""
     if value is None or _text(value).lower() in ("", "none"):
         return None
-    x = _float(value, "a positive number or inf")
-    if not x > 0:
-        raise ValueError(f"expected a positive number or inf, got {value!r}")
-    return x
+    try:
+        return checks.positive_or_inf(checks.read_number(value))
+    except ValueError:  # one message for "not a number" and "not positive"
+        raise ValueError(f"expected a positive number or inf, got {value!r}") from None
 
 
 def optional_text(value: Any) -> str | None:
