@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import hj_reachability as hj
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -103,6 +104,10 @@ class SolveConfig:
     @property
     def window_chunks(self) -> int:
         return max(1, round(self.window_s / self.chunk_s))
+
+    @property
+    def max_chunks(self) -> int:
+        return math.ceil(self.max_horizon_s / self.chunk_s)
 
     @property
     def lo(self) -> tuple[float, float, float]:
@@ -182,6 +187,61 @@ def _load_checkpoint(path: Path, key: str) -> tuple[np.ndarray, int, list[float]
         return None
 
 
+def _resume(
+    checkpoint: Path | None, key: str, values: np.ndarray
+) -> tuple[np.ndarray, int, list[float]]:
+    """(values, chunks done, their max |dV|) saved in ``checkpoint`` if it holds this run, else
+    a fresh start from ``values``."""
+    if checkpoint is not None and checkpoint.exists():
+        resumed = _load_checkpoint(checkpoint, key)
+        if resumed is not None:
+            return resumed
+    return values, 0, []
+
+
+def _run_key(profile: RobotProfile, d: float, config: SolveConfig) -> str:
+    """Everything a checkpoint must have been made with to be resumed."""
+    return json.dumps(
+        {"v_max": profile.v_max, "w_max": profile.w_max, "d": d, **config.key()}, sort_keys=True
+    )
+
+
+def _chunk_step(
+    profile: RobotProfile, grid: hj.Grid, config: SolveConfig
+) -> Callable[[jax.Array, int], jax.Array]:
+    """``step(values, k)``: the value ``config.chunk_s`` further back in time after chunk k."""
+    dynamics = make_dynamics(profile)
+    settings = hj.SolverSettings.with_accuracy(
+        config.accuracy, hamiltonian_postprocessor=hj.solver.backwards_reachable_tube
+    )
+
+    def step(values: jax.Array, k: int) -> jax.Array:
+        # Backward in time: from -k*chunk to -(k+1)*chunk (computed from k, no drift).
+        t0, t1 = -k * config.chunk_s, -(k + 1) * config.chunk_s
+        return hj.step(settings, dynamics, grid, t0, values, t1, progress_bar=False)
+
+    return step
+
+
+def _converged(deltas: list[float], config: SolveConfig) -> bool:
+    """max |dV| has stayed below the tolerance over the last ``window_s`` of horizon."""
+    n = config.window_chunks
+    return len(deltas) >= n and max(deltas[-n:]) < config.tol
+
+
+def _progress_bar(config: SolveConfig, done: int, show: bool) -> Any:
+    from tqdm import tqdm  # hj-reachability needs it for its bar; we drive our own per chunk
+
+    return tqdm(
+        total=config.max_chunks,
+        initial=done,
+        disable=not show,
+        unit="chunk",
+        desc=f"HJ tube {config.shape[0]}x{config.shape[1]}x{config.shape[2]}",
+        ascii=True,
+    )
+
+
 def solve_value(
     profile: RobotProfile,
     danger_radius: float,
@@ -209,48 +269,22 @@ def solve_value(
     config = config or SolveConfig()
     d = positive_float(float(danger_radius), "danger radius")
     grid = make_grid(config)
-    dynamics = make_dynamics(profile)
-    settings = hj.SolverSettings.with_accuracy(
-        config.accuracy, hamiltonian_postprocessor=hj.solver.backwards_reachable_tube
-    )
+    # At horizon 0 the value is the signed distance to the danger disc.
     values = np.asarray(jnp.linalg.norm(grid.states[..., :2], axis=-1) - d, dtype=np.float32)
     _check_edges(values, config, profile, d)
-
-    key = json.dumps(
-        {"v_max": profile.v_max, "w_max": profile.w_max, "d": d, **config.key()}, sort_keys=True
-    )
-    chunks = 0
-    deltas: list[float] = []
-    if checkpoint is not None and checkpoint.exists():
-        resumed = _load_checkpoint(checkpoint, key)
-        if resumed is not None:
-            values, chunks, deltas = resumed
-
-    from tqdm import tqdm  # hj-reachability needs it for its bar; we drive our own per chunk
-
-    max_chunks = math.ceil(config.max_horizon_s / config.chunk_s)
+    key = _run_key(profile, d, config)
+    values, chunks, deltas = _resume(checkpoint, key, values)
+    step = _chunk_step(profile, grid, config)
     start = time.perf_counter()
     jvalues = jnp.asarray(values)
-    with tqdm(
-        total=max_chunks,
-        initial=chunks,
-        disable=not progress,
-        unit="chunk",
-        desc=f"HJ tube {config.shape[0]}x{config.shape[1]}x{config.shape[2]}",
-        ascii=True,
-    ) as bar:
-        while True:
-            n = config.window_chunks
-            if len(deltas) >= n and max(deltas[-n:]) < config.tol:
-                break
-            if chunks >= max_chunks:
+    with _progress_bar(config, chunks, progress) as bar:
+        while not _converged(deltas, config):
+            if chunks >= config.max_chunks:
                 raise ConvergenceError(
                     f"value did not converge within {config.max_horizon_s} s of horizon "
                     f"(last max |dV| = {deltas[-1]:.2e}, tolerance {config.tol})"
                 )
-            # Backward in time: from -k*chunk to -(k+1)*chunk (computed from k, no drift).
-            t0, t1 = -chunks * config.chunk_s, -(chunks + 1) * config.chunk_s
-            new = hj.step(settings, dynamics, grid, t0, jvalues, t1, progress_bar=False)
+            new = step(jvalues, chunks)
             delta = float(jnp.max(jnp.abs(new - jvalues)))
             jvalues = new
             chunks += 1
@@ -266,9 +300,5 @@ def solve_value(
     values = np.asarray(jvalues, dtype=np.float32)
     if not np.all(np.isfinite(values)):
         raise ConvergenceError("the solver produced non-finite values")
-    return SolveResult(
-        values=values,
-        horizon_s=round(chunks * config.chunk_s, 9),
-        deltas=deltas,
-        wall_s=time.perf_counter() - start,
-    )
+    return SolveResult(values=values, horizon_s=round(chunks * config.chunk_s, 9), deltas=deltas,
+                       wall_s=time.perf_counter() - start)
