@@ -1,39 +1,12 @@
 """Avoidance controls from the value function and the least-restrictive two-agent HJ filter.
 
-All functions are pure, jit-compiled and batched over arbitrary leading axes of the relative
-states ``x [..., 3]`` (the lrcam convention: agent j seen from agent i, see :mod:`lrcam.dynamics`),
-so the multi-agent baselines can call them on every pair ``[B, N, N, 3]`` at once.
-
-The continuous-time optimal controls of the air3d game come from the gradient of V:
-
-- agent i (evader, maximises V): ``w_i* = w_max * sign(dV/dpx * py - dV/dpy * px - dV/dth)``,
-  the sign of dV/dx . (py, -px, -1), the derivative of the dynamics in w_i;
-- agent j (pursuer, minimises V): ``w_j = -w_max * sign(dV/dth)``, from dV/dx . (0, 0, 1).
-
-Discrete-time rule. At 10 Hz that bang-bang law chatters: a held 0.28 rad turn overshoots the
-switching surface, the sign flips every step and V drifts down until robots collide. The filter's
-avoidance command therefore picks, among the turn rates ``w_max * levels``, the one that maximises
-the *worst case of V one step ahead*: both robots move at v_max on exact arcs for one period, the
-opponent choosing its turn rate from {-w_max, 0, +w_max}.
-
-The default levels are {0, +-w_max/2, +-w_max}. Straight is needed because near the switching
-surface neither full turn is best. The half turns are needed for the chase (the other robot
-right behind, heading almost the same way, V just above 0): with only {0, +-w_max} the best
-one-step choice alternates +w_max, -w_max, that zigzag loses about 0.1 mm of distance per step,
-and over 30 to 60 s it ends in a collision (6 to 11 of 17,488 near-boundary starts at 60 s in our
-runs); a half turn (0.14 rad per step) matches the pursuer's heading instead, and no start
-collided even at 120 s. Seven levels did no better than five. Ties go to the first level in the
-order given (straight first), which keeps the rule deterministic.
-
-The filter (:func:`hj_filter`) follows the default command while V > eps and applies that
-avoidance command when V <= eps. eps is the largest one-step drop of V that the dynamics allow
-(:func:`max_one_step_drop`, measured over the grid): then a default step taken from V > eps cannot
-reach V <= 0, i.e. cannot enter the tube, whatever either robot does during that step; once
-V <= eps the avoidance command holds V up (in continuous time the optimal control keeps V from
-decreasing; what the discrete rule leaves of that is checked by the guarantee test, by
-simulation). A smaller eps voids the argument; a larger one only makes the filter more
-restrictive. For burger at 10 Hz the measured drop is 0.0866 (the distance alone can shrink by
-2 v dt = 0.044 m per step; the turn of the relative frame and theta add the rest), so eps = 0.087.
+Pure, jit-compiled and batched over any leading axes of relative states ``x [..., 3]`` (agent j
+seen from agent i, :mod:`lrcam.dynamics`), so the baselines call them on all pairs at once.
+:func:`hj_filter` passes the default command while V > eps, else applies :func:`avoid_turn`: the
+turn rate in ``w_max * TURN_LEVELS`` with the best worst-case V one step ahead. eps is
+:func:`max_one_step_drop` rounded up (0.087 for burger at 10 Hz), so that no step from V > eps
+enters the tube. Why this discrete rule, these levels and this eps, with the measurements:
+docs/hj.md, "Controls and the filter".
 """
 
 from __future__ import annotations
@@ -51,7 +24,8 @@ from lrcam.dynamics import relative_state, unicycle_step
 from lrcam.reachability.lookup import value_and_grad, values
 from lrcam.reachability.table import TableMeta, ValueTable
 
-# Candidate turn rates of agent i, as fractions of w_max, in tie-break order (see above).
+# Candidate turn rates of agent i, as fractions of w_max, in tie-break order (straight first:
+# the rule is deterministic). Why these five: docs/hj.md.
 TURN_LEVELS: tuple[float, ...] = (0.0, 0.5, -0.5, 1.0, -1.0)
 # The opponent's turn rates considered for the one-step worst case.
 OPPONENT_LEVELS: tuple[float, ...] = (-1.0, 0.0, 1.0)
@@ -228,7 +202,7 @@ def _check_profile(table: ValueTable, profile: RobotProfile) -> None:
 def eps_from_drop(max_drop: float) -> float:
     """The filter margin for a measured largest one-step drop: the drop rounded up to 1 mm.
 
-    The rounding only makes eps a readable number; the argument in the module docstring needs
-    eps >= max_drop and nothing more.
+    The rounding only makes eps a readable number; the argument for the margin (docs/hj.md)
+    needs eps >= max_drop and nothing more.
     """
     return math.ceil(max_drop * 1000.0 - 1e-9) / 1000.0
