@@ -2,8 +2,8 @@
 here, never in tests. Each benchmark returns its result as a dict and times its calls with
 :func:`time_calls` (untimed warm-up calls that compile, then the timed calls: median, p99, min,
 max). Peers run in the same process right after ours, so both see the same machine load and
-the ratio is what to compare across machines. Figures: docs/performance.md, docs/hj.md,
-docs/ros.md.
+the ratio is what to compare across machines. What each measures and the figures:
+docs/performance.md.
 """
 
 from __future__ import annotations
@@ -88,7 +88,7 @@ def machine_info() -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------------------------
-# lrcam bench sim: the batched simulator against VMAS (what is counted: docs/performance.md)
+# lrcam bench sim: the batched simulator against VMAS
 
 
 def bench_sim(
@@ -100,8 +100,8 @@ def bench_sim(
     with_vmas: bool = True,
 ) -> dict[str, Any]:
     """Agent-steps per second of the batched simulator (default controllers, difficult scenario,
-    observation noise and collision checks included), and of VMAS's ``navigation`` scenario with
-    the same number of environments and agents on the CPU."""
+    collision checks included; no observation noise is drawn, as no policy looks), and of VMAS's
+    ``navigation`` scenario with the same number of environments and agents on the CPU."""
     positive_int(num_agents, "number of agents")
     positive_int(num_envs, "number of environments")
     sim = SimConfig()
@@ -208,7 +208,7 @@ def _bench_vmas(
 
 
 # ----------------------------------------------------------------------------------------------
-# lrcam bench hj: HJ value + gradient lookups beside hj-reachability's interpolation (docs/hj.md)
+# lrcam bench hj: HJ value + gradient lookups beside hj-reachability's interpolation
 
 
 def bench_hj(batch: int = 100_000, repeats: int = 20, with_peer: bool = True) -> dict[str, Any]:
@@ -340,7 +340,7 @@ def bench_policy(agents: int = 8, checkpoint: str | None = None,
 
 
 # ----------------------------------------------------------------------------------------------
-# lrcam ros --bench: the team node's tick, without ROS (docs/ros.md)
+# lrcam ros --bench: the team node's tick, without ROS
 
 
 def bench_ticks(sim: SimConfig, policy: str, robots: int, ticks: int = 300,
