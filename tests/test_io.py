@@ -65,6 +65,15 @@ def test_an_os_error_about_the_temporary_file_names_the_target(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_failed_rename_names_the_target_and_leaves_no_temporary_file(tmp_path):
+    target = tmp_path / "out"
+    target.mkdir()  # a folder where the file should go: the rename fails
+    with pytest.raises(OSError) as err:
+        io.atomic_write_text(target, "x")
+    assert err.value.filename == str(target) and err.value.filename2 is None
+    assert [p.name for p in tmp_path.iterdir()] == ["out"] and list(target.iterdir()) == []
+
+
 def test_data_path_is_the_package_data_folder():
     import lrcam
 

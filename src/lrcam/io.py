@@ -24,16 +24,16 @@ def _create_beside(path: Path) -> Path:
             os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
         except FileExistsError:
             continue
+        except OSError as err:  # e.g. a folder we may not write to: say which file we wanted
+            raise _about_target(err, path) from None
         return tmp
     raise FileExistsError(errno.EEXIST, "no free temporary name beside it", str(path))
 
 
-def _name_target(err: OSError, tmp: Path, path: Path) -> None:
-    """An error about the temporary file names the file the user asked for instead."""
-    if err.filename == str(tmp):
-        err.filename = str(path)
-    if err.filename2 == str(tmp):
-        err.filename2 = str(path)
+def _about_target(err: OSError, path: Path) -> OSError:
+    """``err``, an error about the temporary file, as the same error about ``path`` (a failed
+    rename ``tmp -> path`` becomes one about ``path`` alone), with the original's traceback."""
+    return type(err)(err.errno, err.strerror, str(path)).with_traceback(err.__traceback__)
 
 
 def atomic_write(path: str | Path, write: Callable[[str], None]) -> None:
@@ -46,18 +46,14 @@ def atomic_write(path: str | Path, write: Callable[[str], None]) -> None:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        tmp = _create_beside(path)
-    except OSError as err:
-        err.filename = str(path)
-        raise
+    tmp = _create_beside(path)
     try:
         write(str(tmp))
         os.replace(tmp, path)
     except BaseException as err:
         tmp.unlink(missing_ok=True)
-        if isinstance(err, OSError):
-            _name_target(err, tmp, path)
+        if isinstance(err, OSError) and err.filename == str(tmp):
+            raise _about_target(err, path) from None
         raise
 
 
