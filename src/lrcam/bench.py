@@ -2,8 +2,8 @@
 here, never in tests. Each benchmark returns its result as a dict and times its calls with
 :func:`time_calls` (untimed warm-up calls that compile, then the timed calls: median, p99, min,
 max). Peers run in the same process right after ours, so both see the same machine load and
-the ratio is what to compare across machines. Figures: docs/performance.md, docs/hj.md,
-docs/ros.md.
+the ratio is what to compare across machines. What each measures and the figures:
+docs/performance.md.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from lrcam import env, reachability, scenarios
+from lrcam.checks import positive_int
 from lrcam.config import PROFILES, SimConfig
 from lrcam.control import ControlStep
 from lrcam.ros.kinematics import arc_step, quaternion_from_yaw
@@ -50,8 +51,7 @@ def time_calls(fn: Callable[[], Any], repeats: int, warmup: int = 1,
     """Call ``fn()`` ``warmup`` times untimed, then ``repeats`` times timed. ``setup()``, if given,
     runs untimed before every call, warm-ups included. ``fn`` must finish its work before it
     returns (JAX: ``jax.block_until_ready``)."""
-    if repeats < 1:
-        raise ValueError(f"repeats must be >= 1, got {repeats}")
+    positive_int(repeats, "repeats")
     for _ in range(warmup):
         if setup is not None:
             setup()
@@ -83,7 +83,7 @@ def machine_info() -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------------------------
-# lrcam bench sim: the batched simulator against VMAS (what is counted: docs/performance.md)
+# lrcam bench sim: the batched simulator against VMAS
 
 
 def bench_sim(
@@ -95,12 +95,10 @@ def bench_sim(
     with_vmas: bool = True,
 ) -> dict[str, Any]:
     """Agent-steps per second of the batched simulator (default controllers, difficult scenario,
-    observation noise and collision checks included), and of VMAS's ``navigation`` scenario with
-    the same number of environments and agents on the CPU."""
-    if num_agents < 1:
-        raise ValueError(f"number of agents must be >= 1, got {num_agents}")
-    if num_envs < 1:
-        raise ValueError(f"number of environments must be >= 1, got {num_envs}")
+    collision checks included; no observation noise is drawn, as no policy looks), and of VMAS's
+    ``navigation`` scenario with the same number of environments and agents on the CPU."""
+    positive_int(num_agents, "number of agents")
+    positive_int(num_envs, "number of environments")
     sim = SimConfig()
     # The paper's r = 1.7 m, or the smallest circle that fits the team 2d apart.
     radius = max(1.7, sim.danger_radius / math.sin(math.pi / max(num_agents, 2)))
@@ -205,7 +203,7 @@ def _bench_vmas(
 
 
 # ----------------------------------------------------------------------------------------------
-# lrcam bench hj: HJ value + gradient lookups beside hj-reachability's interpolation (docs/hj.md)
+# lrcam bench hj: HJ value + gradient lookups beside hj-reachability's interpolation
 
 
 def bench_hj(batch: int = 100_000, repeats: int = 20, with_peer: bool = True) -> dict[str, Any]:
@@ -321,7 +319,7 @@ def bench_policy(agents: int = 8, checkpoint: str | None = None,
 
 
 # ----------------------------------------------------------------------------------------------
-# lrcam ros --bench: the team node's tick, without ROS (docs/ros.md)
+# lrcam ros --bench: the team node's tick, without ROS
 
 
 def bench_ticks(sim: SimConfig, policy: str, robots: int, ticks: int = 300,
