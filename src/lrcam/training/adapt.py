@@ -43,10 +43,10 @@ def adapt(checkpoint: str | Path, scenario: str, agents: int, iterations: int, o
     # critic starts equal to the critic.
     params = {**params, "target_critic": params["critic"]}
     out = Path(out)
-    with tempfile.TemporaryDirectory(dir=out.parent if out.parent.exists() else None) as tmp:
+    # The run folder sits beside the target, so the final rename never crosses filesystems.
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out.parent, prefix=".lrcam-adapt-") as tmp:
         result = train(cfg, tmp, sim=sim, progress=progress, validation_counts=(agents,),
                        init_params=params)
-        policy = Path(tmp) / "policy.msgpack"
-        out.parent.mkdir(parents=True, exist_ok=True)
-        policy.replace(out)
+        (Path(tmp) / "policy.msgpack").replace(out)
     return {k: v for k, v in result.items() if k.startswith(("val_", "iteration"))}
