@@ -232,6 +232,19 @@ def test_cache_file_with_other_parameters_is_recomputed(small, cache):
     assert (np.asarray(table.values) <= 0).sum() > (np.asarray(small.values) <= 0).sum()
 
 
+def test_cache_file_with_an_impossible_margin_is_recomputed_not_used(small, cache):
+    """A cached table whose meta says eps = -5 (everything else valid) would switch the filter
+    off: it is broken, recomputed with a warning, and the filter acts again."""
+    cfg = R.SolveConfig(shape=(SMALL,) * 3)
+    path = R.cache_path(BURGER, 0.3, cfg)
+    meta = json.loads(small.meta.to_json())
+    _rewrite(R.save_table(small, path), path, meta=json.dumps({**meta, "eps": -5.0}))
+    with pytest.warns(R.CacheWarning, match=r"eps must be positive, got -5.0; recomputing"):
+        table = R.load_table(BURGER, grid=SMALL, progress=False)
+    assert table.meta.eps == small.meta.eps > 0
+    assert R.read_table(path).meta.eps == small.meta.eps
+
+
 # ------------------------------------------------------------------------------------------------
 # file format
 
@@ -257,6 +270,21 @@ def test_table_file_round_trip_uses_no_pickle(small, tmp_path):
     np.testing.assert_array_equal(np.asarray(back.values), np.asarray(small.values))
 
 
+_META_CHANGES = {
+    "eps": lambda m: {"eps": -5.0},
+    "eps_zero": lambda m: {"eps": 0.0},
+    "eps_small": lambda m: {"eps": m["max_drop"] / 2},
+    "drop": lambda m: {"max_drop": -0.1},
+    "tol": lambda m: {"tol": 0.0},
+    "eps_dt": lambda m: {"eps_dt": -0.1},
+    "horizon": lambda m: {"horizon_s": 0.0},
+    "speed": lambda m: {"v_max": -0.22},
+    "extent": lambda m: {"extent": 0.2},
+    "window": lambda m: {"window_s": 0.01},
+    "margin": lambda m: {"edge_margin_cells": -1},
+}
+
+
 @pytest.mark.parametrize(
     ("change", "match"),
     [
@@ -269,6 +297,18 @@ def test_table_file_round_trip_uses_no_pickle(small, tmp_path):
         ("field", "metadata fields differ"),
         ("positive_disc", "V > 0 on the danger disc"),
         ("pickle", "not a readable .npz"),
+        ("eps", "eps must be positive, got -5.0"),
+        ("eps_zero", "eps must be positive"),
+        ("eps_small", "is not the one-step drop"),
+        ("drop", "is not the one-step drop"),
+        ("tol", "tol must be positive"),
+        ("eps_dt", "eps_dt must be positive"),
+        ("horizon", "horizon_s must be positive"),
+        ("speed", "v_max must be positive"),
+        ("extent", "must exceed the danger radius"),
+        ("window", "window_s 0.01 is shorter than chunk_s"),
+        ("margin", "edge_margin_cells must be >= 0"),
+        ("above_distance", "V exceeds the signed distance"),
     ],
 )
 def test_user_given_broken_table_is_a_value_error_naming_the_file(small, tmp_path, change, match):
@@ -293,6 +333,11 @@ def test_user_given_broken_table_is_a_value_error_naming_the_file(small, tmp_pat
         _rewrite(good, bad, meta=json.dumps({**meta, "extra": 1}))
     elif change == "positive_disc":
         _rewrite(good, bad, values=np.abs(values))
+    elif change in _META_CHANGES:
+        _rewrite(good, bad, meta=json.dumps({**meta, **_META_CHANGES[change](meta)}))
+    elif change == "above_distance":
+        values[-1, -1, :] = 10.0  # a corner of the grid, far outside the tube
+        _rewrite(good, bad, values=values)
     elif change == "pickle":
         with open(bad, "wb") as fh:
             np.savez(fh, values=np.array([object()], dtype=object), meta=np.array("{}"))

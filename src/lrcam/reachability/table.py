@@ -11,8 +11,10 @@ File format (version :data:`FORMAT_VERSION`): a compressed ``.npz`` read with
   both end points, theta periodic without an end point: index 0 is theta = -pi = +pi);
 - ``meta``: a 0-d unicode array holding a JSON object (:class:`TableMeta`'s fields).
 
-Loading validates the format version, the field types, the array shape and dtype, that every value
-is finite, that V <= 0 on the danger disc, and (when asked) that the parameters match.
+Loading validates the format version, the field types, that every field is physically possible
+(:func:`physical_problem`: positive speeds, periods and tolerances, eps the one-step drop rounded
+up to 1 mm), the array shape and dtype, that every value is finite, that V <= 0 on the danger
+disc and V <= the signed distance everywhere, and (when asked) that the parameters match.
 """
 
 from __future__ import annotations
@@ -127,9 +129,37 @@ def _meta_from_json(text: str, where: str) -> TableMeta:
             raise TableError(f"{where}: metadata {name} is not a string")
     if type(raw["edge_margin_cells"]) is not int:
         raise TableError(f"{where}: metadata edge_margin_cells is not an integer")
-    if raw["extent"] <= 0 or raw["danger_radius"] <= 0:
-        raise TableError(f"{where}: metadata extent and danger_radius must be positive")
-    return TableMeta(**raw)
+    meta = TableMeta(**raw)
+    problem = physical_problem(meta)
+    if problem:
+        raise TableError(f"{where}: metadata {problem}")
+    return meta
+
+
+# One millimetre: eps is the largest one-step drop rounded up to it (filter.eps_from_drop).
+_EPS_ROUNDING = 1e-3
+
+
+def physical_problem(meta: TableMeta) -> str | None:
+    """What makes ``meta`` impossible for a converged safety-value table (None if nothing).
+
+    A table whose margin is not positive, or smaller than the one-step drop it was measured
+    from, would let the filter act too late or never (a negative eps switches it off)."""
+    for name in ("v_max", "w_max", "danger_radius", "extent", "tol", "chunk_s", "window_s",
+                 "horizon_s", "eps_dt", "eps"):
+        if not getattr(meta, name) > 0:
+            return f"{name} must be positive, got {getattr(meta, name)!r}"
+    if meta.extent <= meta.danger_radius:
+        return (f"extent {meta.extent!r} must exceed the danger radius "
+                f"{meta.danger_radius!r}")
+    if meta.window_s < meta.chunk_s:
+        return f"window_s {meta.window_s!r} is shorter than chunk_s {meta.chunk_s!r}"
+    if meta.edge_margin_cells < 0:
+        return f"edge_margin_cells must be >= 0, got {meta.edge_margin_cells!r}"
+    if not 0 <= meta.max_drop <= meta.eps <= meta.max_drop + _EPS_ROUNDING + 1e-9:
+        return (f"eps {meta.eps!r} is not the one-step drop max_drop {meta.max_drop!r} "
+                f"rounded up to 1 mm")
+    return None
 
 
 @jax.tree_util.register_pytree_node_class
@@ -218,6 +248,10 @@ def read_table(path: str | os.PathLike[str], expect: dict[str, Any] | None = Non
     inside = np.hypot(cx[:, None], cy[None, :]) <= meta.danger_radius
     if np.any(values[inside] > 1e-6):
         raise TableError(f"{where}: V > 0 on the danger disc, not a safety value table")
+    # V is a minimum over time of the signed distance, so never above the distance now.
+    signed = np.hypot(cx[:, None], cy[None, :]) - meta.danger_radius
+    if np.any(values > signed[:, :, None] + 1e-4):
+        raise TableError(f"{where}: V exceeds the signed distance, not a safety value table")
     if expect:
         bad = matches(meta, expect)
         if bad:
