@@ -93,3 +93,23 @@ def positive_int(value: Any, name: str = "") -> int:
     if value < 1:
         raise _error(name, "must be >= 1", value)
     return int(value)
+
+
+def int_in(value: Any, name: str, lo: int, hi: int | None = None) -> int:
+    """An integer (not a boolean) with lo <= value (<= hi)."""
+    rule = f"must be an integer >= {lo}" if hi is None else f"must be an integer in [{lo}, {hi}]"
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise _error(name, rule, value)
+    n = int(value)
+    if n < lo or (hi is not None and n > hi):
+        raise _error(name, rule, value)
+    return n
+
+
+def number_in(value: Any, name: str, lo: float, hi: float, lo_open: bool = False) -> float:
+    """A finite number (not a boolean) in [lo, hi], or (lo, hi] with ``lo_open``."""
+    rule = f"must be a number in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
+    x = _real(value, name, rule)
+    if not (math.isfinite(x) and (x > lo if lo_open else x >= lo) and x <= hi):
+        raise _error(name, rule, value)
+    return x

@@ -24,10 +24,11 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
+from lrcam.checks import int_in, positive_float
 from lrcam.io import atomic_write_bytes
 from lrcam.learned.agent import Agent
 from lrcam.learned.model import ModelConfig, Networks, Params
-from lrcam.learned.observation import ObservationConfig
+from lrcam.learned.observation import MAX_SLOTS_DECLARED, ObservationConfig
 
 FORMAT_TRAIN = "lrcam-train"
 FORMAT_POLICY = "lrcam-policy"
@@ -95,21 +96,42 @@ def json_field(state: dict[str, Any], key: str, path: Path) -> Any:
 def restore_arrays(template: Any, stored: Any, path: Path, what: str) -> Any:
     """Stored arrays into the template's structure, checking every shape."""
     flat_t = jax.tree_util.tree_flatten_with_path(serialization.to_state_dict(template))[0]
+    if not isinstance(stored, dict):
+        raise CheckpointError(f"checkpoint {str(path)!r}: {what} are missing")
     try:
         restored = serialization.from_state_dict(template, stored)
-    except (KeyError, ValueError, TypeError) as err:
+    except (KeyError, ValueError, TypeError, AttributeError) as err:
         raise CheckpointError(
             f"checkpoint {str(path)!r}: {what} do not match the model ({err})"
         ) from None
     flat_r = jax.tree_util.tree_flatten_with_path(serialization.to_state_dict(restored))[0]
     for (kp, t), (_, r) in zip(flat_t, flat_r, strict=True):
+        name = jax.tree_util.keystr(kp)
         if np.shape(t) != np.shape(r):
-            name = jax.tree_util.keystr(kp)
             raise CheckpointError(
                 f"checkpoint {str(path)!r}: {what} {name} has shape {np.shape(r)}, "
                 f"the model needs {np.shape(t)}"
             )
+        want, have = np.asarray(t).dtype, np.asarray(r).dtype
+        if have != want:
+            raise CheckpointError(f"checkpoint {str(path)!r}: {what} {name} is {have}, "
+                                  f"the model needs {want}")
+        if have.kind == "f" and not np.all(np.isfinite(r)):
+            raise CheckpointError(f"checkpoint {str(path)!r}: {what} {name} holds NaN or "
+                                  "infinity")
     return jax.tree_util.tree_map(jnp.asarray, restored)
+
+
+def _check_profile(profile: Any, path: Path) -> None:
+    """The robot a checkpoint was trained for: a map with positive v_max and w_max."""
+    try:
+        if not isinstance(profile, dict):
+            raise ValueError(f"profile must be a map, got {profile!r}")
+        for name in ("v_max", "w_max"):
+            if name in profile:
+                positive_float(profile[name], f"profile {name}")
+    except ValueError as err:
+        raise CheckpointError(f"checkpoint {str(path)!r}: {err}") from None
 
 
 def _train_agent(cfg: Any, path: Path) -> Agent:
@@ -138,11 +160,12 @@ def load_policy_checkpoint(path: str | Path) -> tuple[Agent, Params, dict[str, A
                                       for k, v in json_field(state, "model", p).items()}
             model = ModelConfig(**fields)
             obs = ObservationConfig(**json_field(state, "observation", p))
-            slots = int(state["slots"])
-        except (TypeError, ValueError, KeyError) as err:
+            slots = int_in(state["slots"], "slots", 1, MAX_SLOTS_DECLARED)
+        except (TypeError, ValueError, KeyError, AttributeError) as err:
             raise CheckpointError(f"checkpoint {str(p)!r}: settings are broken ({err})") from None
         agent = Agent(Networks(model, slots, obs.history, obs.action_history), obs)
         meta = {"profile": json_field(state, "profile", p), "info": json_field(state, "info", p)}
+    _check_profile(meta["profile"], p)
     template = agent.nets.init(jax.random.key(0))
     net_t = {k: v for k, v in template.items() if k != "target_critic"}
     stored = state.get("params")

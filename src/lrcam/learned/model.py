@@ -21,10 +21,13 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from lrcam.checks import int_in
 from lrcam.env import NUM_ACTIONS
 from lrcam.learned.observation import NUM_FEATURES
 
 Params = dict[str, Any]
+MAX_WIDTH = 4096  # largest LSTM, latent or MLP width a ModelConfig accepts
+MAX_LAYERS = 8
 
 
 @dataclass(frozen=True)
@@ -38,6 +41,16 @@ class ModelConfig:
     hidden: int = 64
     latent: int = 16
     mlp: tuple[int, ...] = (128, 128)
+
+    def __post_init__(self) -> None:
+        # Bounded, so a checkpoint's declared sizes cannot ask for an absurd network.
+        int_in(self.hidden, "hidden", 1, MAX_WIDTH)
+        int_in(self.latent, "latent", 1, MAX_WIDTH)
+        if not isinstance(self.mlp, tuple) or len(self.mlp) > MAX_LAYERS:
+            raise ValueError(f"mlp must be a list of at most {MAX_LAYERS} layer widths, "
+                             f"got {self.mlp!r}")
+        for w in self.mlp:
+            int_in(w, "mlp width", 1, MAX_WIDTH)
 
 
 class _MaskedLSTM(nn.Module):

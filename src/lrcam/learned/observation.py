@@ -27,12 +27,14 @@ from jax import Array
 
 from lrcam import env
 from lrcam import reachability as hj
+from lrcam.checks import int_in, positive_float
 from lrcam.config import SimConfig
 from lrcam.env import EnvState
 from lrcam.scenarios.base import EpisodeSpec
 
 NUM_FEATURES = 5
 MIN_SLOTS = 2  # a frame has at least this many slots, so one neighbour can be listed twice
+MAX_SLOTS_DECLARED = 64  # the largest neighbour count a config or checkpoint may declare
 
 
 @dataclass(frozen=True)
@@ -50,12 +52,10 @@ class ObservationConfig:
     action_history: int = 3
 
     def __post_init__(self) -> None:
-        if self.top_k < 0:
-            raise ValueError(f"top_k must be >= 0, got {self.top_k}")
-        if self.history < 1:
-            raise ValueError(f"history must be >= 1, got {self.history}")
-        if self.action_history < 0:
-            raise ValueError(f"action_history must be >= 0, got {self.action_history}")
+        int_in(self.top_k, "top_k", 0, MAX_SLOTS_DECLARED)
+        positive_float(self.value_clip, "value_clip")
+        int_in(self.history, "history", 1, 64)
+        int_in(self.action_history, "action_history", 0, 64)
 
     def slots(self, num_agents: int) -> int:
         m = max(num_agents - 1, 1)

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from lrcam.checks import int_in, non_negative_float, number_in
 from lrcam.io import read_toml
 from lrcam.learned.agent import DEFAULT_GATE
 from lrcam.learned.model import ModelConfig
@@ -19,6 +20,7 @@ from lrcam.learned.observation import ObservationConfig
 from lrcam.rewards import DEFAULT_DANGER_GAIN, REWARD_KINDS
 
 META_MODES = ("fomaml", "maml", "multitask")
+MAX_SEED = 2**32 - 1  # numpy's and JAX's seeds both take every value up to it
 TRAIN_SCENARIOS = ("difficult", "moderate", "crossing")
 
 
@@ -125,30 +127,8 @@ class TrainConfig:
     observation: ObservationConfig = field(default_factory=ObservationConfig)
 
     def __post_init__(self) -> None:
-        if not self.agents or any((not isinstance(n, int)) or n < 2 for n in self.agents):
-            raise ValueError(f"agents must be team sizes >= 2, got {self.agents!r}")
-        for s in self.scenarios:
-            if s not in TRAIN_SCENARIOS:
-                raise ValueError(f"training scenarios are {'/'.join(TRAIN_SCENARIOS)}, got {s!r}")
-        if self.scenarios == ("crossing",) and 2 not in self.agents:
-            raise ValueError("the crossing scenario makes tasks for 2-robot teams only; "
-                             "agents must include 2")
-        a_lo, a_hi = self.crossing_angle_range
-        if not (0 < a_lo <= a_hi <= 180):
-            raise ValueError(f"crossing_angle_range must be 0 < lo <= hi <= 180 deg, got "
-                             f"{self.crossing_angle_range!r}")
-        if self.reward not in REWARD_KINDS:
-            raise ValueError(f"reward must be one of {REWARD_KINDS}, got {self.reward!r}")
-        if self.meta not in META_MODES:
-            raise ValueError(f"meta must be one of {META_MODES}, got {self.meta!r}")
-        lo, hi = self.radius_range
-        if not (0 < lo <= hi):
-            raise ValueError(f"radius_range must be 0 < lo <= hi, got {self.radius_range!r}")
-        for name in ("envs_per_task", "steps", "epochs", "minibatches", "iterations",
-                     "eval_every", "eval_trials", "checkpoint_every", "elbo_stride"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        self._check_tasks()
+        self._check_numbers()
         if self.envs_per_task % 2 and self.meta != "multitask":
             raise ValueError("envs_per_task must be even for MAML (support/query halves)")
         if self.envs_per_task % self.minibatches:
@@ -156,17 +136,64 @@ class TrainConfig:
                 f"envs_per_task ({self.envs_per_task}) must be a multiple of minibatches "
                 f"({self.minibatches})"
             )
-        if not self.validation_gate > 0:
-            raise ValueError(f"validation_gate must be positive (or inf), got "
-                             f"{self.validation_gate!r}")
-        for name in ("gamma", "gae_lambda"):
+        if not isinstance(self.model, ModelConfig) or not isinstance(self.observation,
+                                                                       ObservationConfig):
+            raise ValueError("model and observation must be [model] and [observation] tables")
+
+    def _check_tasks(self) -> None:
+        if (not isinstance(self.agents, tuple) or not self.agents
+                or any(isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= 64
+                       for n in self.agents)):
+            raise ValueError(f"agents must be team sizes in [2, 64], got {self.agents!r}")
+        if not isinstance(self.scenarios, tuple) or not self.scenarios:
+            raise ValueError(f"scenarios must be a list of scenario names, got {self.scenarios!r}")
+        for s in self.scenarios:
+            if s not in TRAIN_SCENARIOS:
+                raise ValueError(f"training scenarios are {'/'.join(TRAIN_SCENARIOS)}, got {s!r}")
+        if self.scenarios == ("crossing",) and 2 not in self.agents:
+            raise ValueError("the crossing scenario makes tasks for 2-robot teams only; "
+                             "agents must include 2")
+        for name, top in (("crossing_angle_range", 180.0), ("radius_range", 100.0)):
+            pair = getattr(self, name)
+            if not isinstance(pair, tuple) or len(pair) != 2:
+                raise ValueError(f"{name} must be two numbers [lo, hi], got {pair!r}")
+            lo = number_in(pair[0], name, 0.0, top, lo_open=True)
+            if number_in(pair[1], name, 0.0, top, lo_open=True) < lo:
+                raise ValueError(f"{name} must be 0 < lo <= hi <= {top:g}, got {pair!r}")
+        if self.reward not in REWARD_KINDS:
+            raise ValueError(f"reward must be one of {REWARD_KINDS}, got {self.reward!r}")
+        if self.meta not in META_MODES:
+            raise ValueError(f"meta must be one of {META_MODES}, got {self.meta!r}")
+        int_in(self.max_frozen, "max_frozen", 0)
+        number_in(self.stop_and_stay_prob, "stop_and_stay_prob", 0.0, 1.0)
+
+    def _check_numbers(self) -> None:
+        """Every number finite, of its type and in its range (``true`` is not a number)."""
+        for name in ("envs_per_task", "steps", "epochs", "minibatches", "iterations",
+                     "eval_every", "eval_trials", "checkpoint_every", "elbo_stride",
+                     "lr_decay_iterations"):
             v = getattr(self, name)
-            if not 0 < v <= 1:
-                raise ValueError(f"{name} must be in (0, 1], got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        int_in(self.heatup_iterations, "heatup_iterations", 0)
+        int_in(self.seed, "seed", 0, MAX_SEED)
+        for name in ("gamma", "gae_lambda", "lr_final_fraction", "target_tau"):
+            number_in(getattr(self, name), name, 0.0, 1.0, lo_open=True)
         for name in ("lr_vae", "lr_critic", "lr_actor", "clip", "max_grad_norm", "reward_scale"):
             v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
+            if isinstance(v, bool) or not isinstance(v, int | float) or not (
+                    math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive number, got {v!r}")
+        for name in ("danger_weight", "kl_beta", "entropy", "elbo_weight", "vae_kl_weight",
+                     "inner_lr", "time_budget_min"):
+            non_negative_float(getattr(self, name), name)
+        if not isinstance(self.rl_through_encoder, bool):
+            raise ValueError(f"rl_through_encoder must be true or false, got "
+                             f"{self.rl_through_encoder!r}")
+        if isinstance(self.validation_gate, bool) or not (
+                isinstance(self.validation_gate, int | float) and self.validation_gate > 0):
+            raise ValueError(f"validation_gate must be positive (or inf), got "
+                             f"{self.validation_gate!r}")
 
     @property
     def max_agents(self) -> int:

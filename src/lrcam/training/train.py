@@ -15,10 +15,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
@@ -121,6 +124,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, sim: SimConfig | None = None,
                 break
             batches, stats = run_iteration(run)
             it = prog["iteration"]
+            _stop_if_diverged(run, stats, folder)
             prog["wall_s"] = start_wall + time.perf_counter() - t0
             record: dict[str, Any] = {"iteration": it, "agent_steps": prog["agent_steps"],
                                       "wall_s": round(prog["wall_s"], 2)}
@@ -175,6 +179,23 @@ def _validate_and_keep_best(run: Run, folder: Path, counts: tuple[int, ...]) -> 
         save_policy(folder / "best.msgpack", run.agent, run.ts.params, profile_dict(run.sim),
                     {"iteration": it, **val})
     return val
+
+
+class TrainingDiverged(ValueError):
+    """A loss or a parameter became NaN or infinite; the run's last checkpoint is kept."""
+
+
+def _stop_if_diverged(run: Run, stats: dict[str, float], folder: Path) -> None:
+    """Stop at the first non-finite loss or parameter, before anything of it is written."""
+    bad = sorted(k for k, v in stats.items() if not math.isfinite(v))
+    finite = jax.tree_util.tree_reduce(
+        lambda acc, x: acc & jnp.all(jnp.isfinite(x)), run.ts.params, jnp.bool_(True))
+    if bad or not bool(finite):
+        what = f"{', '.join(bad)} not finite" if bad else "a parameter is not finite"
+        ck = folder / "checkpoint.msgpack"
+        kept = f"the last good checkpoint is {str(ck)!r}" if ck.exists() else "nothing was saved"
+        raise TrainingDiverged(f"training stopped at iteration {run.prog['iteration']}: {what} "
+                               f"(check the learning rates and loss weights); {kept}")
 
 
 def _save(run: Run, folder: Path) -> None:
