@@ -7,12 +7,11 @@ A TOML file given to ``lrcam train --config`` may set any field (nested tables `
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lrcam.checks import int_in, non_negative_float, number_in
+from lrcam.checks import int_in, non_negative_float, number_in, positive_float
 from lrcam.io import read_toml
 from lrcam.learned.agent import DEFAULT_GATE
 from lrcam.learned.model import ModelConfig
@@ -180,10 +179,7 @@ class TrainConfig:
         for name in ("gamma", "gae_lambda", "lr_final_fraction", "target_tau"):
             number_in(getattr(self, name), name, 0.0, 1.0, lo_open=True)
         for name in ("lr_vae", "lr_critic", "lr_actor", "clip", "max_grad_norm", "reward_scale"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not (
-                    math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a positive number, got {v!r}")
+            positive_float(getattr(self, name), name)
         for name in ("danger_weight", "kl_beta", "entropy", "elbo_weight", "vae_kl_weight",
                      "inner_lr", "time_budget_min"):
             non_negative_float(getattr(self, name), name)
