@@ -46,6 +46,10 @@ def test_simulate_custom_scenario_reaches_goals(tmp_path, capsys):
         (["bench", "sim", "--envs", "0"], "--envs: must be >= 1"),
         (["simulate", "--scenario", "crossing", "--agents", "3"],
          "the crossing scenario has 2 robots, got 3"),
+        (["simulate", "--seed", "1180591620717411303424"],
+         "--seed: must be an integer in [0, 4294967295], got 1180591620717411303424"),
+        (["evaluate", "--seed", "-1"], "--seed: must be an integer in [0, 4294967295], got -1"),
+        (["reproduce", "--out", "x", "--seed", "2.5"], "--seed: expected an integer, got '2.5'"),
     ],
 )
 def test_bad_input_is_one_line_with_exit_code_2(argv, message, capsys):

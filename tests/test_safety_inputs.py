@@ -31,6 +31,7 @@ from lrcam.training.train import TrainingDiverged, train
     ("time_budget_min", -1.0, "time_budget_min must be >= 0"),
     ("epochs", True, "epochs must be an integer >= 1, got True"),
     ("seed", 1180591620717411303424, "seed must be an integer in [0, 4294967295]"),
+    ("seed", -1, "seed must be an integer in [0, 4294967295]"),
     ("max_frozen", -3, "max_frozen must be an integer >= 0, got -3"),
     ("radius_range", [1.0, 2.0, 3.0], "radius_range must be two numbers"),
     ("radius_range", [math.nan, 1.7], "radius_range must be a number in (0, 100]"),

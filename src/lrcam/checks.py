@@ -95,6 +95,14 @@ def positive_int(value: Any, name: str = "") -> int:
     return int(value)
 
 
+MAX_SEED = 2**32 - 1  # seeds are 0 .. MAX_SEED: numpy's and JAX's PRNGs both take all of them
+
+
+def seed(value: Any, name: str = "") -> int:
+    """A random seed: an integer in [0, MAX_SEED]."""
+    return int_in(value, name, 0, MAX_SEED)
+
+
 def int_in(value: Any, name: str, lo: int, hi: int | None = None) -> int:
     """An integer (not a boolean) with lo <= value (<= hi)."""
     rule = f"must be an integer >= {lo}" if hi is None else f"must be an integer in [{lo}, {hi}]"

@@ -51,6 +51,10 @@ def positive_int(text: str) -> int:
     return _argument(lambda t: checks.positive_int(checks.read_int(t)), text)
 
 
+def seed_value(text: str) -> int:
+    return _argument(lambda t: checks.seed(checks.read_int(t)), text)
+
+
 def positive_float(text: str) -> float:
     return _argument(lambda t: checks.positive_float(checks.read_number(t)), text)
 
@@ -103,7 +107,8 @@ def add_scenario_args(p: argparse.ArgumentParser, team_sizes: bool = False) -> N
     g.add_argument("--frozen", type=int, default=0, help="robots that never move (0)")
     g.add_argument("--no-stop-and-stay", action="store_true",
                    help="robots that reach their goal leave the arena instead of staying")
-    g.add_argument("--seed", type=int, default=0, help="random seed (0)")
+    g.add_argument("--seed", type=seed_value, default=0,
+                   help=f"random seed, 0 .. {checks.MAX_SEED} (0)")
 
 
 def sim_config(args: argparse.Namespace) -> Any:

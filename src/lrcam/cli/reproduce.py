@@ -11,7 +11,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from lrcam.cli.common import positive_int
+from lrcam import checks
+from lrcam.cli.common import positive_int, seed_value
 
 
 def register(sub: Any) -> None:
@@ -24,7 +25,8 @@ def register(sub: Any) -> None:
                    "moderate, trajectories, training; default: all)")
     p.add_argument("--trials", type=positive_int, help="episodes per repeat (100)")
     p.add_argument("--repeats", type=positive_int, help="repeats per evaluation (5)")
-    p.add_argument("--seed", type=int, default=0, help="evaluation seed (0)")
+    p.add_argument("--seed", type=seed_value, default=0,
+                   help=f"evaluation seed, 0 .. {checks.MAX_SEED} (0)")
     p.add_argument("--adapt-iterations", type=positive_int,
                    help="lrcam adapt iterations for Table I (20)")
     p.add_argument("--training-logs", help="folder with the training runs' metrics.jsonl "
