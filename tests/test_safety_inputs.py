@@ -116,7 +116,8 @@ def test_a_diverging_run_stops_on_its_first_step_and_saves_nothing_of_it(tmp_pat
         train(cfg, run, progress=False, init_params=poisoned)
     assert not (run / "checkpoint.msgpack").exists()
     assert not (run / "policy.msgpack").exists()
-    assert (run / "metrics.jsonl").read_text() == "" if (run / "metrics.jsonl").exists() else True
+    metrics = run / "metrics.jsonl"
+    assert not metrics.exists() or metrics.read_text() == ""
     # A healthy run of the same config trains and keeps its checkpoint.
     done = train(dataclasses.replace(cfg, iterations=1), tmp_path / "ok", progress=False)
     assert done["iteration"] == 1 and (tmp_path / "ok" / "checkpoint.msgpack").exists()

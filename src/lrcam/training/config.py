@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lrcam.checks import int_in, non_negative_float, number_in, positive_float, seed
+from lrcam.checks import int_in, non_negative_float, number_in, positive_float
+from lrcam.checks import seed as check_seed
 from lrcam.io import read_toml
 from lrcam.learned.agent import DEFAULT_GATE
 from lrcam.learned.model import ModelConfig
@@ -174,7 +175,7 @@ class TrainConfig:
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
         int_in(self.heatup_iterations, "heatup_iterations", 0)
-        seed(self.seed, "seed")
+        check_seed(self.seed, "seed")
         for name in ("gamma", "gae_lambda", "lr_final_fraction", "target_tau"):
             number_in(getattr(self, name), name, 0.0, 1.0, lo_open=True)
         for name in ("lr_vae", "lr_critic", "lr_actor", "clip", "max_grad_norm", "reward_scale"):
