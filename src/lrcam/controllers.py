@@ -121,14 +121,22 @@ def register_controller(name: str, fn: ControllerFn) -> int:
     return len(_REGISTRY) - 1
 
 
+def last_waypoint(waypoints: Array) -> Array:
+    """Index of each path's last waypoint before its padding [..., ] (a path is padded by
+    repeating its last waypoint, so the first of the trailing copies)."""
+    w = waypoints.shape[-2]
+    moves = jnp.any(waypoints[..., 1:, :] != waypoints[..., :-1, :], axis=-1)  # [..., W-1]
+    return jnp.max(jnp.where(moves, jnp.arange(1, w), 0), axis=-1)
+
+
 def advance_waypoints(pose: Array, waypoints: Array, index: Array, lookahead: float) -> Array:
-    """Move each robot's waypoint index on once it is within ``lookahead`` (never past the last)."""
-    last = waypoints.shape[-2] - 1
-    if last == 0:  # a single waypoint (the goal): nothing to advance, skip the gather
+    """Move each robot's waypoint index on once it is within ``lookahead`` (never past the last
+    one before the padding, so padding a path by repeating its last waypoint changes nothing)."""
+    if waypoints.shape[-2] == 1:  # a single waypoint (the goal): nothing to advance
         return index
     current = jnp.take_along_axis(waypoints, index[..., None, None], axis=-2)[..., 0, :]
     near = jnp.linalg.norm(current - pose[..., :2], axis=-1) < lookahead
-    return jnp.where(near & (index < last), index + 1, index)
+    return jnp.where(near & (index < last_waypoint(waypoints)), index + 1, index)
 
 
 def lookahead_point(

@@ -20,7 +20,9 @@ such commands. Physics:
   ``heading_noise``): :func:`observe` draws it from the state's key, which every step renews, so
   each step has one fixed noisy view. It is drawn only by the policies that look (drawing it
   costs as much as the rest of the step). A robot knows its own pose exactly (odometry); the
-  true state drives physics and metrics.
+  true state drives physics and metrics. The noise key is one for the whole batch, or one per
+  episode (``run_episodes(noise_keys=...)``): then an episode's noise depends on its own key
+  only, not on the batch it runs in (fixed test suites batch many layouts together).
 """
 
 from __future__ import annotations
@@ -72,7 +74,7 @@ class EnvState(NamedTuple):
     status: Array  # [B, N] int32, one of the status codes above
     waypoint: Array  # current waypoint index of path followers [B, N] int32
     step: Array  # steps taken [B] int32
-    key: Array  # PRNG key of this step's observation noise (see observe)
+    key: Array  # PRNG key of this step's observation noise (see observe): one, or one [B]
     stats: EpisodeStats
 
 
@@ -120,10 +122,25 @@ def _min_separation(dist2: Array, arena: Array) -> Array:
     return jnp.sqrt(jnp.min(jnp.where(pair, dist2, jnp.inf), axis=(1, 2)))
 
 
+def _normal(key: Array, shape: tuple[int, ...], dtype: Any) -> Array:
+    """Standard normal noise of ``shape`` [B, ...] from one key, or from one key per episode [B]
+    (episode b's noise then depends on key b alone)."""
+    if key.ndim == 0:
+        return jax.random.normal(key, shape, dtype)
+    return jax.vmap(lambda k: jax.random.normal(k, shape[1:], dtype))(key)
+
+
+def _next_key(key: Array) -> Array:
+    """The key of the next step (each key of a batch of keys renewed on its own)."""
+    if key.ndim == 0:
+        return jax.random.split(key)[0]
+    return jax.vmap(lambda k: jax.random.split(k)[0])(key)
+
+
 def observe(sim: SimConfig, state: EnvState) -> Array:
     """The poses [B, N, 3] as the other robots see them now (true pose + white noise)."""
     pose = state.pose
-    noise = jax.random.normal(state.key, pose.shape, pose.dtype)
+    noise = _normal(state.key, pose.shape, pose.dtype)
     scale = jnp.array([sim.pos_noise, sim.pos_noise, sim.heading_noise], pose.dtype)
     noisy = pose + noise * scale
     return noisy.at[..., 2].set(wrap_angle(noisy[..., 2]))
@@ -154,6 +171,7 @@ def neighbours(sim: SimConfig, spec: EpisodeSpec, state: EnvState, observed: boo
 
 @partial(jax.jit, static_argnums=0)
 def reset(sim: SimConfig, spec: EpisodeSpec, key: Array) -> EnvState:
+    """Fresh episodes; ``key``: the noise key of the batch, or one per episode [B]."""
     b, n = spec.start.shape[:2]
     status = jnp.where(spec.frozen, FROZEN, TRAVELLING)
     status = jnp.where(spec.present, status, ABSENT).astype(jnp.int32)
@@ -185,8 +203,12 @@ def controller_input(
         target=(
             spec.goal  # single-waypoint paths: head straight for it, no geometry to do
             if spec.waypoints.shape[2] == 1
-            else controllers.lookahead_point(
-                state.pose, spec.start, spec.waypoints, state.waypoint, sim.lookahead
+            else jnp.where(  # the same for a single waypoint padded into a longer batch
+                (controllers.last_waypoint(spec.waypoints) == 0)[..., None],
+                spec.goal,
+                controllers.lookahead_point(
+                    state.pose, spec.start, spec.waypoints, state.waypoint, sim.lookahead
+                ),
             )
         ),
         t=state.step.astype(jnp.float32) * sim.dt,
@@ -252,7 +274,7 @@ def step(
         status=status,
         waypoint=waypoint,
         step=t_next,
-        key=jax.random.split(state.key)[0],
+        key=_next_key(state.key),
         stats=stats,
     )
     done = ~jnp.any(status == TRAVELLING, axis=1)
@@ -301,10 +323,11 @@ def follow_default(params: Any, inp: PolicyInput, memory: Any, key: Array
 
 
 def _begin(sim: SimConfig, spec: EpisodeSpec, key: Array, params: Any,
-           policy_init: PolicyInit) -> tuple:
-    """The scan carry of fresh episodes: (state, policy memory, key)."""
+           policy_init: PolicyInit, noise_keys: Array | None = None) -> tuple:
+    """The scan carry of fresh episodes: (state, policy memory, key). The observation noise
+    comes from a key split off ``key``, or from ``noise_keys`` [B] (one per episode)."""
     key, reset_key = jax.random.split(key)
-    state = reset(sim, spec, reset_key)
+    state = reset(sim, spec, reset_key if noise_keys is None else noise_keys)
     return state, policy_init(params, sim, spec), key
 
 
@@ -377,12 +400,17 @@ def run_episodes(
     record: bool = False,
     params: Any = None,
     policy_init: PolicyInit = no_memory,
+    noise_keys: Array | None = None,
 ) -> tuple[EnvState, Trajectory | None]:
     """Run every episode of the batch to its time limit: the same result as
     ``rollout(num_steps=max_steps(sim, spec))``, computed in chunks of ``ROLLOUT_CHUNK`` steps
-    (steps past every time limit change nothing: finished robots idle)."""
+    (steps past every time limit change nothing: finished robots idle).
+
+    ``noise_keys`` [B]: one observation-noise key per episode instead of one for the batch, so
+    each episode runs as it would alone or in any other batch (for policies that draw nothing
+    from their own key, as every greedy policy here)."""
     num_steps = max_steps(sim, spec)
-    carry = _begin_jit(sim, spec, key, params, policy_init)
+    carry = _begin_jit(sim, spec, key, params, policy_init, noise_keys)
     first = carry[0]
     recs = []
     for _ in range(-(-num_steps // ROLLOUT_CHUNK)):

@@ -12,7 +12,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -37,6 +37,32 @@ METRICS = (
 MAX_AGENTS = 64
 
 
+class Batch(NamedTuple):
+    """One batch an evaluation ran, with what it takes to run any of its episodes again: the
+    same spec rows and rollout key (and, where the batch has them, the same per-episode noise
+    keys) give the same episodes.
+
+    Attributes:
+        repeat: the repeat it belongs to.
+        spec, state: the episodes and their final state.
+        key: the rollout key of the batch.
+        noise_keys: one observation-noise key per episode [B], or None (one key for the batch:
+            an episode can then only be rerun within its whole batch).
+        labels: per episode, where it comes from (a suite: ``{"file": path, "trial": t}``), or
+            None (episode b of the repeat).
+    """
+
+    repeat: int
+    spec: EpisodeSpec
+    state: EnvState
+    key: jax.Array
+    noise_keys: jax.Array | None = None
+    labels: list[dict[str, Any]] | None = None
+
+
+BatchHook = Callable[[Batch], None]
+
+
 def run_policy(
     policy: Policy,
     sim: SimConfig,
@@ -44,12 +70,15 @@ def run_policy(
     key: jax.Array,
     record: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    noise_keys: jax.Array | None = None,
 ) -> tuple[EnvState, Trajectory | None]:
-    """Run every episode of ``spec`` to its time limit under ``policy``."""
+    """Run every episode of ``spec`` to its time limit under ``policy``; ``noise_keys`` [B]: one
+    observation-noise key per episode (see :func:`lrcam.env.run_episodes`)."""
     if policy.jittable:
         return env.run_episodes(sim, spec, key, policy=policy.act, record=record,
-                                params=policy.params, policy_init=policy.init)
-    return _run_host(policy, sim, spec, key, record, progress)
+                                params=policy.params, policy_init=policy.init,
+                                noise_keys=noise_keys)
+    return _run_host(policy, sim, spec, key, record, progress, noise_keys)
 
 
 def _run_host(
@@ -59,12 +88,13 @@ def _run_host(
     key: jax.Array,
     record: bool,
     progress: Callable[[int, int], None] | None,
+    noise_keys: jax.Array | None = None,
 ) -> tuple[EnvState, Trajectory | None]:
     """A Python loop over steps for policies that call out of JAX (HiGHS, ORCA)."""
     if policy.reset is not None:
         policy.reset(sim, spec)
     key, reset_key = jax.random.split(key)
-    state = env.reset(sim, spec, reset_key)
+    state = env.reset(sim, spec, reset_key if noise_keys is None else noise_keys)
     total = env.max_steps(sim, spec)
     memory = policy.init(policy.params, sim, spec)
     poses, overs, statuses = [np.asarray(state.pose)], [], [np.asarray(state.status)]
@@ -126,15 +156,21 @@ class EvalResult:
             "repeats": self.repeats,
             "seed": self.seed,
         }
-        for m in METRICS:
-            out[m] = self.stat(m)
+        out.update(metric_block(self.per_repeat))
         out["wall_time_s"] = self.wall_time_s
         out["options"] = self.options
-        out["per_repeat"] = [_finite(s.as_dict()) for s in self.per_repeat]
         if self.groups:
             out["groups"] = {g: {m: self.group_stat(g, m) for m in METRICS}
                              for g in self.groups}
         return out
+
+
+def metric_block(per_repeat: list[Summary]) -> dict[str, Any]:
+    """Each metric's mean and std over the repeats, and the repeats' summaries (JSON-ready:
+    None where a value is not finite)."""
+    out: dict[str, Any] = {m: _stat([getattr(s, m) for s in per_repeat]) for m in METRICS}
+    out["per_repeat"] = [_finite(s.as_dict()) for s in per_repeat]
+    return out
 
 
 def _stat(values: list[float]) -> dict[str, float | None]:
@@ -166,11 +202,13 @@ def evaluate(
     seed: int = 0,
     progress: bool = True,
     group_size: int = 0,
+    on_batch: BatchHook | None = None,
 ) -> EvalResult:
     """``repeats`` batches of ``trials`` episodes each; metrics pooled per repeat.
 
     ``group_size`` K > 0 also reports robots 0..K-1 ("lrcam") and the rest ("default")
-    separately (for ``--lrcam-agents K``)."""
+    separately (for ``--lrcam-agents K``). ``on_batch`` sees every batch once it has run (e.g.
+    :class:`lrcam.failures.FailureRecorder`)."""
     if not isinstance(trials, int) or trials < 1:
         raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
     if not isinstance(repeats, int) or repeats < 1:
@@ -189,6 +227,8 @@ def evaluate(
             spec = scenarios.sample(k_spec, scenario_cfg, sim, trials)
             state, _ = run_policy(policy, sim, spec, k_run)
             summaries.append(summarise(spec, state))
+            if on_batch is not None:
+                on_batch(Batch(r, spec, state, k_run))
             if group_size:
                 first = np.arange(spec.num_agents)[None, :] < group_size
                 first = np.broadcast_to(first, (spec.num_envs, spec.num_agents))
@@ -211,18 +251,22 @@ def evaluate(
     )
 
 
-def _cell(r: EvalResult, metric: str) -> str:
+def cell(per_repeat: list[Summary], metric: str) -> str:
     """``mean ± std``; "-" when no repeat has a value (extra time with no success), and
     "(k/R)" after it when only k of the R repeats have one, so that a lone repeat's spread of 0
     is not read as a spread over all of them."""
-    s = r.stat(metric)
+    s = _stat([getattr(x, metric) for x in per_repeat])
     if s["mean"] is None:
         return "-"
     text = f"{s['mean']:.3f} ± {s['std']:.3f}"
-    finite = sum(math.isfinite(getattr(x, metric)) for x in r.per_repeat)
-    if finite < len(r.per_repeat):
-        text += f" ({finite}/{len(r.per_repeat)})"
+    finite = sum(math.isfinite(getattr(x, metric)) for x in per_repeat)
+    if finite < len(per_repeat):
+        text += f" ({finite}/{len(per_repeat)})"
     return text
+
+
+def _cell(r: EvalResult, metric: str) -> str:
+    return cell(r.per_repeat, metric)
 
 
 def format_table(results: list[EvalResult]) -> str:
@@ -240,7 +284,12 @@ def format_table(results: list[EvalResult]) -> str:
                 return "-" if s["mean"] is None else f"{s['mean']:.3f} ± {s['std']:.3f}"
 
             rows.append([f"  {g} robots", "", "", *[gcell(m) for m in METRICS], ""])
-    widths = [max(len(row[c]) for row in rows) for c in range(len(head))]
+    return text_table(rows)
+
+
+def text_table(rows: list[list[str]]) -> str:
+    """Columns padded to their widest cell, a rule under the first row (the head)."""
+    widths = [max(len(row[c]) for row in rows) for c in range(len(rows[0]))]
     lines = ["  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)) for row in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)

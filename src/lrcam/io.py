@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import errno
 import importlib.resources
+import json
 import os
 import secrets
 import tomllib
@@ -62,6 +63,11 @@ def atomic_write_text(path: str | Path, text: str) -> None:
         Path(tmp).write_text(text)
 
     atomic_write(path, write)
+
+
+def atomic_write_json(path: str | Path, obj: Any) -> None:
+    """``obj`` as indented JSON and a final newline."""
+    atomic_write_text(path, json.dumps(obj, indent=2) + "\n")
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:

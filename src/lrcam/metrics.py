@@ -11,7 +11,8 @@ Counted robots are those present and not frozen. Definitions:
 - minimum separation: closest centre distance of any two robots in the arena [m].
 
 Pooled figures sum counts over all episodes of a batch (so an episode with more robots weighs
-more), as the paper's rates over 100 trials do.
+more), as the paper's rates over 100 trials do; :class:`Tally` holds those counts, so batches of
+different team sizes pool the same way (fixed test suites).
 """
 
 from __future__ import annotations
@@ -54,28 +55,82 @@ def per_episode_success(state: EnvState) -> np.ndarray:
         return np.where(n > 0, ok.sum(1) / np.maximum(n, 1), np.nan)
 
 
+@dataclass(frozen=True)
+class Tally:
+    """The counts behind a Summary; tallies of disjoint sets of robots add up (``+``), so batches
+    of different shapes pool into one Summary (robot-weighted rates, step-weighted
+    restrictiveness, the extra time averaged over every robot that succeeded)."""
+
+    episodes: int
+    robots: int
+    reached: int
+    collided: int
+    timed_out: int
+    travel_steps: int
+    override_steps: int
+    extra_time_sum_s: float  # over the robots that reached their goal
+    min_separation_m: float
+
+    def __add__(self, other: Tally) -> Tally:
+        return Tally(
+            episodes=self.episodes + other.episodes,
+            robots=self.robots + other.robots,
+            reached=self.reached + other.reached,
+            collided=self.collided + other.collided,
+            timed_out=self.timed_out + other.timed_out,
+            travel_steps=self.travel_steps + other.travel_steps,
+            override_steps=self.override_steps + other.override_steps,
+            extra_time_sum_s=self.extra_time_sum_s + other.extra_time_sum_s,
+            min_separation_m=min(self.min_separation_m, other.min_separation_m),
+        )
+
+    def summary(self) -> Summary:
+        def rate(count: int) -> float:
+            return count / self.robots if self.robots else float("nan")
+
+        return Summary(
+            episodes=self.episodes,
+            robots=self.robots,
+            success_rate=rate(self.reached),
+            collision_rate=rate(self.collided),
+            timeout_rate=rate(self.timed_out),
+            restrictiveness=(
+                self.override_steps / self.travel_steps if self.travel_steps else 0.0
+            ),
+            extra_time_to_goal_s=(
+                self.extra_time_sum_s / self.reached if self.reached else float("nan")
+            ),
+            min_separation_m=self.min_separation_m,
+        )
+
+
+def tally(spec: EpisodeSpec, state: EnvState, mask: np.ndarray | None = None,
+          episodes: np.ndarray | None = None) -> Tally:
+    """The counts of a finished batch. ``mask`` [B, N] restricts them to some robots (e.g. only
+    those that use LR-CAM); ``episodes`` [B] bool to some episodes (the minimum separation is
+    then over those episodes only)."""
+    status = np.asarray(state.status)
+    b = status.shape[0]
+    rows = np.ones(b, bool) if episodes is None else np.asarray(episodes, bool)
+    c = counted(state, mask) & rows[:, None]
+    stats = state.stats
+    ok = (status == REACHED) & c
+    extra = np.asarray(stats.finish_time, np.float64) - np.asarray(spec.nominal_time, np.float64)
+    sep = np.asarray(stats.min_separation)[rows]
+    return Tally(
+        episodes=int(rows.sum()),
+        robots=int(c.sum()),
+        reached=int(ok.sum()),
+        collided=int(((status == COLLIDED) & c).sum()),
+        timed_out=int(((status == TIMEOUT) & c).sum()),
+        travel_steps=int(np.asarray(stats.travel_steps)[c].sum()),
+        override_steps=int(np.asarray(stats.override_steps)[c].sum()),
+        extra_time_sum_s=float(extra[ok].sum()),
+        min_separation_m=float(np.min(sep)) if sep.size else float("inf"),
+    )
+
+
 def summarise(spec: EpisodeSpec, state: EnvState, mask: np.ndarray | None = None) -> Summary:
     """Pool the metrics of a finished batch. ``mask`` [B, N] restricts them to some robots (e.g.
     only those that use LR-CAM)."""
-    status = np.asarray(state.status)
-    c = counted(state, mask)
-    total = int(c.sum())
-    stats = state.stats
-
-    def rate(code: int) -> float:
-        return float(((status == code) & c).sum() / total) if total else float("nan")
-
-    travel = np.asarray(stats.travel_steps)[c].sum()
-    override = np.asarray(stats.override_steps)[c].sum()
-    ok = (status == REACHED) & c
-    extra = np.asarray(stats.finish_time) - np.asarray(spec.nominal_time)
-    return Summary(
-        episodes=int(status.shape[0]),
-        robots=total,
-        success_rate=rate(REACHED),
-        collision_rate=rate(COLLIDED),
-        timeout_rate=rate(TIMEOUT),
-        restrictiveness=float(override / travel) if travel else 0.0,
-        extra_time_to_goal_s=float(extra[ok].mean()) if ok.any() else float("nan"),
-        min_separation_m=float(np.min(np.asarray(stats.min_separation))),
-    )
+    return tally(spec, state, mask).summary()

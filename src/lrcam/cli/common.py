@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from lrcam import checks
-from lrcam.io import atomic_write_text
+from lrcam.io import atomic_write_json
 
 T = TypeVar("T")
 
@@ -96,7 +96,9 @@ def add_scenario_args(p: argparse.ArgumentParser, team_sizes: bool = False) -> N
     g = p.add_argument_group("scenario")
     g.add_argument("--scenario", default="difficult",
                    help="difficult, moderate, crossing (2 robots) or custom")
-    g.add_argument("--scenario-file", help="TOML layout for --scenario custom")
+    g.add_argument("--scenario-file", nargs="+", metavar="FILE",
+                   help="TOML layout for --scenario custom; evaluate also takes several files "
+                   "or folders (searched recursively for *.toml): a fixed test suite")
     if team_sizes:
         g.add_argument("--agents", type=agent_list, default=DEFAULT_TEAM_SIZES,
                        help="comma-separated agent counts (3,4,5,6)")
@@ -128,12 +130,12 @@ def scenario_config(args: argparse.Namespace, num_agents: int | None = None) -> 
         "stop_and_stay": not args.no_stop_and_stay,
     }
     if name == "custom":
-        if not args.scenario_file:
-            raise CliError("--scenario custom needs --scenario-file FILE.toml")
-        options["path"] = args.scenario_file
+        check_custom(args)
+        if suite_paths(args) is not None:
+            raise CliError("--scenario-file takes one file here (several files or a folder: "
+                           "lrcam evaluate)")
+        options["path"] = args.scenario_file[0]
         options["num_agents"] = agents or 0
-        if args.frozen:
-            raise CliError("--frozen does not apply to custom scenarios (set frozen in the file)")
     else:
         if args.scenario_file:
             raise CliError(f"--scenario-file is only for --scenario custom, not {name!r}")
@@ -144,6 +146,25 @@ def scenario_config(args: argparse.Namespace, num_agents: int | None = None) -> 
                 raise CliError(f"--radius applies to the difficult scenario, not {name!r}")
             options["radius"] = args.radius
     return scenarios.make_config(name, **options)
+
+
+def check_custom(args: argparse.Namespace) -> None:
+    """The options of ``--scenario custom`` that need no file read."""
+    if not args.scenario_file:
+        raise CliError("--scenario custom needs --scenario-file FILE.toml")
+    if args.frozen:
+        raise CliError("--frozen does not apply to custom scenarios (set frozen in the file)")
+    if args.radius is not None:
+        raise CliError("--radius applies to the difficult scenario, not 'custom'")
+
+
+def suite_paths(args: argparse.Namespace) -> list[str] | None:
+    """The ``--scenario-file`` paths when they name a fixed test suite (several files, or a
+    folder), else None (one file, or none)."""
+    files = list(args.scenario_file or [])
+    if len(files) > 1 or (len(files) == 1 and Path(files[0]).is_dir()):
+        return files
+    return None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -169,7 +190,7 @@ def check_writable_or_creatable(path: str) -> None:
 
 
 def write_json(path: str | Path, obj: Any) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=2) + "\n")
+    atomic_write_json(path, obj)
 
 
 def print_result(result: dict[str, Any], as_json: bool, keys: list[str] | None = None,

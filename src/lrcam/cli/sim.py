@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -15,12 +16,14 @@ from lrcam.cli.common import (
     CliError,
     add_profile_args,
     add_scenario_args,
+    check_custom,
     check_writable,
     check_writable_or_creatable,
     gate_value,
     positive_int,
     scenario_config,
     sim_config,
+    suite_paths,
     write_json,
 )
 
@@ -44,6 +47,11 @@ def register(sub: Any) -> None:
     p.add_argument("--trials", type=positive_int, default=100, help="episodes per repeat (100)")
     p.add_argument("--repeats", type=positive_int, default=5, help="repeats (5)")
     p.add_argument("--json", help="write the result as one JSON object to this file")
+    p.add_argument("--failures", metavar="DIR",
+                   help="for each episode with a collision or timeout, write its trajectory "
+                   "figure and a JSON record (who failed, how, against whom) to DIR")
+    p.add_argument("--failures-max", type=positive_int, default=None,
+                   help="record at most this many failing episodes (20)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_evaluate)
 
@@ -164,23 +172,71 @@ def _print_outcomes(spec: Any, state: Any) -> None:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
+    """One scene (``evaluate``) or a fixed test suite of custom files (``evaluate_suite``)."""
     from lrcam.evaluation import evaluate, format_table
 
     if args.agents is not None:
         _check_agents(args.agents)
     if args.json:
         check_writable(args.json)
+    recorder = _failure_recorder(args)  # checks the folder before any work
     sim = sim_config(args)
-    cfg = scenario_config(args)
+    paths = suite_paths(args) if args.scenario == "custom" else None
+    if paths is not None:
+        check_custom(args)
+    else:
+        cfg = scenario_config(args)
     policy = _policy(args.policy, sim, args)
-    result = evaluate(policy, args.scenario, cfg, sim, trials=args.trials, repeats=args.repeats,
-                      seed=args.seed, progress=not args.quiet,
-                      group_size=args.lrcam_agents or 0)
-    print(format_table([result]))
+    hook = None if recorder is None else recorder(policy, sim)
+    result: Any
+    if paths is not None:
+        from lrcam.suites import evaluate_suite, format_suite_table
+
+        result = evaluate_suite(policy, paths, sim, trials=args.trials, repeats=args.repeats,
+                                seed=args.seed, progress=not args.quiet,
+                                num_agents=args.agents or 0,
+                                stop_and_stay=not args.no_stop_and_stay, on_batch=hook)
+        print(format_suite_table(result))
+    else:
+        result = evaluate(policy, args.scenario, cfg, sim, trials=args.trials,
+                          repeats=args.repeats, seed=args.seed, progress=not args.quiet,
+                          group_size=args.lrcam_agents or 0, on_batch=hook)
+        print(format_table([result]))
     if args.json:
         write_json(args.json, result.as_dict())
         print(f"wrote {args.json}")
+    if hook is not None:
+        _report_failures(hook, args.failures)
     return 0
+
+
+def _failure_recorder(args: argparse.Namespace) -> Any:
+    """None, or a factory ``(policy, sim) -> FailureRecorder`` for ``--failures DIR``."""
+    if args.failures is None:
+        if args.failures_max is not None:
+            raise CliError("--failures-max applies only with --failures DIR")
+        return None
+    out = Path(args.failures)
+    if out.exists() and not out.is_dir():
+        raise CliError(f"--failures {args.failures!r} exists and is not a folder")
+    check_writable_or_creatable(str(out / "summary.json"))
+    from lrcam.failures import DEFAULT_MAX, FailureRecorder
+
+    cap = DEFAULT_MAX if args.failures_max is None else args.failures_max
+    return lambda policy, sim: FailureRecorder(policy, sim, out, cap)
+
+
+def _report_failures(recorder: Any, out: str) -> None:
+    summary = recorder.finish()
+    if summary is None:
+        print(f"no collisions or timeouts: nothing written to {out}")
+        return
+    print(f"wrote {summary['recorded']} failure records (of {summary['failing_episodes']} "
+          f"failing episodes) and summary.json to {out}")
+    if summary["reproduced"] < summary["recorded"]:
+        print(f"warning: {summary['recorded'] - summary['reproduced']} recorded reruns did not "
+              "reproduce the first run's outcome (see 'reproduced' in the records)",
+              file=sys.stderr)
 
 
 def cmd_compare(args: argparse.Namespace) -> int:

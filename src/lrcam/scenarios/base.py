@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -159,3 +160,24 @@ def pad_spec(spec: EpisodeSpec, num_slots: int) -> EpisodeSpec:
         present=cat(spec.present, jnp.zeros((b, extra), bool)),
         nominal_time=cat(spec.nominal_time, jnp.zeros((b, extra))),
     )
+
+
+def pad_waypoints(spec: EpisodeSpec, num_waypoints: int) -> EpisodeSpec:
+    """Pad every path to ``num_waypoints`` by repeating its last waypoint (which changes nothing
+    a robot does: see :func:`lrcam.controllers.last_waypoint`); the nominal times stay those of
+    the unpadded paths."""
+    w = spec.waypoints.shape[2]
+    if num_waypoints < w:
+        raise ValueError(f"cannot pad {w} waypoints into {num_waypoints}")
+    if num_waypoints == w:
+        return spec
+    tail = jnp.repeat(spec.waypoints[:, :, -1:], num_waypoints - w, axis=2)
+    return spec._replace(waypoints=jnp.concatenate([spec.waypoints, tail], axis=2))
+
+
+def concatenate(specs: list[EpisodeSpec]) -> EpisodeSpec:
+    """One batch of the episodes of several specs of the same team size and waypoint count."""
+    shapes = {(s.num_agents, s.waypoints.shape[2]) for s in specs}
+    if len(shapes) != 1:
+        raise ValueError(f"cannot batch specs of different (robots, waypoints): {sorted(shapes)}")
+    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *specs)

@@ -1,0 +1,238 @@
+"""Fixed test suites: many custom layout files (a folder of them, as other projects publish their
+500-case test sets) evaluated together, with results per file and pooled over the suite.
+
+- Files: :func:`find_files` takes files (each a ``*.toml``) and folders (searched recursively for
+  ``*.toml``, in sorted order); every file is a custom scene (:mod:`lrcam.scenarios.custom`).
+- Batches: the layouts of one team size run as one batch, their paths padded to the longest by
+  repeating the last waypoint (which changes nothing a robot does), so there is one compilation
+  per team size, not per file. Each file keeps its own time limit (the spec's limits are per
+  episode).
+- Trials: each layout runs ``trials`` times per repeat. Trial t of every layout draws its
+  observation noise from its own key, ``fold_in(fold_in(rollout key of the repeat, 1), t)``
+  (:func:`trial_noise_keys`; the rollout key is that of ``lrcam evaluate``,
+  :func:`lrcam.evaluation.repeat_keys`), so a file's numbers depend neither on the other files
+  of the suite nor on their order: a suite of that file alone gives the same numbers.
+- Results: per file the metrics of ``lrcam evaluate`` (mean and std over the repeats), and
+  ``pooled``: the same metrics over every robot of the suite (rates weighted by robots,
+  restrictiveness by travelled steps, :class:`lrcam.metrics.Tally`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from lrcam.config import SimConfig
+from lrcam.evaluation import (
+    MAX_AGENTS,
+    METRICS,
+    Batch,
+    BatchHook,
+    cell,
+    metric_block,
+    repeat_keys,
+    run_policy,
+    text_table,
+)
+from lrcam.metrics import Summary, Tally, tally
+from lrcam.policies import Policy
+from lrcam.scenarios import custom
+from lrcam.scenarios.base import EpisodeSpec, concatenate, pad_waypoints
+
+
+def find_files(paths: Sequence[str | Path]) -> list[Path]:
+    """The layout files of ``paths``: files as given, folders searched recursively for
+    ``*.toml`` (sorted). Raises ValueError (one line, naming it) for a path that does not
+    exist, a file that is not ``*.toml``, a folder without one, and a file met twice."""
+    if not paths:
+        raise ValueError("no scenario files given")
+    found: list[Path] = []
+    for given in paths:
+        p = Path(given)
+        if p.is_dir():
+            inside = sorted(q for q in p.rglob("*.toml") if q.is_file())
+            if not inside:
+                raise ValueError(f"scenario folder {str(p)!r} holds no *.toml files")
+            found.extend(inside)
+        elif p.is_file():
+            if p.suffix.lower() != ".toml":
+                raise ValueError(f"scenario file {str(p)!r} is not a TOML file (*.toml)")
+            found.append(p)
+        else:
+            raise ValueError(f"scenario file {str(p)!r} does not exist")
+    seen: dict[Path, Path] = {}
+    for p in found:
+        key = p.resolve()
+        if key in seen:
+            raise ValueError(f"scenario file {str(p)!r} is given twice")
+        seen[key] = p
+    return found
+
+
+@dataclass(frozen=True)
+class SuiteBatch:
+    """The episodes of every file of one team size: ``trials`` rows per file, in file order."""
+
+    agents: int
+    files: list[str]
+    spec: EpisodeSpec
+    trials: int
+
+    def rows(self, k: int) -> np.ndarray:
+        """Rows [B] bool of the k-th file of the batch."""
+        out = np.zeros(len(self.files) * self.trials, bool)
+        out[k * self.trials:(k + 1) * self.trials] = True
+        return out
+
+    def labels(self) -> list[dict[str, Any]]:
+        return [{"file": f, "trial": t} for f in self.files for t in range(self.trials)]
+
+
+def build_batches(paths: Sequence[str | Path], sim: SimConfig, trials: int,
+                  num_agents: int = 0, stop_and_stay: bool = True) -> list[SuiteBatch]:
+    """The suite's batches, one per team size (ascending). ``num_agents`` > 0: every file must
+    hold that many robots. Every file is validated first (one line naming the file)."""
+    by_size: dict[int, list[tuple[str, EpisodeSpec]]] = {}
+    for p in find_files(paths):
+        cfg = custom.CustomConfig(path=str(p), num_agents=num_agents, stop_and_stay=stop_and_stay)
+        spec = custom.sample(jax.random.key(0), cfg, sim, trials)  # validates; key not used
+        if spec.num_agents > MAX_AGENTS:
+            raise ValueError(f"{p}: at most {MAX_AGENTS} robots are supported, got "
+                             f"{spec.num_agents}")
+        by_size.setdefault(spec.num_agents, []).append((str(p), spec))
+    batches = []
+    for n in sorted(by_size):
+        items = by_size[n]
+        w = max(s.waypoints.shape[2] for _, s in items)
+        spec = concatenate([pad_waypoints(s, w) for _, s in items])
+        batches.append(SuiteBatch(n, [f for f, _ in items], spec, trials))
+    return batches
+
+
+def trial_noise_keys(rollout_key: jax.Array, trials: int, files: int) -> jax.Array:
+    """Noise keys [files * trials] of a batch: trial t's key for every file (module docstring)."""
+    base = jax.random.fold_in(rollout_key, 1)
+    keys = jax.vmap(lambda t: jax.random.fold_in(base, t))(jnp.arange(trials))
+    return keys[jnp.tile(jnp.arange(trials), files)]
+
+
+@dataclass
+class SuiteResult:
+    """Per file and pooled summaries, one per repeat."""
+
+    policy: str
+    trials: int
+    repeats: int
+    seed: int
+    files: dict[str, list[Summary]]
+    agents: dict[str, int]
+    pooled: list[Summary]
+    batches: list[dict[str, int]]
+    wall_time_s: float
+    options: dict[str, Any] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "policy": self.policy,
+            "scenario": "custom",
+            "suite_files": len(self.files),
+            "agents": sorted(set(self.agents.values())),
+            "trials": self.trials,
+            "repeats": self.repeats,
+            "seed": self.seed,
+            "pooled": metric_block(self.pooled),
+            "files": {f: {"agents": self.agents[f], **metric_block(s)}
+                      for f, s in self.files.items()},
+            "batches": self.batches,
+            "wall_time_s": self.wall_time_s,
+            "options": self.options,
+        }
+
+
+def evaluate_suite(
+    policy: Policy,
+    paths: Sequence[str | Path],
+    sim: SimConfig,
+    trials: int = 100,
+    repeats: int = 5,
+    seed: int = 0,
+    progress: bool = True,
+    num_agents: int = 0,
+    stop_and_stay: bool = True,
+    on_batch: BatchHook | None = None,
+) -> SuiteResult:
+    """Run every layout of the suite ``trials`` times per repeat (module docstring); ``on_batch``
+    sees each batch once it has run, its episodes labelled by file and trial."""
+    if not isinstance(trials, int) or trials < 1:
+        raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
+    if not isinstance(repeats, int) or repeats < 1:
+        raise ValueError(f"repeats must be an integer >= 1, got {repeats!r}")
+    batches = build_batches(paths, sim, trials, num_agents, stop_and_stay)
+    files: dict[str, list[Summary]] = {f: [] for b in batches for f in b.files}
+    pooled: list[Summary] = []
+    t0 = time.perf_counter()
+    with tqdm(total=repeats * len(batches), desc=f"{policy.name} suite of {len(files)}",
+              disable=not progress, leave=False, unit="batch") as bar:
+        for r in range(repeats):
+            _, k_run = repeat_keys(seed, r)
+            total: Tally | None = None
+            for b in batches:
+                keys = trial_noise_keys(k_run, trials, len(b.files))
+                state, _ = run_policy(policy, sim, b.spec, k_run, noise_keys=keys)
+                for k, f in enumerate(b.files):
+                    t = tally(b.spec, state, episodes=b.rows(k))
+                    files[f].append(t.summary())
+                    total = t if total is None else total + t
+                if on_batch is not None:
+                    on_batch(Batch(r, b.spec, state, k_run, keys, b.labels()))
+                bar.update(1)
+            assert total is not None
+            pooled.append(total.summary())
+    return SuiteResult(
+        policy=policy.name,
+        trials=trials,
+        repeats=repeats,
+        seed=seed,
+        files=files,
+        agents={f: b.agents for b in batches for f in b.files},
+        pooled=pooled,
+        batches=[{"agents": b.agents, "files": len(b.files),
+                  "waypoints": int(b.spec.waypoints.shape[2]), "episodes": b.spec.num_envs}
+                 for b in batches],
+        wall_time_s=time.perf_counter() - t0,
+        options={"stop_and_stay": stop_and_stay},
+    )
+
+
+def format_suite_table(result: SuiteResult, worst: int = 5) -> str:
+    """The pooled row and the ``worst`` files (lowest mean success, then most collisions)."""
+    head = ["", "N", "success", "collision", "timeout", "restrict.", "extra t [s]",
+            "min sep [m]"]
+    sizes = sorted(set(result.agents.values()))
+    span = str(sizes[0]) if len(sizes) == 1 else f"{sizes[0]}..{sizes[-1]}"
+    rows = [head, [f"pooled ({len(result.files)} files)", span,
+                   *[cell(result.pooled, m) for m in METRICS]]]
+
+    def mean(values: list[float], empty: float) -> float:
+        finite = [v for v in values if math.isfinite(v)]
+        return float(np.mean(finite)) if finite else empty
+
+    def badness(f: str) -> tuple[float, float]:
+        s = result.files[f]
+        return (mean([x.success_rate for x in s], 1.0), -mean([x.collision_rate for x in s], 0.0))
+
+    for f in sorted(result.files, key=badness)[:worst]:
+        rows.append([f, str(result.agents[f]), *[cell(result.files[f], m) for m in METRICS]])
+    title = (f"{result.policy}, {len(result.files)} layouts in {len(result.batches)} batches, "
+             f"{result.trials} trials x {result.repeats} repeats, seed {result.seed}, "
+             f"{result.wall_time_s:.1f} s; worst {min(worst, len(result.files))} files:")
+    return title + "\n" + text_table(rows)
