@@ -402,9 +402,12 @@ def run_episodes(
     policy_init: PolicyInit = no_memory,
     noise_keys: Array | None = None,
 ) -> tuple[EnvState, Trajectory | None]:
-    """Run every episode of the batch to its time limit: the same result as
+    """Run every episode of the batch to its time limit: the same outcomes and statistics as
     ``rollout(num_steps=max_steps(sim, spec))``, computed in chunks of ``ROLLOUT_CHUNK`` steps
-    (steps past every time limit change nothing: finished robots idle).
+    (steps past every time limit change nothing: finished robots idle). Once no robot of the
+    batch is travelling it stops after the chunk (``state.step`` then tells how far it ran); a
+    recording is padded to the full length with the final poses and statuses and no overrides,
+    as the idle steps would have left them.
 
     ``noise_keys`` [B]: one observation-noise key per episode instead of one for the batch, so
     each episode runs as it would alone or in any other batch (for policies that draw nothing
@@ -416,10 +419,19 @@ def run_episodes(
     for _ in range(-(-num_steps // ROLLOUT_CHUNK)):
         carry, rec = _chunk(sim, spec, carry, policy, record, params)
         recs.append(rec)
+        if not bool(jnp.any(carry[0].status == TRAVELLING)):  # the rest would only idle
+            break
     if not record:
         return carry[0], None
-    joined = tuple(jnp.concatenate([r[i] for r in recs])[:num_steps] for i in range(3))
-    return carry[0], _trajectory(first, joined)
+    joined = [jnp.concatenate([r[i] for r in recs])[:num_steps] for i in range(3)]
+    short = num_steps - joined[0].shape[0]
+    if short > 0:
+        joined = [
+            jnp.concatenate([a, jnp.repeat(a[-1:], short, axis=0) if i != 1
+                             else jnp.zeros((short, *a.shape[1:]), a.dtype)])
+            for i, a in enumerate(joined)
+        ]
+    return carry[0], _trajectory(first, tuple(joined))
 
 
 step_jit = jax.jit(step, static_argnums=0)

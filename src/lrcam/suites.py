@@ -46,7 +46,7 @@ from lrcam.evaluation import (
 from lrcam.metrics import Summary, Tally, tally
 from lrcam.policies import Policy
 from lrcam.scenarios import custom
-from lrcam.scenarios.base import EpisodeSpec, concatenate, pad_waypoints
+from lrcam.scenarios.base import EpisodeSpec, finish_spec
 
 
 def find_files(paths: Sequence[str | Path]) -> list[Path]:
@@ -100,22 +100,65 @@ class SuiteBatch:
 def build_batches(paths: Sequence[str | Path], sim: SimConfig, trials: int,
                   num_agents: int = 0, stop_and_stay: bool = True) -> list[SuiteBatch]:
     """The suite's batches, one per team size (ascending). ``num_agents`` > 0: every file must
-    hold that many robots. Every file is validated first (one line naming the file)."""
-    by_size: dict[int, list[tuple[str, EpisodeSpec]]] = {}
+    hold that many robots. Every file is validated first (one line naming the file).
+
+    Built on the host: the derived fields (nominal times, time limits) of every layout come
+    from one :func:`~lrcam.scenarios.base.finish_spec` call over all of them (each padded to the
+    largest team with absent robots and to the longest path; both change nothing in a layout's
+    own fields), so building costs no compilation per layout shape."""
+    layouts = []
     for p in find_files(paths):
-        cfg = custom.CustomConfig(path=str(p), num_agents=num_agents, stop_and_stay=stop_and_stay)
-        spec = custom.sample(jax.random.key(0), cfg, sim, trials)  # validates; key not used
-        if spec.num_agents > MAX_AGENTS:
+        lay = custom.load_layout(p)
+        custom.check_layout(lay, str(p), num_agents, sim)
+        if len(lay.start) > MAX_AGENTS:
             raise ValueError(f"{p}: at most {MAX_AGENTS} robots are supported, got "
-                             f"{spec.num_agents}")
-        by_size.setdefault(spec.num_agents, []).append((str(p), spec))
+                             f"{len(lay.start)}")
+        layouts.append((str(p), lay))
+    derived = _derived(sim, [lay for _, lay in layouts], stop_and_stay)
+    by_size: dict[int, list[int]] = {}
+    for k, (_, lay) in enumerate(layouts):
+        by_size.setdefault(len(lay.start), []).append(k)
     batches = []
     for n in sorted(by_size):
-        items = by_size[n]
-        w = max(s.waypoints.shape[2] for _, s in items)
-        spec = concatenate([pad_waypoints(s, w) for _, s in items])
-        batches.append(SuiteBatch(n, [f for f, _ in items], spec, trials))
+        ks = by_size[n]
+        w = max(layouts[k][1].waypoints.shape[1] for k in ks)
+        rows = np.repeat(np.asarray(ks), trials)  # trials rows per file, in file order
+
+        def take(a: Any, n: int = n, w: int = w, rows: np.ndarray = rows) -> Any:
+            a = np.asarray(a)[rows]
+            a = a[:, :n] if a.ndim >= 2 else a
+            return jnp.asarray(a[:, :, :w] if a.ndim == 4 else a)
+
+        batches.append(SuiteBatch(n, [layouts[k][0] for k in ks],
+                                  jax.tree_util.tree_map(take, derived), trials))
     return batches
+
+
+def _derived(sim: SimConfig, layouts: list[custom.Layout], stop_and_stay: bool) -> EpisodeSpec:
+    """One episode per layout, all padded to the largest team (absent robots) and the longest
+    path (the last waypoint repeated)."""
+    f = len(layouts)
+    n = max(len(lay.start) for lay in layouts)
+    w = max(lay.waypoints.shape[1] for lay in layouts)
+    start = np.zeros((f, n, 3), np.float32)
+    waypoints = np.zeros((f, n, w, 2), np.float32)
+    controller = np.zeros((f, n), np.int32)
+    frozen = np.zeros((f, n), bool)
+    present = np.zeros((f, n), bool)
+    for k, lay in enumerate(layouts):
+        m, lw = len(lay.start), lay.waypoints.shape[1]
+        start[k, :m] = lay.start
+        waypoints[k, :m, :lw] = lay.waypoints
+        waypoints[k, :m, lw:] = lay.waypoints[:, -1:]
+        controller[k, :m] = lay.controller
+        frozen[k, :m] = lay.frozen
+        present[k, :m] = True
+    limits = np.array([np.nan if lay.time_limit is None else lay.time_limit for lay in layouts])
+    stay = np.array([lay.stop_and_stay and stop_and_stay for lay in layouts])
+    return finish_spec(sim, jnp.asarray(start), jnp.asarray(waypoints[:, :, -1]),
+                       jnp.asarray(controller), jnp.asarray(frozen), jnp.asarray(stay),
+                       waypoints=jnp.asarray(waypoints), present=jnp.asarray(present),
+                       time_limit=limits)
 
 
 def trial_noise_keys(rollout_key: jax.Array, trials: int, files: int) -> jax.Array:

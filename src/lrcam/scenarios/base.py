@@ -10,7 +10,6 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -82,10 +81,14 @@ class ScenarioConfig:
 
 
 def path_length(waypoints: Array, start_xy: Array) -> Array:
-    """Length of start -> waypoint 0 -> ... -> last waypoint, [B, N]."""
+    """Length of start -> waypoint 0 -> ... -> last waypoint, [B, N]. The segments are added in
+    order, so the zero-length segments of a padded path leave the sum exactly as it was."""
     pts = jnp.concatenate([start_xy[..., None, :], waypoints], axis=-2)
     seg = jnp.linalg.norm(jnp.diff(pts, axis=-2), axis=-1)
-    return jnp.sum(seg, axis=-1)
+    total = seg[..., 0]
+    for k in range(1, seg.shape[-1]):
+        total = total + seg[..., k]
+    return total
 
 
 def finish_spec(
@@ -97,9 +100,13 @@ def finish_spec(
     stop_and_stay: bool | Array,
     waypoints: Array | None = None,
     present: Array | None = None,
-    time_limit: float | None = None,
+    time_limit: float | np.ndarray | None = None,
 ) -> EpisodeSpec:
-    """Fill in the derived fields (waypoints, nominal times, the time limit) of a spec."""
+    """Fill in the derived fields (waypoints, nominal times, the time limit) of a spec.
+
+    ``time_limit``: None (the rule: ``time_limit_factor`` x the longest nominal time of a moving
+    robot, at least ``min_time_limit``), one limit for every episode [s], or one per episode
+    [B] (NaN: that episode follows the rule)."""
     b, n = start.shape[:2]
     if waypoints is None:
         waypoints = goal[:, :, None, :]
@@ -109,9 +116,17 @@ def finish_spec(
     # Straight-line time to get within the goal tolerance (the moment a robot counts as there).
     nominal = jnp.maximum(length - sim.goal_tolerance, 0.0) / sim.profile.v_max
     moving = present & ~frozen
-    if time_limit is None:
+    if time_limit is None or np.ndim(time_limit) == 1:
         longest = jnp.max(jnp.where(moving, nominal, 0.0), axis=1)
         limit = jnp.maximum(sim.time_limit_factor * longest, sim.min_time_limit)
+        if time_limit is not None:
+            given = np.asarray(time_limit, np.float64)
+            bad = ~np.isnan(given) & ~(np.isfinite(given) & (given > 0))
+            if given.shape != (b,) or bad.any():
+                what = given[bad][0] if bad.any() else f"shape {given.shape}"
+                raise ValueError(f"time limits must be positive numbers of seconds (NaN: the "
+                                 f"rule), one per episode, got {what!r}")
+            limit = jnp.where(jnp.isnan(given), limit, jnp.asarray(given, jnp.float32))
     else:
         if not (math.isfinite(time_limit) and time_limit > 0):
             raise ValueError(f"time limit must be a positive number of seconds, got {time_limit!r}")
@@ -174,10 +189,3 @@ def pad_waypoints(spec: EpisodeSpec, num_waypoints: int) -> EpisodeSpec:
     tail = jnp.repeat(spec.waypoints[:, :, -1:], num_waypoints - w, axis=2)
     return spec._replace(waypoints=jnp.concatenate([spec.waypoints, tail], axis=2))
 
-
-def concatenate(specs: list[EpisodeSpec]) -> EpisodeSpec:
-    """One batch of the episodes of several specs of the same team size and waypoint count."""
-    shapes = {(s.num_agents, s.waypoints.shape[2]) for s in specs}
-    if len(shapes) != 1:
-        raise ValueError(f"cannot batch specs of different (robots, waypoints): {sorted(shapes)}")
-    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *specs)

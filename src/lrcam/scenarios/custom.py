@@ -18,7 +18,10 @@
     start = [0.0, 1.5, -1.57]
     frozen = true              # never moves; goal may be omitted
 
-Every episode of a batch is the same layout (the observation noise differs).
+Every episode of a batch is the same layout (the observation noise differs). Several files, or
+folders of them, make a fixed test suite (``lrcam evaluate --scenario custom --scenario-file DIR``,
+:mod:`lrcam.suites`): each file keeps its own time limit, paths are padded by repeating their
+last waypoint, and the results come per file and pooled.
 """
 
 from __future__ import annotations
@@ -144,16 +147,21 @@ def load_layout(path: str | Path) -> Layout:
 def validate(cfg: CustomConfig, sim: SimConfig) -> None:
     if not cfg.path:
         raise ValueError("the custom scenario needs a TOML file (--scenario-file FILE)")
-    layout = load_layout(cfg.path)
+    check_layout(load_layout(cfg.path), cfg.path, cfg.num_agents, sim)
+
+
+def check_layout(layout: Layout, path: str, num_agents: int, sim: SimConfig) -> None:
+    """A loaded layout holds ``num_agents`` robots (0: any number) whose starts are at least d
+    apart; ValueError naming the file otherwise."""
     n = len(layout.start)
-    if cfg.num_agents not in (0, n):
-        raise ValueError(f"{cfg.path} holds {n} robots, but {cfg.num_agents} were asked for")
+    if num_agents not in (0, n):
+        raise ValueError(f"{path} holds {n} robots, but {num_agents} were asked for")
     diff = layout.start[:, None, :2] - layout.start[None, :, :2]
     dist = np.sqrt((diff**2).sum(-1)) + np.eye(n) * 1e9
     if np.min(dist) < sim.danger_radius:
         i, j = np.unravel_index(np.argmin(dist), dist.shape)
         raise ValueError(
-            f"{cfg.path}: robots {i} and {j} start {dist[i, j]:.3f} m apart, closer than "
+            f"{path}: robots {i} and {j} start {dist[i, j]:.3f} m apart, closer than "
             f"d = {sim.danger_radius:g} m"
         )
 
