@@ -261,7 +261,7 @@ def _gate(v_i: np.ndarray, over_i: np.ndarray, gate: float, lo: int, k: int, dt:
         start -= 1
     overrides = np.flatnonzero(over_i[start:k])
     return {
-        "gate": gate,
+        "gate": round(gate, 6),  # the float32 0.3 reads as 0.3
         "gate_open_last_1s": [bool(b) for b in below[lo:k]],
         "below_gate_for_s": round((k - start) * dt, 6),
         "first_override_s_before": (round((k - start - int(overrides[0])) * dt, 6)
