@@ -212,6 +212,27 @@ def plot_metric_bars(
                       fraction=fraction, legend_title="policy")
 
 
+def plot_heat_map(values: np.ndarray, rows: list[str], columns: list[str], path: str | Path,
+                  title: str, label: str) -> None:
+    """A rows x columns grid of fractions in [0, 1] (NaN = no value, grey), each cell written
+    in it: the scoreboard's success per scene and policy."""
+    fig, ax = plt.subplots(figsize=(1.1 * len(columns) + 3.0, 0.32 * len(rows) + 1.6))
+    cmap = plt.get_cmap("RdYlGn").copy()
+    cmap.set_bad("0.85")
+    image = ax.imshow(np.ma.masked_invalid(values), cmap=cmap, vmin=0.0, vmax=1.0,
+                      aspect="auto")
+    ax.set_xticks(range(len(columns)), columns, rotation=30, ha="right")
+    ax.set_yticks(range(len(rows)), rows)
+    for (i, j), v in np.ndenumerate(values):
+        ax.text(j, i, "n/a" if not np.isfinite(v) else f"{v:.2f}", ha="center",
+                va="center", fontsize=7)
+    fig.colorbar(image, ax=ax, label=label, fraction=0.04)
+    ax.set_title(title)
+    fig.tight_layout()
+    atomic_write(path, lambda p: fig.savefig(p, dpi=110, format="png"))
+    plt.close(fig)
+
+
 def plot_grouped_bars(
     groups: list[str],
     series: dict[str, list[tuple[float | None, float | None]]],

@@ -22,7 +22,7 @@ import threading  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 from typing import Any  # noqa: E402
 
-from lrcam.cli import bench, hj, reproduce, ros, sim, train  # noqa: E402
+from lrcam.cli import bench, hj, reproduce, ros, scoreboard, sim, train  # noqa: E402
 from lrcam.cli.common import CliError, Parser  # noqa: E402
 
 __all__ = ["CliError", "build_parser", "console_main", "main"]
@@ -40,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.register(sub)  # train, adapt, plot
     ros.register(sub)  # ros, ros-goals, ros-sim
     reproduce.register(sub)
+    scoreboard.register(sub)
     bench.register(sub)
     return parser
 

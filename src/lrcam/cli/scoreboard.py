@@ -1,0 +1,82 @@
+"""``lrcam scoreboard``: every policy on the fixed matrix of scenes (docs/scoreboard.md)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from lrcam.cli.common import CliError, add_profile_args, positive_int, seed_value, sim_config
+
+# --quick: the quick matrix (a row or two per family) at this many episodes per cell.
+QUICK_TRIALS, QUICK_REPEATS = 4, 1
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("scoreboard", help="every policy on a fixed matrix of scenes: tables, "
+                       "heat map, results.json")
+    p.add_argument("--out", required=True, help="folder for results.json, scoreboard.md, "
+                   "success_heatmap.png and the saved cells (a rerun resumes)")
+    p.add_argument("--quick", action="store_true", help=f"a row or two per scene family, "
+                   f"{QUICK_TRIALS} x {QUICK_REPEATS} episodes per cell (a few minutes)")
+    p.add_argument("--policies", help="comma-separated policy names (default: none, "
+                   "hj-pairwise, hj-mip, hj-rule, orca, lrcam, lrcam-shield)")
+    p.add_argument("--checkpoint", help="lrcam / lrcam-shield: policy checkpoint (default: the "
+                   "one shipped in the package)")
+    p.add_argument("--trials", type=positive_int, help="episodes per repeat (100; quick: 4)")
+    p.add_argument("--repeats", type=positive_int, help="repeats per cell (5; quick: 1)")
+    p.add_argument("--seed", type=seed_value, default=0, help="evaluation seed (0)")
+    p.add_argument("--rows", help="only the rows whose name contains one of these "
+                   "comma-separated texts (e.g. 'random,mixed')")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_profile_args(p)
+    p.set_defaults(func=cmd_scoreboard)
+
+
+def _policies(text: str | None) -> list[str]:
+    from lrcam.policies import policy_names
+    from lrcam.scoreboard import DEFAULT_POLICIES
+
+    if text is None:
+        return list(DEFAULT_POLICIES)
+    names = [p.strip() for p in text.split(",") if p.strip()]
+    if not names:
+        raise CliError(f"--policies needs at least one name, got {text!r}")
+    for name in names:
+        if name not in policy_names():
+            raise CliError(f"unknown policy {name!r} (known: {', '.join(policy_names())})")
+    if len(set(names)) < len(names):
+        raise CliError(f"--policies names a policy twice: {text!r}")
+    return names
+
+
+def cmd_scoreboard(args: argparse.Namespace) -> int:
+    from lrcam.scoreboard import Settings, rows, run_scoreboard
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise CliError(f"--out {args.out!r} exists and is not a folder")
+    policies = _policies(args.policies)
+    matrix = rows(quick=args.quick)
+    if args.rows:
+        wanted = [w.strip() for w in args.rows.split(",") if w.strip()]
+        matrix = [r for r in matrix if any(w in r.name for w in wanted)]
+        if not matrix:
+            raise CliError(f"--rows {args.rows!r} matches no row of the matrix")
+    settings = Settings(
+        trials=args.trials or (QUICK_TRIALS if args.quick else 100),
+        repeats=args.repeats or (QUICK_REPEATS if args.quick else 5),
+        seed=args.seed,
+    )
+    options = {}
+    if args.checkpoint:
+        options = {p: {"checkpoint": args.checkpoint} for p in policies
+                   if p in ("lrcam", "lrcam-shield")}
+        if not options:
+            raise CliError("--checkpoint applies to lrcam or lrcam-shield, neither is in "
+                           "--policies")
+    complete = run_scoreboard(out, matrix, policies, settings, sim_config(args),
+                              progress=not args.quiet, policy_options=options)
+    state = "" if complete else " (partial)"
+    print(f"wrote {out}/results.json, scoreboard.md, success_heatmap.png{state}")
+    return 0

@@ -1,0 +1,64 @@
+"""``lrcam scoreboard``: every policy on every row of the matrix, resumable, then the reports.
+
+:func:`run_scoreboard` builds each policy once, runs the cells that are not saved yet (see
+:mod:`lrcam.scoreboard.run`) and writes results.json, scoreboard.md and success_heatmap.png,
+also after an interrupt (then marked partial). docs/scoreboard.md has the matrix, the rules and
+the measured cost.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from tqdm.auto import tqdm
+
+from lrcam.config import SimConfig
+from lrcam.io import atomic_write_text
+from lrcam.policies import make_policy
+from lrcam.scoreboard import report
+from lrcam.scoreboard.matrix import Row
+from lrcam.scoreboard.run import Settings, run_all, saved_cells
+
+OUTPUTS = ("results.json", "scoreboard.md", "success_heatmap.png")
+
+
+def write_reports(out: Path, rows: list[Row], policies: list[str], cells: list[dict[str, Any]],
+                  settings: Settings, wall_s: float | None) -> bool:
+    """The three outputs from the cells there are; returns whether the matrix is complete."""
+    complete = len(cells) == len(rows) * len(policies)
+    data = report.results_json(rows, policies, cells, settings, complete, wall_s)
+    atomic_write_text(out / "results.json", json.dumps(data, indent=1) + "\n")
+    atomic_write_text(out / "scoreboard.md",
+                      report.markdown(rows, policies, cells, settings, complete, wall_s))
+    title = (f"success, {settings.trials} x {settings.repeats} per cell, seed {settings.seed}"
+             + ("" if complete else " (partial)"))
+    report.heat_map(rows, policies, cells, out / "success_heatmap.png", title)
+    return complete
+
+
+def run_scoreboard(out: Path, rows: list[Row], policies: list[str], settings: Settings,
+                   sim: SimConfig, progress: bool = True,
+                   policy_options: dict[str, dict[str, Any]] | None = None) -> bool:
+    """Run the matrix into ``out`` and write the reports; True when every cell is done.
+    ``policy_options``: options per policy name (e.g. a checkpoint for lrcam)."""
+    built = {name: make_policy(name, sim, **(policy_options or {}).get(name, {}))
+             for name in policies}
+    t0 = time.perf_counter()
+    total = len(rows) * len(policies)
+    cells: list[dict[str, Any]] = []
+    with tqdm(total=total, desc="scoreboard", disable=not progress, unit="cell") as bar:
+        def done(cell: dict[str, Any], reused: bool) -> None:
+            bar.set_postfix_str(f"{cell['row']} / {cell['policy']}"
+                                + (" (saved)" if reused else ""))
+            bar.update(1)
+
+        try:
+            cells = run_all(out, rows, built, sim, settings, done)
+        finally:
+            if len(cells) < total:  # interrupted: report what is saved, marked partial
+                write_reports(out, rows, policies, saved_cells(out, rows, policies, settings),
+                              settings, None)
+    return write_reports(out, rows, policies, cells, settings, time.perf_counter() - t0)

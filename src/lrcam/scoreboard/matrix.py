@@ -1,0 +1,85 @@
+"""The scoreboard's fixed matrix of scenes (:func:`rows`), one :class:`Row` each.
+
+Every row is one scenario configuration; every policy of a scoreboard meets the same episodes on
+it (``lrcam.evaluation``: the same seed gives the same episodes). The families are those of
+issue 13: the paper's circle (``difficult``), the paper's random annulus (``moderate``), random
+squares at two densities (``random``, presets ``sparse`` and ``dense``), frozen robots, mixed
+teams (only K robots run the safety layer) and other default controllers (path following, the
+wanderer). docs/scoreboard.md describes each and how long the matrix takes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+# Policies the scoreboard runs by default, in its columns' order (any registered name may be
+# added with --policies).
+DEFAULT_POLICIES = ("none", "hj-pairwise", "hj-mip", "hj-rule", "orca", "lrcam", "lrcam-shield")
+
+
+@dataclass(frozen=True)
+class Row:
+    """One scene of the matrix.
+
+    Attributes:
+        name: the row's label in tables, unique ("difficult N=6", "frozen 2, moderate N=6").
+        family: the group of rows it belongs to (difficult, moderate, random sparse, ...).
+        scenario: a registered scenario name (``lrcam.scenarios.SCENARIOS``).
+        agents: robots per episode, frozen ones included.
+        options: further scenario options, as (name, value) pairs (hashable, sorted).
+    """
+
+    name: str
+    family: str
+    scenario: str
+    agents: int
+    options: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def filtered(self) -> int:
+        """Robots that run the safety layer when fewer than all do (0 = all of them)."""
+        return int(dict(self.options).get("num_filtered", 0))
+
+    def scenario_options(self) -> dict[str, Any]:
+        return {"num_agents": self.agents, **dict(self.options)}
+
+    def slug(self) -> str:
+        """The row's name as a file-name part."""
+        keep = [c if c.isalnum() else "-" for c in self.name.lower()]
+        return "-".join(p for p in "".join(keep).split("-") if p)
+
+
+def _row(name: str, family: str, scenario: str, agents: int, **options: Any) -> Row:
+    return Row(name, family, scenario, agents, tuple(sorted(options.items())))
+
+
+def rows(quick: bool = False) -> list[Row]:
+    """The matrix: every row of the full scoreboard, or one or two per family (``quick``)."""
+    out: list[Row] = []
+    for n in (2, 3, 4, 5, 6, 8, 10, 12):
+        out.append(_row(f"difficult N={n}", "difficult", "difficult", n))
+    for n in (2, 3, 4, 5, 6, 7, 8):
+        out.append(_row(f"moderate N={n}", "moderate", "moderate", n))
+    for n in (8, 16, 32, 64):
+        out.append(_row(f"random sparse N={n}", "random sparse", "random", n, preset="sparse"))
+    for n in (16, 32):
+        out.append(_row(f"random dense N={n}", "random dense", "random", n, preset="dense"))
+    frozen_scenes: tuple[tuple[str, str, int, dict[str, Any]], ...] = (
+        ("difficult N=6", "difficult", 6, {}), ("moderate N=6", "moderate", 6, {}),
+        ("random sparse N=16", "random", 16, {"preset": "sparse"}))
+    for k in (1, 2, 3):
+        for label, scenario, n, opts in frozen_scenes:
+            out.append(_row(f"frozen {k}, {label}", "frozen", scenario, n, num_frozen=k, **opts))
+    for k in (1, 2, 3, 4, 5):
+        out.append(_row(f"mixed K={k}, difficult N=6", "mixed", "difficult", 6,
+                        num_filtered=k, filtered_random=True))
+    for ctrl in ("path", "wanderer"):
+        out.append(_row(f"{ctrl}, random sparse N=16", "default controllers", "random", 16,
+                        preset="sparse", controllers=(ctrl,)))
+    if quick:
+        keep = {"difficult N=2", "difficult N=6", "moderate N=4", "random sparse N=8",
+                "random dense N=16", "frozen 1, difficult N=6", "mixed K=3, difficult N=6",
+                "path, random sparse N=16", "wanderer, random sparse N=16"}
+        out = [r for r in out if r.name in keep]
+    return out
