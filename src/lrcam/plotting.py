@@ -217,8 +217,7 @@ def plot_heat_map(values: np.ndarray, rows: list[str], columns: list[str], path:
     """A rows x columns grid of fractions in [0, 1] (NaN = no value, grey), each cell written
     in it: the scoreboard's success per scene and policy."""
     fig, ax = plt.subplots(figsize=(1.1 * len(columns) + 3.0, 0.32 * len(rows) + 1.6))
-    cmap = plt.get_cmap("RdYlGn").copy()
-    cmap.set_bad("0.85")
+    cmap = plt.get_cmap("RdYlGn").with_extremes(bad="0.85")
     image = ax.imshow(np.ma.masked_invalid(values), cmap=cmap, vmin=0.0, vmax=1.0,
                       aspect="auto")
     ax.set_xticks(range(len(columns)), columns, rotation=30, ha="right")

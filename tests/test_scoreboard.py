@@ -1,0 +1,108 @@
+"""lrcam scoreboard: every cell equals its own evaluation, the tables and heat map agree with
+results.json, a rerun resumes from the saved cells, a partial run says so, bad input is one
+line."""
+
+import json
+import re
+
+import pytest
+
+from lrcam import scenarios
+from lrcam.cli import main
+from lrcam.config import SimConfig
+from lrcam.evaluation import evaluate
+from lrcam.policies import make_policy
+from lrcam.scoreboard import Row, Settings, rows, run_scoreboard
+from lrcam.scoreboard import report
+from lrcam.scoreboard.run import cell_path
+
+SMALL = [Row("difficult N=2", "difficult", "difficult", 2),
+         Row("difficult N=3", "difficult", "difficult", 3)]
+POLICIES = ["none", "hj-pairwise"]
+SETTINGS = Settings(trials=3, repeats=2, seed=5)
+
+
+@pytest.fixture(scope="module")
+def board(tmp_path_factory):
+    out = tmp_path_factory.mktemp("board")
+    assert run_scoreboard(out, SMALL, POLICIES, SETTINGS, SimConfig(), progress=False)
+    return out
+
+
+def test_every_cell_is_the_evaluation_of_its_row_and_policy(board):
+    data = json.loads((board / "results.json").read_text())
+    assert data["complete"] and data["settings"] == {"trials": 3, "repeats": 2, "seed": 5}
+    assert [r["name"] for r in data["rows"]] == [r.name for r in SMALL]
+    sim = SimConfig()
+    for cell in data["cells"]:
+        row = next(r for r in SMALL if r.name == cell["row"])
+        cfg = scenarios.make_config(row.scenario, num_agents=row.agents)
+        alone = evaluate(make_policy(cell["policy"], sim), row.scenario, cfg, sim, trials=3,
+                         repeats=2, seed=5, progress=False).as_dict()
+        for metric in ("success_rate", "collision_rate", "restrictiveness"):
+            assert cell["result"][metric] == alone[metric], (cell["row"], cell["policy"])
+    # The filter keeps a head-on pair apart; their default controllers do not.
+    by = {(c["row"], c["policy"]): c["result"] for c in data["cells"]}
+    assert by[("difficult N=2", "hj-pairwise")]["success_rate"]["mean"] == 1.0
+    assert by[("difficult N=2", "none")]["collision_rate"]["mean"] == 1.0
+
+
+def test_tables_show_the_json_figures_with_the_best_in_bold(board):
+    data = json.loads((board / "results.json").read_text())
+    text = (board / "scoreboard.md").read_text()
+    section = text.split("## Success rate (per robot)")[1].split("##")[0]
+    for row in SMALL:
+        line = next(ln for ln in section.splitlines() if ln.startswith(f"| {row.name} |"))
+        shown = [c.strip() for c in line.strip("|").split("|")][1:]
+        cells = {c["policy"]: c for c in data["cells"] if c["row"] == row.name}
+        values = {p: cells[p]["result"]["success_rate"]["mean"] for p in POLICIES}
+        top = max(values.values())
+        for p, text_cell in zip(POLICIES, shown, strict=True):
+            assert float(re.sub(r"[*]", "", text_cell).split()[0]) == pytest.approx(
+                values[p], abs=5e-4)
+            assert text_cell.startswith("**") == (round(values[p], 3) == round(top, 3))
+    # none never counts as the least restrictive: it does not filter.
+    section = text.split("## Restrictiveness factor")[1].split("##")[0]
+    assert all("**" not in ln.split("|")[2] for ln in section.splitlines()
+               if ln.startswith("| difficult"))
+    assert (board / "success_heatmap.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_rerun_reuses_the_saved_cells_and_other_settings_run_again(board, tmp_path):
+    stamps = {p: cell_path(board, r, p).stat().st_mtime_ns for r in SMALL for p in POLICIES}
+    assert run_scoreboard(board, SMALL, POLICIES, SETTINGS, SimConfig(), progress=False)
+    assert stamps == {p: cell_path(board, r, p).stat().st_mtime_ns for r in SMALL
+                      for p in POLICIES}
+    # A partial run (one of two rows) says so and marks the missing cells.
+    cells = [json.loads(cell_path(board, SMALL[0], p).read_text()) for p in POLICIES]
+    text = report.markdown(SMALL, POLICIES, cells, SETTINGS, complete=False, wall_s=None)
+    assert "**Partial: 2 of 4 cells**" in text and "| difficult N=3 | … | … |" in text
+    other = Settings(trials=2, repeats=1, seed=5)
+    out = tmp_path / "b"
+    run_scoreboard(out, SMALL[:1], ["none"], other, SimConfig(), progress=False)
+    assert json.loads(cell_path(out, SMALL[0], "none").read_text())["settings"]["trials"] == 2
+
+
+def test_the_matrix_names_every_family_once_per_row():
+    full, quick = rows(), rows(quick=True)
+    names = [r.name for r in full]
+    assert len(names) == len(set(names)) == len({r.slug() for r in full})
+    assert {r.family for r in quick} == {r.family for r in full}
+    assert {r.name for r in quick} <= set(names)
+    sim = SimConfig()
+    for r in full:  # every row is a valid scene
+        scenarios.validate(scenarios.make_config(r.scenario, **r.scenario_options()), sim)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--policies", "none,bogus"], "unknown policy 'bogus'"),
+    (["--policies", "none,none"], "names a policy twice"),
+    (["--rows", "nothing-like-this"], "matches no row"),
+    (["--checkpoint", "x.msgpack", "--policies", "none"], "applies to lrcam"),
+    (["--trials", "0"], "--trials"),
+])
+def test_bad_scoreboard_input_is_one_line_with_exit_code_2(tmp_path, capsys, argv, message):
+    assert main(["scoreboard", "--out", str(tmp_path / "o"), *argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
