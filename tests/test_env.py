@@ -223,9 +223,10 @@ def test_large_batches_and_teams_step():
 
 
 def test_chunked_run_equals_one_scan_of_the_exact_length_for_a_stateful_policy():
-    """run_episodes runs fixed-size chunks past the time limit; finished robots idle, so the
-    outcome and the recording equal one scan of exactly max_steps steps (LR-CAM's memory and
-    the noise key travel across chunks)."""
+    """run_episodes runs fixed-size chunks and stops after the first at whose end nobody
+    travels; finished robots idle, so the outcome, every tally of the stats and the (padded)
+    recording equal one scan of exactly max_steps steps (LR-CAM's memory and the noise key
+    travel across chunks)."""
     from lrcam.policies import make_policy
 
     cfg = scenarios.make_config("moderate", num_agents=4)
@@ -241,4 +242,8 @@ def test_chunked_run_equals_one_scan_of_the_exact_length_for_a_stateful_policy()
     assert np.array_equal(np.asarray(a.status), np.asarray(b.status))
     assert np.allclose(np.asarray(a.pose), np.asarray(b.pose), atol=1e-5)
     assert np.array_equal(np.asarray(ta.overriding), np.asarray(tb.overriding))
+    assert np.array_equal(np.asarray(ta.status), np.asarray(tb.status))
     assert summarise(spec, a) == summarise(spec, b)
+    for tally_a, tally_b in zip(a.stats, b.stats, strict=True):
+        assert np.array_equal(np.asarray(tally_a), np.asarray(tally_b), equal_nan=True)
+    assert int(a.step[0]) < n_steps  # it stopped early: the last chunks were never run

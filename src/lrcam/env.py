@@ -37,7 +37,8 @@ from jax import Array
 from lrcam import controllers
 from lrcam.config import SimConfig
 from lrcam.dynamics import pairwise_relative_states, unicycle_step, wrap_angle
-from lrcam.scenarios.base import EpisodeSpec
+from lrcam.limits import check_memory
+from lrcam.scenarios.base import EpisodeSpec, check_spec
 
 ArrayT = TypeVar("ArrayT", Array, np.ndarray)
 
@@ -89,7 +90,10 @@ def limit_steps(sim: SimConfig, spec: EpisodeSpec) -> Array:
 
 
 def max_steps(sim: SimConfig, spec: EpisodeSpec) -> int:
-    """Steps needed to run every episode of the batch to its limit (a host int)."""
+    """Steps needed to run every episode of the batch to its limit (a host int). A batch beyond
+    the bounds of :mod:`lrcam.limits` (:func:`lrcam.scenarios.base.check_spec`) is a ValueError:
+    every run asks this first."""
+    check_spec(sim, spec)
     return int(np.max(np.asarray(limit_steps(sim, spec))))
 
 
@@ -265,7 +269,8 @@ def step(
 
 class Trajectory(NamedTuple):
     """Per-step record of a rollout, time-major: pose [T+1, B, N, 3] (initial pose first),
-    overriding [T, B, N], status [T+1, B, N]."""
+    overriding [T, B, N] (robots travelling on the step whose command was not their default
+    controller's: a finished robot never overrides), status [T+1, B, N]."""
 
     pose: Array
     overriding: Array
@@ -318,8 +323,9 @@ def _scan(sim: SimConfig, spec: EpisodeSpec, carry: tuple, policy: PolicyFn, num
         k, sub = jax.random.split(k)
         inp = PolicyInput(sim, spec, st, default_commands(sim, spec, st))
         command, overriding, mem = policy(params, inp, mem, sub)
+        travelling = st.status == TRAVELLING
         st, _info = step(sim, spec, st, command, overriding)
-        rec = (st.pose, overriding, st.status) if record else ()
+        rec = (st.pose, overriding & travelling, st.status) if record else ()
         return (st, mem, k), rec
 
     # unroll=2 measured ~6% faster than 1 (and than 4 or 8) for B = 1024, N = 6 on default
@@ -369,6 +375,43 @@ def _chunk(sim: SimConfig, spec: EpisodeSpec, carry: tuple, policy: PolicyFn, re
     return _scan(sim, spec, carry, policy, ROLLOUT_CHUNK, record, params)
 
 
+def trajectory_bytes(spec: EpisodeSpec, num_steps: int) -> int:
+    """Memory a recorded Trajectory of ``num_steps`` steps takes, twice over (the recorded
+    chunks and their concatenation are alive together)."""
+    robots = spec.num_envs * spec.num_agents
+    per_step = robots * (3 * 4 + 4 + 1)  # pose float32 x 3, status int32, overriding bool
+    return 2 * (num_steps + 1) * per_step
+
+
+def check_recording(spec: EpisodeSpec, num_steps: int) -> None:
+    """Refuse a recording that would not fit in memory (one line with the figures)."""
+    check_memory(trajectory_bytes(spec, num_steps),
+                 f"recording {spec.num_envs:,} episodes x {spec.num_agents} robots x "
+                 f"{num_steps:,} steps")
+
+
+def pad_trajectory(recs: tuple, num_steps: int) -> tuple:
+    """(poses, overriding, statuses) of the steps run, as numpy arrays, extended to
+    ``num_steps`` steps the way the steps after every episode's end would record them: poses
+    and statuses repeat the last, nobody overrides."""
+    pose, over, status = (np.asarray(r) for r in recs)
+    extra = num_steps - over.shape[0]
+    if extra <= 0:
+        return pose[: num_steps + 1], over[:num_steps], status[: num_steps + 1]
+
+    def repeat_last(a: np.ndarray) -> np.ndarray:
+        return np.concatenate([a, np.repeat(a[-1:], extra, axis=0)])
+
+    idle = np.zeros((extra, *over.shape[1:]), bool)
+    return repeat_last(pose), np.concatenate([over, idle]), repeat_last(status)
+
+
+def _any_travelling(state: EnvState) -> bool:
+    """Whether a robot of the batch still travels: a host bool, so asking waits for the step
+    that made ``state`` (which is what lets Ctrl-C act between chunks)."""
+    return bool(jnp.any(state.status == TRAVELLING))
+
+
 def run_episodes(
     sim: SimConfig,
     spec: EpisodeSpec,
@@ -378,20 +421,35 @@ def run_episodes(
     params: Any = None,
     policy_init: PolicyInit = no_memory,
 ) -> tuple[EnvState, Trajectory | None]:
-    """Run every episode of the batch to its time limit: the same result as
-    ``rollout(num_steps=max_steps(sim, spec))``, computed in chunks of ``ROLLOUT_CHUNK`` steps
-    (steps past every time limit change nothing: finished robots idle)."""
+    """Run every episode of the batch to its time limit, in chunks of ``ROLLOUT_CHUNK`` steps.
+
+    The outcome is that of ``rollout(num_steps=max_steps(sim, spec))``: statuses, poses and every
+    tally of the stats are the same, and so is the recording. Each chunk is waited for before
+    the next is started (so Ctrl-C acts between chunks, not after a whole queue of them), and
+    the run stops after the chunk at whose end no robot travels any more: later steps would
+    change nothing (finished robots idle), except the returned state's step counter, noise key,
+    waypoint indices and policy memory, which are those of the last step run. A recording is
+    padded to the full length as those steps would record it (:func:`pad_trajectory`), and one
+    that would not fit in memory is refused before the run (:func:`check_recording`).
+    """
     num_steps = max_steps(sim, spec)
+    if record:
+        check_recording(spec, num_steps)
     carry = _begin_jit(sim, spec, key, params, policy_init)
     first = carry[0]
     recs = []
     for _ in range(-(-num_steps // ROLLOUT_CHUNK)):
         carry, rec = _chunk(sim, spec, carry, policy, record, params)
         recs.append(rec)
+        if not _any_travelling(carry[0]):
+            break
     if not record:
         return carry[0], None
-    joined = tuple(jnp.concatenate([r[i] for r in recs])[:num_steps] for i in range(3))
-    return carry[0], _trajectory(first, joined)
+    joined = tuple(jnp.concatenate([r[i] for r in recs]) for i in range(3))
+    pose, over, status = pad_trajectory(
+        (jnp.concatenate([first.pose[None], joined[0]]), joined[1],
+         jnp.concatenate([first.status[None], joined[2]])), num_steps)
+    return carry[0], Trajectory(jnp.asarray(pose), jnp.asarray(over), jnp.asarray(status))
 
 
 step_jit = jax.jit(step, static_argnums=0)

@@ -22,6 +22,7 @@ from tqdm.auto import tqdm
 from lrcam import env, scenarios
 from lrcam.config import SimConfig
 from lrcam.env import EnvState, Trajectory
+from lrcam.limits import MAX_AGENTS
 from lrcam.metrics import Summary, summarise
 from lrcam.policies import Policy
 from lrcam.scenarios.base import EpisodeSpec, ScenarioConfig
@@ -34,7 +35,8 @@ METRICS = (
     "extra_time_to_goal_s",
     "min_separation_m",
 )
-MAX_AGENTS = 64
+__all__ = ["MAX_AGENTS", "METRICS", "EvalResult", "evaluate", "format_markdown", "format_table",
+           "repeat_keys", "run_policy"]
 
 
 def run_policy(
@@ -60,12 +62,16 @@ def _run_host(
     record: bool,
     progress: Callable[[int, int], None] | None,
 ) -> tuple[EnvState, Trajectory | None]:
-    """A Python loop over steps for policies that call out of JAX (HiGHS, ORCA)."""
+    """A Python loop over steps for policies that call out of JAX (HiGHS, ORCA): each step is
+    waited for (Ctrl-C acts between steps), and the loop stops once no robot travels, with the
+    recording padded as :func:`lrcam.env.run_episodes` pads it."""
     if policy.reset is not None:
         policy.reset(sim, spec)
     key, reset_key = jax.random.split(key)
     state = env.reset(sim, spec, reset_key)
     total = env.max_steps(sim, spec)
+    if record:
+        env.check_recording(spec, total)
     memory = policy.init(policy.params, sim, spec)
     poses, overs, statuses = [np.asarray(state.pose)], [], [np.asarray(state.status)]
     for t in range(total):
@@ -73,10 +79,11 @@ def _run_host(
         default = env.default_commands_jit(sim, spec, state)
         inp = env.PolicyInput(sim, spec, state, default)
         command, overriding, memory = policy.act(policy.params, inp, memory, sub)
+        travelling = np.asarray(state.status) == env.TRAVELLING
         state, info = env.step_jit(sim, spec, state, command, overriding)
         if record:
             poses.append(np.asarray(state.pose))
-            overs.append(np.asarray(overriding))
+            overs.append(np.asarray(overriding) & travelling)
             statuses.append(np.asarray(state.status))
         if progress is not None:
             progress(t + 1, total)
@@ -84,17 +91,13 @@ def _run_host(
             break
     if not record:
         return state, None
-    # Pad to the full length so host and jitted rollouts record the same shapes.
-    while len(poses) < total + 1:
+    if not overs:  # a batch in which nobody travels
+        overs.append(np.zeros(spec.present.shape, bool))
         poses.append(poses[-1])
-        overs.append(np.zeros_like(overs[-1]) if overs else np.zeros(spec.present.shape, bool))
         statuses.append(statuses[-1])
-    traj = Trajectory(
-        pose=jnp.asarray(np.stack(poses)),
-        overriding=jnp.asarray(np.stack(overs)),
-        status=jnp.asarray(np.stack(statuses)),
-    )
-    return state, traj
+    pose, over, status = env.pad_trajectory((np.stack(poses), np.stack(overs),
+                                             np.stack(statuses)), total)
+    return state, Trajectory(jnp.asarray(pose), jnp.asarray(over), jnp.asarray(status))
 
 
 @dataclass
@@ -175,10 +178,8 @@ def evaluate(
         raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
     if not isinstance(repeats, int) or repeats < 1:
         raise ValueError(f"repeats must be an integer >= 1, got {repeats!r}")
-    scenarios.validate(scenario_cfg, sim)
+    scenarios.validate(scenario_cfg, sim)  # at most MAX_AGENTS robots, among the rest
     n = getattr(scenario_cfg, "num_agents", 0)
-    if n > MAX_AGENTS:
-        raise ValueError(f"at most {MAX_AGENTS} agents are supported, got {n}")
     summaries = []
     groups: dict[str, list[Summary]] = {"lrcam": [], "default": []} if group_size else {}
     t0 = time.perf_counter()

@@ -36,11 +36,22 @@ import numpy as np
 from lrcam.checks import positive_float, positive_int
 from lrcam.config import RobotProfile
 from lrcam.io import atomic_write
+from lrcam.limits import check_memory
 
 ACCURACIES = ("low", "medium", "high", "very_high")
 # The smallest grid we accept per axis: WENO5 needs a 3-cell stencil each side, and fewer cells
 # cannot resolve a danger disc at all.
 MIN_CELLS = 11
+# Peak memory of a solve per grid point, beyond a fixed ~170 MB: measured as the growth of the
+# peak resident memory over one chunk at 41^3, 81^3 and 121^3 on the CPU (~130 to 140 bytes a
+# point: the grid's states, WENO5's upwind derivatives, the Runge-Kutta stages), rounded up.
+SOLVE_BYTES_PER_POINT = 160
+SOLVE_BASE_BYTES = 200 * 2**20
+
+
+def solve_memory_bytes(shape: tuple[int, int, int]) -> int:
+    """Estimated peak memory of solving a grid of ``shape`` [bytes]."""
+    return SOLVE_BASE_BYTES + SOLVE_BYTES_PER_POINT * math.prod(shape)
 
 
 class DomainError(ValueError):
@@ -263,11 +274,15 @@ def solve_value(
         on_chunk: optional callback ``(horizon_s, max_abs_delta)`` after each chunk.
 
     Raises:
+        ValueError: the solve would need more memory than there is (:func:`solve_memory_bytes`),
+            before anything is allocated.
         DomainError: the tube comes within ``edge_margin_cells`` of the px/py edges.
         ConvergenceError: not converged within ``max_horizon_s``.
     """
     config = config or SolveConfig()
     d = positive_float(float(danger_radius), "danger radius")
+    nx, ny, nt = config.shape
+    check_memory(solve_memory_bytes(config.shape), f"solving the value on a {nx}x{ny}x{nt} grid")
     grid = make_grid(config)
     # At horizon 0 the value is the signed distance to the danger disc.
     values = np.asarray(jnp.linalg.norm(grid.states[..., :2], axis=-1) - d, dtype=np.float32)

@@ -16,7 +16,7 @@ from jax import Array
 
 from lrcam.config import SimConfig
 from lrcam.scenarios import crossing, custom, difficult, moderate
-from lrcam.scenarios.base import EpisodeSpec, ScenarioConfig, pad_spec
+from lrcam.scenarios.base import EpisodeSpec, ScenarioConfig, check_spec, pad_spec
 
 SCENARIOS: dict[str, tuple[type[ScenarioConfig], ModuleType]] = {
     "difficult": (difficult.DifficultConfig, difficult),
@@ -50,10 +50,14 @@ def validate(cfg: ScenarioConfig, sim: SimConfig) -> None:
 
 
 def sample(key: Array, cfg: ScenarioConfig, sim: SimConfig, num_envs: int) -> EpisodeSpec:
-    """Draw ``num_envs`` episodes; the same key gives the same episodes."""
+    """Draw ``num_envs`` episodes; the same key gives the same episodes. A scene beyond the
+    bounds of :mod:`lrcam.limits` (more than MAX_AGENTS robots, a time limit of more than
+    MAX_EPISODE_STEPS steps) is a one-line ValueError."""
     if not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"number of environments must be an integer >= 1, got {num_envs!r}")
-    return module_of(cfg).sample(key, cfg, sim, num_envs)
+    spec = module_of(cfg).sample(key, cfg, sim, num_envs)
+    check_spec(sim, spec)
+    return spec
 
 
 __all__ = [

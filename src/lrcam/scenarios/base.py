@@ -15,6 +15,7 @@ import numpy as np
 from jax import Array
 
 from lrcam.config import SimConfig
+from lrcam.limits import check_agents, check_episode_steps
 
 # Where absent (padding) robots are parked: far from everything and from each other.
 ABSENT_PARK_M = 1.0e4
@@ -71,8 +72,7 @@ class ScenarioConfig:
     stop_and_stay: bool = True
 
     def validate_common(self) -> None:
-        if not isinstance(self.num_agents, int) or self.num_agents < 1:
-            raise ValueError(f"number of agents must be an integer >= 1, got {self.num_agents!r}")
+        check_agents(self.num_agents)
         if not isinstance(self.num_frozen, int) or not 0 <= self.num_frozen <= self.num_agents:
             raise ValueError(
                 f"number of frozen robots must be in [0, {self.num_agents}], "
@@ -126,6 +126,15 @@ def finish_spec(
         time_limit=jnp.asarray(limit, jnp.float32),
         nominal_time=jnp.asarray(nominal, jnp.float32),
     )
+
+
+def check_spec(sim: SimConfig, spec: EpisodeSpec) -> None:
+    """The bounds of :mod:`lrcam.limits` on a batch: at most MAX_AGENTS robot slots, and no
+    time limit that needs more than MAX_EPISODE_STEPS steps (one-line ValueErrors). Every
+    scenario's episodes pass here (:func:`lrcam.scenarios.sample`), and so does every batch that
+    is run (:func:`lrcam.env.max_steps`)."""
+    check_agents(spec.num_agents, "robots per episode")
+    check_episode_steps(float(np.max(np.asarray(spec.time_limit, np.float64))), sim.dt)
 
 
 def random_frozen(rng: np.random.Generator, num_envs: int, n: int, k: int) -> np.ndarray:
