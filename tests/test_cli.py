@@ -107,3 +107,44 @@ def test_nothing_below_the_command_line_imports_it():
             offenders += [f"{rel}: {n}" for n in names
                           if n == "lrcam.cli" or n.startswith("lrcam.cli.")]
     assert not offenders
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["simulate", "--plot", "{tmp}/t.gif"], "--plot must name a .png file, got '{tmp}/t.gif'"),
+        (["simulate", "--gif", "{tmp}"], "--gif '{tmp}' is a folder; it must name a file"),
+        (["simulate", "--plot", "{file}/t.png"],
+         "cannot write '{file}/t.png': '{file}' is not a writable folder"),
+        (["evaluate", "--json", "{tmp}/r.txt", "--quiet"], "--json must name a .json file"),
+        (["evaluate", "--json", "{tmp}/", "--quiet"], "--json '{tmp}/' is a folder"),
+        (["compare", "--out", "{file}", "--quiet"], "--out '{file}' exists and is not a folder"),
+        (["reproduce", "--out", "{file}/sub", "--quick"], "'{file}' is not a writable folder"),
+        (["train", "--out", "{file}"], "--out '{file}' exists and is not a folder"),
+        (["adapt", "--checkpoint", "p.msgpack", "--out", "{tmp}/p.json"],
+         "--out must name a .msgpack file, got '{tmp}/p.json'"),
+        (["hj", "compute", "--out", "{tmp}/t.png"], "--out must name a .npz file"),
+        (["hj", "query", "--states", "s.npy", "--out", "{tmp}"], "--out '{tmp}' is a folder"),
+        (["hj", "plot", "--out", "{tmp}/p.pdf"], "--out must name a .png file"),
+        (["plot", "training", "{tmp}/run", "--out", "{tmp}/c.jpg"], "--out must name a .png"),
+    ],
+)
+def test_a_bad_output_path_is_refused_before_any_work(argv, message, tmp_path, capsys):
+    """Every output option of every command: a folder where a file goes, the wrong suffix, or
+    a path under a regular file is one line, exit 2, before anything is computed or written
+    (no output, nothing new on disk), naming only the user's path."""
+    blocker = tmp_path / "file"
+    blocker.write_text("a regular file")
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "metrics.jsonl").write_text("")
+    before = sorted(tmp_path.rglob("*"))
+
+    def fill(text: str) -> str:
+        return text.replace("{tmp}", str(tmp_path)).replace("{file}", str(blocker))
+
+    assert main([fill(a) for a in argv]) == 2
+    captured = capsys.readouterr()
+    assert fill(message) in captured.err
+    assert len(captured.err.strip().splitlines()) == 1 and "Traceback" not in captured.err
+    assert captured.out == ""
+    assert sorted(tmp_path.rglob("*")) == before

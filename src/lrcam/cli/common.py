@@ -150,18 +150,32 @@ def scenario_config(args: argparse.Namespace, num_agents: int | None = None) -> 
 # output
 
 
-def check_writable(path: str) -> None:
-    """The file's folder exists and is writable."""
-    parent = Path(path).resolve().parent
-    if not parent.is_dir():
+def check_output(path: str | None, option: str, suffix: str | None = None, *,
+                 folder: bool = False, make_folders: bool = True) -> None:
+    """Check an output option before any work is done, so that a bad path is refused at once
+    rather than after minutes of work: one CliError line naming the option and the path.
+
+    ``folder``: the path is a folder to write into (it may exist; it must not be a file).
+    Otherwise it is a file: not an existing folder, and ending in ``suffix`` (e.g. ".png",
+    letter case ignored) when given. Either way the nearest existing folder on the way to it
+    must be writable; with ``make_folders=False`` a file's own folder must exist already. Only
+    the names the user gave are shown, never a temporary file's. ``None`` (option not given)
+    passes.
+    """
+    if path is None:
+        return
+    target = Path(path)
+    if folder:
+        if target.exists() and not target.is_dir():
+            raise CliError(f"{option} {path!r} exists and is not a folder")
+    else:
+        if target.is_dir() or path.endswith(("/", os.sep)):
+            raise CliError(f"{option} {path!r} is a folder; it must name a file")
+        if suffix is not None and target.suffix.lower() != suffix:
+            raise CliError(f"{option} must name a {suffix} file, got {path!r}")
+    parent = target.resolve() if folder else target.resolve().parent
+    if not make_folders and not folder and not parent.is_dir():
         raise CliError(f"cannot write {path!r}: folder {str(parent)!r} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise CliError(f"cannot write {path!r}: folder {str(parent)!r} is not writable")
-
-
-def check_writable_or_creatable(path: str) -> None:
-    """The file's folder exists and is writable, or can be created."""
-    parent = Path(path).resolve().parent
     while not parent.exists():
         parent = parent.parent
     if not parent.is_dir() or not os.access(parent, os.W_OK):

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from lrcam import checks
-from lrcam.cli.common import positive_int, seed_value
+from lrcam.cli.common import check_output, positive_int, seed_value
 
 
 def register(sub: Any) -> None:
@@ -38,9 +38,8 @@ def register(sub: Any) -> None:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from lrcam import reproduce
 
+    check_output(args.out, "--out", folder=True)
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {args.out!r} exists and is not a folder")
     if args.training_logs and not Path(args.training_logs).is_dir():
         raise ValueError(f"--training-logs {args.training_logs!r} is not a folder")
     parts = tuple(p.strip() for p in (args.only or "").split(",") if p.strip())

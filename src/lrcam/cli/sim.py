@@ -15,9 +15,9 @@ from lrcam.cli.common import (
     CliError,
     add_profile_args,
     add_scenario_args,
-    check_writable,
-    check_writable_or_creatable,
+    check_output,
     gate_value,
+    positive_float,
     positive_int,
     scenario_config,
     sim_config,
@@ -70,7 +70,9 @@ def add_policy_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--gate", type=gate_value, default=None,
                    help="lrcam: override only while the smallest safety value is below this "
                    "(0.3; inf = the bare network)")
-    g.add_argument("--tau", type=float, default=None, help="hj-rule: trigger value (0.3)")
+    g.add_argument("--tau", type=positive_float, default=None,
+                   help="hj-rule: turn while the smallest safety value is at or below this "
+                   "(a positive number; 0.3)")
 
 
 def _policy(name: str, sim: Any, args: argparse.Namespace) -> Any:
@@ -94,10 +96,11 @@ def _policy(name: str, sim: Any, args: argparse.Namespace) -> Any:
     return make_policy(name, sim, **options)
 
 
-def _check_agents(n: int) -> None:
-    from lrcam.evaluation import MAX_AGENTS
+def _check_agents(n: int | None) -> None:
+    """--agents within lrcam.limits.MAX_AGENTS (the same bound for every command)."""
+    from lrcam.limits import MAX_AGENTS
 
-    if not 1 <= n <= MAX_AGENTS:
+    if n is not None and not 1 <= n <= MAX_AGENTS:
         raise CliError(f"agent count must be in [1, {MAX_AGENTS}], got {n}")
 
 
@@ -110,12 +113,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from lrcam.evaluation import repeat_keys, run_policy
     from lrcam.metrics import summarise
 
+    check_output(args.plot, "--plot", ".png")
+    check_output(args.gif, "--gif", ".gif")
+    _check_agents(args.agents)
     sim = sim_config(args)
     cfg = scenario_config(args)
     policy = _policy(args.policy, sim, args)
-    for path in (args.plot, args.gif):
-        if path:
-            check_writable_or_creatable(path)
     # The same keys as the first trial of `lrcam evaluate --seed S` (same episode).
     k_spec, k_run = repeat_keys(args.seed, 0)
     spec = scenarios.sample(k_spec, cfg, sim, 1)
@@ -166,10 +169,8 @@ def _print_outcomes(spec: Any, state: Any) -> None:
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from lrcam.evaluation import evaluate, format_table
 
-    if args.agents is not None:
-        _check_agents(args.agents)
-    if args.json:
-        check_writable(args.json)
+    _check_agents(args.agents)
+    check_output(args.json, "--json", ".json", make_folders=False)
     sim = sim_config(args)
     cfg = scenario_config(args)
     policy = _policy(args.policy, sim, args)
@@ -191,9 +192,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
         raise CliError(f"--policies needs at least one name, got {args.policies!r}")
     for n in args.agents:
         _check_agents(n)
+    check_output(args.out, "--out", folder=True)
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise CliError(f"--out {args.out!r} exists and is not a folder")
     sim = sim_config(args)
     policies = [_policy(name, sim, args) for name in names]  # fail fast on unknown names
     results = []

@@ -13,7 +13,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from lrcam.cli.common import positive_int
+from lrcam.cli.common import check_output, positive_int
 
 
 def register(sub: Any) -> None:
@@ -48,12 +48,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     from lrcam.training.config import load_config
     from lrcam.training.train import train
 
+    check_output(args.out, "--out", folder=True)
     cfg = load_config(args.config)
     if args.iterations:
         cfg = dataclasses.replace(cfg, iterations=args.iterations)
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {args.out!r} exists and is not a folder")
     init = None
     if args.init:
         from lrcam.learned.checkpoint import load_policy_checkpoint
@@ -77,9 +76,8 @@ def cmd_adapt(args: argparse.Namespace) -> int:
 
     if args.scenario not in ("difficult", "moderate"):
         raise ValueError(f"--scenario must be difficult or moderate, got {args.scenario!r}")
+    check_output(args.out, "--out", ".msgpack")
     out = Path(args.out)
-    if out.suffix != ".msgpack":
-        raise ValueError(f"--out must name a .msgpack file, got {args.out!r}")
     result = adapt(args.checkpoint, args.scenario, args.agents, args.iterations, out,
                    progress=not args.quiet)
     print(json.dumps(result))
@@ -95,6 +93,7 @@ def cmd_plot_training(args: argparse.Namespace) -> int:
     if not metrics.exists():
         raise ValueError(f"{str(run)!r} has no metrics.jsonl (is it a training run folder?)")
     out = Path(args.out) if args.out else run / "training.png"
+    check_output(str(out), "--out", ".png")
     plot_training(metrics, out)
     print(f"wrote {out}")
     return 0
