@@ -89,6 +89,14 @@ def test_hj_rule_turns_clockwise_at_full_rate_when_triggered():
     assert np.allclose(np.asarray(cmd[0]), [[0.22, -2.84], [0.22, -2.84]])
 
 
+@pytest.mark.parametrize("tau", [-1.0, 0.0, math.nan, math.inf, True])
+def test_hj_rule_refuses_a_tau_that_would_never_act_in_time(tau):
+    """At tau <= 0 the rule turns only once the pair is inside the danger set already; NaN
+    never compares true: both switch it off silently, so they are refused, as is a boolean."""
+    with pytest.raises(ValueError, match=r"^tau must be a positive number, got "):
+        make_policy("hj-rule", SIM, tau=tau)
+
+
 def test_hj_rule_beats_pairwise_on_six_robots():
     cfg = scenarios.make_config("difficult", num_agents=6)
     rule = evaluate(make_policy("hj-rule", SIM), "difficult", cfg, SIM, trials=40, repeats=1,

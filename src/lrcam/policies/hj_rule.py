@@ -16,6 +16,7 @@ from typing import Any
 import jax.numpy as jnp
 from jax import Array
 
+from lrcam.checks import positive_float
 from lrcam.config import SimConfig
 from lrcam.env import TRAVELLING, PolicyInput
 from lrcam.policies import Policy
@@ -36,9 +37,9 @@ def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
 
 
 def make(sim: SimConfig, tau: float | None = None, **_: Any) -> Policy:
-    """Options: ``tau``, the value at or below which the robot turns (default DEFAULT_TAU)."""
+    """Options: ``tau``, the value at or below which the robot turns (default DEFAULT_TAU): a
+    finite number > 0 (at tau <= 0 the rule would act only once the pair is already inside the
+    danger set, i.e. never in time)."""
+    tau = DEFAULT_TAU if tau is None else positive_float(tau, "tau")
     table, _eps = load_hj(sim)
-    tau = DEFAULT_TAU if tau is None else float(tau)
-    if not jnp.isfinite(tau):
-        raise ValueError(f"tau must be a finite number, got {tau!r}")
     return Policy("hj-rule", act, HJParams(table, tau))

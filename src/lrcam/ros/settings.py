@@ -65,10 +65,6 @@ def optional_positive(value: Any) -> float | None:
     return None if value is None or _text(value).lower() in ("", "none") else positive(value)
 
 
-def optional_number(value: Any) -> float | None:
-    return None if value is None or _text(value).lower() in ("", "none") else number(value)
-
-
 def optional_gate(value: Any) -> float | None:
     """A positive number or inf (the LR-CAM gate; None = the policy's default)."""
     if value is None or _text(value).lower() in ("", "none"):
@@ -201,7 +197,7 @@ TEAM: list[Option] = [
            "smallest pairwise safety value (std_msgs/Float32)"),
     Option("status_topic", "lrcam/status", topic_name, "'ok' or the fault (std_msgs/String)"),
     Option("checkpoint", None, optional_text, "lrcam, lrcam-shield: policy checkpoint"),
-    Option("tau", None, optional_number, "hj-rule: trigger value"),
+    Option("tau", None, optional_positive, "hj-rule: trigger value (a positive number)"),
     Option("gate", None, optional_gate, "lrcam, lrcam-shield: override only while the "
            "smallest safety value is below this (default 0.3; inf: never gated)"),
 ]
