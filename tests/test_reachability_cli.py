@@ -108,6 +108,35 @@ def test_query_bad_states_are_value_errors_naming_the_file(tmp_path, states, mat
     assert not (tmp_path / "o.npz").exists()
 
 
+def test_query_states_far_outside_the_grid_get_a_finite_answer_or_one_line(tmp_path, capsys):
+    """Outside the grid box a state is outside the tube: its value is the signed distance,
+    finite, with no RuntimeWarning (a theta of 1e39 used to overflow in the float32 cast, and
+    1e20 m gave V = inf); a position beyond 1e6 m is refused naming the file."""
+    import warnings
+
+    states = np.array([[3.0, 0.0, 1e39], [1e5, -1e5, 0.0], [0.4, 0.0, math.pi + 2e8 * math.pi]])
+    np.save(tmp_path / "far.npy", states)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert run(["hj", "query", "--states", str(tmp_path / "far.npy"),
+                    "--out", str(tmp_path / "o.npz")]) == 0
+    out = capsys.readouterr().out
+    assert "2 states lie outside the table's grid (|px| or |py| > 1.5 m)" in out
+    with np.load(tmp_path / "o.npz") as z:
+        value, grad = z["value"], z["grad"]
+    assert np.all(np.isfinite(value)) and np.all(np.isfinite(grad))
+    np.testing.assert_allclose(value[:2], [2.7, math.hypot(1e5, 1e5) - 0.3], rtol=1e-6)
+    # theta = pi + 2e8 pi wraps (in double precision) to -pi = pi, the head-on state.
+    near, _ = R.lookup(R.load_table(PROFILES["burger"]), np.array([[0.4, 0.0, math.pi]]))
+    np.testing.assert_allclose(value[2], near[0], atol=1e-5)
+    np.save(tmp_path / "huge.npy", np.array([[0.0, 0.0, 0.0], [1e20, 0.0, 0.0]]))
+    with pytest.raises(ValueError, match=r"must have \|px\|, \|py\| <= 1e\+06 m .*"
+                       r"got \(1e\+20, 0\) at index \(1,\)") as err:
+        run(["hj", "query", "--states", str(tmp_path / "huge.npy"), "--out",
+             str(tmp_path / "h.npz")])
+    assert "huge.npy" in str(err.value) and not (tmp_path / "h.npz").exists()
+
+
 def test_query_missing_or_wrong_kind_of_states_file(tmp_path):
     with pytest.raises(ValueError, match="does not exist"):
         run(["hj", "query", "--states", str(tmp_path / "none.npy"), "--out", "o.npz"])
@@ -128,6 +157,27 @@ def test_query_broken_or_mismatched_user_table(small_file, tmp_path):
         run([*base, "--table", str(broken)])
     with pytest.raises(ValueError, match=r"other parameters: w_max=2.84 \(expected 1.5\)"):
         run([*base, "--table", str(small_file), "--w-max", "1.5"])
+
+
+def test_compute_with_an_unwritable_cache_goes_on_with_one_warning_line(tmp_path):
+    """``lrcam hj compute`` whose cache folder cannot be made (under a regular file): the solve
+    is reported, not lost; stderr is one warning line; exit code 0."""
+    import os
+    import subprocess
+    import sys
+
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    env = dict(os.environ, LRCAM_CACHE_DIR=str(blocker / "cache"))
+    proc = subprocess.run([sys.executable, "-m", "lrcam", "hj", "compute", "--grid", "21",
+                           "--no-progress"], capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.splitlines() == [
+        f"lrcam: warning: could not cache the value table in '{blocker}/cache/"
+        f"{R.cache_path(PROFILES['burger'], 0.3, R.SolveConfig(shape=(21,) * 3)).name}' "
+        "(Not a directory); it is kept in memory for this run only"]
+    assert "grid 21x21x21" in proc.stdout and "filter eps" in proc.stdout
+    assert "not cached (the cache folder cannot be written)" in proc.stdout
 
 
 def test_plot_writes_a_png(small_file, tmp_path, capsys):

@@ -245,6 +245,22 @@ def test_cache_file_with_an_impossible_margin_is_recomputed_not_used(small, cach
     assert R.read_table(path).meta.eps == small.meta.eps
 
 
+def test_a_table_that_cannot_be_cached_is_kept_with_a_warning(small, tmp_path):
+    """A cache folder that cannot be created (it would lie under a regular file: refused for
+    root too, unlike a chmod) loses nothing: one warning line naming the file and the reason,
+    and the caller keeps the table."""
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("")
+    path = blocker / "lrcam" / "t.npz"
+    with pytest.warns(R.CacheWarning) as caught:
+        assert R.cache_table(small, path) is False
+    (warning,) = caught
+    assert str(warning.message) == (f"could not cache the value table in {str(path)!r} (Not a "
+                                    "directory); it is kept in memory for this run only")
+    assert blocker.read_text() == "" and sorted(tmp_path.iterdir()) == [blocker]
+    assert R.cache_table(small, tmp_path / "ok" / "t.npz") is True
+
+
 # ------------------------------------------------------------------------------------------------
 # file format
 

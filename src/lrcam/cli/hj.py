@@ -12,7 +12,7 @@ import math
 import time
 from typing import Any
 
-from lrcam.cli.common import positive_float, positive_int
+from lrcam.cli.common import check_output, positive_float, positive_int
 
 DEFAULT_GRID = 101
 DEFAULT_EXTENT = 1.5
@@ -69,7 +69,10 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run_hj)
 
-    p = sub.add_parser("query", help="V and its gradient at relative states from a .npy file")
+    p = sub.add_parser("query", help="V and its gradient at relative states from a .npy file",
+                       description="V and dV/d(px, py, theta) at each state. A state outside "
+                       "the grid box is outside the tube (safe) and gets the signed distance "
+                       "sqrt(px^2 + py^2) - d; positions beyond 1e6 m are refused.")
     _add_problem_args(p, table_file=True)
     p.add_argument(
         "--states",
@@ -123,11 +126,13 @@ def _table(args: argparse.Namespace) -> Any:
 def _compute(args: argparse.Namespace) -> int:
     from lrcam import reachability
 
+    check_output(args.out, "--out", ".npz")
     profile, radius, config = _problem(args)
     start = time.perf_counter()
     if args.force:
         table = reachability.compute_table(profile, radius, config, progress=not args.no_progress)
-        where = reachability.save_table(table, reachability.cache_path(profile, radius, config))
+        path = reachability.cache_path(profile, radius, config)
+        where = path if reachability.cache_table(table, path) else None
     else:
         table = reachability.load_table(
             profile, radius, config=config, progress=not args.no_progress
@@ -136,7 +141,7 @@ def _compute(args: argparse.Namespace) -> int:
         where = (
             reachability.shipped_path()
             if shipped
-            else reachability.cache_path(profile, radius, config)
+            else reachability.cached_file(profile, radius, config)
         )
     wall = time.perf_counter() - start
     m = table.meta
@@ -149,7 +154,7 @@ def _compute(args: argparse.Namespace) -> int:
         f"  converged at horizon {m.horizon_s:.2f} s; largest one-step drop at dt={m.eps_dt} s: "
         f"{m.max_drop:.4f}; filter eps {m.eps}"
     )
-    print(f"  {where}  ({wall:.1f} s)")
+    print(f"  {where or 'not cached (the cache folder cannot be written)'}  ({wall:.1f} s)")
     if args.out:
         print(f"wrote {reachability.save_table(table, args.out)}")
     return 0
@@ -180,6 +185,7 @@ def _query(args: argparse.Namespace) -> int:
     from lrcam import reachability
     from lrcam.io import atomic_write
 
+    check_output(args.out, "--out", ".npz")
     states = _load_states(args.states)
     table = _table(args)
     value, grad = reachability.lookup(table, states)
@@ -190,6 +196,11 @@ def _query(args: argparse.Namespace) -> int:
 
     atomic_write(args.out, write)
     print(f"wrote {args.out} ({len(value)} states, {int((value <= 0).sum())} with V <= 0)")
+    outside = int(reachability.outside_grid(table, states).sum())
+    if outside:
+        print(f"  {outside} states lie outside the table's grid (|px| or |py| > "
+              f"{table.meta.extent:g} m): outside the tube, so safe; V there is the distance "
+              f"minus d")
     return 0
 
 
@@ -204,6 +215,7 @@ def _thetas(text: str) -> list[float]:
 
 
 def _plot(args: argparse.Namespace) -> int:
+    check_output(args.out, "--out", ".png")
     degs = _thetas(args.thetas)
     table = _table(args)
     from lrcam.reachability.plot import plot_tube

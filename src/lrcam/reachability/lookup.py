@@ -19,7 +19,12 @@ at robots 1.5 m away does.
 
 NaN handling: the jitted functions propagate NaN (a state with a NaN coordinate gives a NaN value
 and gradient; the gather index is clipped, so nothing reads out of bounds). :func:`lookup` is the
-checked host-side entry for untrusted input and raises ``ValueError`` on non-finite states.
+checked host-side entry for untrusted input (:func:`check_states`): it raises ``ValueError`` on
+non-finite states and on positions farther than :data:`MAX_RELATIVE_M` (no pair of robots is
+1000 km apart; in single precision such a distance would overflow to an infinite value), wraps
+theta in double precision, and so returns a finite value for every state it accepts. A state
+outside the grid box is outside the tube (a solve whose tube reaches the box edge is refused),
+so it is safe, and its value is the signed distance l(x) (above).
 """
 
 from __future__ import annotations
@@ -155,13 +160,20 @@ def signed_distance(x: Array, danger_radius: float) -> Array:
     return jnp.hypot(x[..., 0], x[..., 1]) - danger_radius
 
 
+# Relative positions farther than this are refused by check_states [m].
+MAX_RELATIVE_M = 1.0e6
+
+
 def check_states(states: Any, what: str = "states") -> np.ndarray:
-    """Validate untrusted relative states: a real ``[..., 3]`` array with finite entries."""
+    """Validate untrusted relative states: a real ``[..., 3]`` array with finite entries and
+    |px|, |py| <= MAX_RELATIVE_M; returned as float32 with theta wrapped to [-pi, pi) (in
+    double precision, so any finite theta is accepted without overflow)."""
     arr = np.asarray(states)
     if arr.dtype.kind not in "iuf":
         raise ValueError(f"{what} must be a real numeric array, got dtype {arr.dtype}")
     if arr.ndim == 0 or arr.shape[-1] != 3:
         raise ValueError(f"{what} must have shape (..., 3) (px, py, theta), got {arr.shape}")
+    arr = arr.astype(np.float64)
     finite = np.isfinite(arr).all(axis=-1)
     if not finite.all():
         bad = np.argwhere(~finite)
@@ -169,7 +181,24 @@ def check_states(states: Any, what: str = "states") -> np.ndarray:
             f"{what} contain NaN or infinity ({len(bad)} states, first at index "
             f"{tuple(int(i) for i in bad[0])})"
         )
+    far = (np.abs(arr[..., :2]) > MAX_RELATIVE_M).any(axis=-1)
+    if far.any():
+        bad = np.argwhere(far)
+        first = tuple(int(i) for i in bad[0])
+        raise ValueError(
+            f"{what} must have |px|, |py| <= {MAX_RELATIVE_M:g} m (two robots' relative "
+            f"position), got ({arr[first][0]:g}, {arr[first][1]:g}) at index {first} "
+            f"({len(bad)} states)"
+        )
+    arr[..., 2] = np.mod(arr[..., 2] + math.pi, 2 * math.pi) - math.pi
     return arr.astype(np.float32)
+
+
+def outside_grid(table: ValueTable, states: np.ndarray) -> np.ndarray:
+    """Which states ``[..., 3]`` lie outside the table's grid box (|px| or |py| > extent):
+    outside the tube, so safe, with V = l(x) there."""
+    e = table.meta.extent
+    return (np.abs(states[..., 0]) > e) | (np.abs(states[..., 1]) > e)
 
 
 def lookup(table: ValueTable, states: Any) -> tuple[np.ndarray, np.ndarray]:

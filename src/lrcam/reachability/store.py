@@ -10,7 +10,9 @@ under a file name that carries a hash of every parameter that changes the result
 d, grid shape, domain, solver accuracy, convergence tolerance and window, edge margin, the file
 format and the hj-reachability version). A cache file that is unreadable, corrupt or made with
 other parameters is recomputed with a warning, never used; a broken file the *user* names
-(:func:`read_user_table`) is a ``ValueError`` naming the file.
+(:func:`read_user_table`) is a ``ValueError`` naming the file. A cache folder that cannot be
+written never loses a finished solve: the table is returned all the same, with a warning that
+it was not cached (:func:`cache_table`).
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ SHIPPED_CONFIG = SolveConfig()
 
 
 class CacheWarning(UserWarning):
-    """A cached table was unusable and is being recomputed."""
+    """A cached table was unusable and is being recomputed, or a new one could not be cached."""
 
 
 def solver_name() -> str:
@@ -223,8 +225,32 @@ def load_table(
         except (TableError, OSError) as err:
             warnings.warn(f"cached {err}; recomputing it", CacheWarning, stacklevel=2)
     table = compute_table(profile, d, config, progress=progress)
-    save_table(table, path)
+    cache_table(table, path)
     return table
+
+
+def cache_table(table: ValueTable, path: Path) -> bool:
+    """Write a freshly solved table to its cache file; if that fails (a folder that cannot be
+    created or written, a full disk), warn once (CacheWarning, one line naming the file and the
+    reason) and return False: the caller keeps the table in memory and goes on."""
+    try:
+        save_table(table, path)
+    except OSError as err:
+        reason = err.strerror or type(err).__name__
+        warnings.warn(f"could not cache the value table in {str(path)!r} ({reason}); it is kept "
+                      "in memory for this run only", CacheWarning, stacklevel=2)
+        return False
+    return True
+
+
+def cached_file(profile: RobotProfile, danger_radius: float, config: SolveConfig) -> Path | None:
+    """The cache file of this problem if it holds a valid table for it, else None."""
+    path = cache_path(profile, danger_radius, config)
+    try:
+        _read_memo(path, expected_meta(profile, danger_radius, config))
+    except (TableError, OSError):
+        return None
+    return path
 
 
 def read_user_table(
