@@ -108,6 +108,8 @@ def test_settings_flag_beats_parameter_beats_default():
     assert settings.resolve(settings.TEAM, {})["gate"] is None  # the policy's default
     with pytest.raises(ValueError, match=r"--gate: expected a positive number or inf, got '0'"):
         settings.resolve(settings.TEAM, {"gate": "0"})
+    with pytest.raises(ValueError, match=r"--tau: must be a positive number, got -1"):
+        settings.resolve(settings.TEAM, {"tau": "-1"})  # hj-rule would never act in time
     assert settings.waypoints({"a": [1, 2], "b": [[0, 0], [1, 1]]}) == {
         "a": ((1, 2),), "b": ((0, 0), (1, 1))}
 
@@ -183,6 +185,18 @@ def test_lrcam_ros_without_rospy_is_one_line_naming_make_ros_deps(monkeypatch, c
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "make ros-deps" in err and err.startswith("lrcam:")
     assert main(["ros", "--robots", "a", "stray"]) == 2  # not a name:=value ROS argument
+
+
+def test_a_node_stopped_by_a_signal_exits_as_a_shell_expects():
+    """rospy's SIGINT handler shuts the node down and swallows the KeyboardInterrupt: the
+    shutdown reason it passes to the hooks decides the exit code (130 after Ctrl-C)."""
+    from lrcam.ros import shutdown_exit_code
+
+    assert shutdown_exit_code(f"signal-{int(signal.SIGINT)}") == 130
+    assert shutdown_exit_code("keyboard interrupt") == 130  # Ctrl-C inside rospy.spin
+    assert shutdown_exit_code(f"signal-{int(signal.SIGTERM)}") == 143
+    assert shutdown_exit_code("user request") == 0  # rosnode kill
+    assert shutdown_exit_code("") == 0
 
 
 def test_launch_file_names_four_turtlebots_and_shipped_executables():
@@ -504,7 +518,7 @@ def test_node_sends_zero_commands_on_shutdown(trials, nodes, ros):
     ns = _names("head+")
     assert all(ros.last_cmd(n)[0] > 0.05 for n in ns)  # still driving
     proc.send_signal(signal.SIGINT)  # what roslaunch sends
-    assert proc.wait(15) == 0
+    assert proc.wait(15) == 130  # rospy's handler swallows the interrupt; the exit code keeps it
     time.sleep(0.3)
     assert all(ros.last_cmd(n) == (0.0, 0.0) for n in ns)
     with ros.lock:

@@ -8,6 +8,8 @@ ROS 2 node. See docs/ros.md.
 
 from __future__ import annotations
 
+import signal
+
 INSTALL_HINT = ("run `make ros-deps` (installs Debian's python3-rospy and friends and makes them "
                 "importable from the venv)")
 
@@ -31,3 +33,15 @@ def require_rospy() -> None:
 def topic(namespace: str, name: str) -> str:
     """The absolute topic ``/<namespace>/<name>``."""
     return "/" + namespace.strip("/") + "/" + name.strip("/")
+
+
+def shutdown_exit_code(reason: str) -> int:
+    """The exit code of a node that ROS shut down for ``reason`` (rospy's words, as its shutdown
+    hooks receive them): 130 after SIGINT (Ctrl-C, and what roslaunch sends first), 143 after
+    SIGTERM (128 + the signal, as a shell reports it), 0 for any other reason (``rosnode kill``,
+    a new node of the same name)."""
+    if reason in (f"signal-{int(signal.SIGINT)}", "keyboard interrupt"):
+        return 128 + int(signal.SIGINT)
+    if reason == f"signal-{int(signal.SIGTERM)}":
+        return 128 + int(signal.SIGTERM)
+    return 0

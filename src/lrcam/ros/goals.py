@@ -20,7 +20,7 @@ from nav_msgs.msg import Odometry
 
 from lrcam.ros import settings, topic
 from lrcam.ros.kinematics import compose, goal_command, yaw_from_quaternion
-from lrcam.ros.loop import spin_at
+from lrcam.ros.loop import exit_code_on_shutdown, spin_at
 
 
 class GoalNode:
@@ -96,6 +96,7 @@ def run(flags: dict[str, Any], ros_args: list[str], name: str = "lrcam_goals") -
     from lrcam.config import load_profile
 
     rospy.init_node(name, argv=[name, *ros_args])
+    exit_code = exit_code_on_shutdown()
     cfg = settings.resolve(settings.GOALS, flags,
                            lambda n: rospy.get_param("~" + n, settings.MISSING))
     if not cfg["goals"]:
@@ -112,4 +113,4 @@ def run(flags: dict[str, Any], ros_args: list[str], name: str = "lrcam_goals") -
     rospy.on_shutdown(node.shutdown)
     rospy.loginfo(f"lrcam_goals: {', '.join(node.robots)} -> /<ns>/{cfg['cmd_topic']}")
     spin_at(cfg["rate"], node.tick)
-    return 0
+    return exit_code()

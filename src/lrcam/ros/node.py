@@ -25,7 +25,7 @@ from nav_msgs.msg import Odometry
 from std_msgs.msg import Bool, Float32, String
 
 from lrcam.ros import settings, topic
-from lrcam.ros.loop import spin_at
+from lrcam.ros.loop import exit_code_on_shutdown, spin_at
 from lrcam.ros.team import TeamFilter, Throttle
 
 STATS_PERIOD_S = 60.0
@@ -227,6 +227,7 @@ def warm_up(team: TeamFilter) -> float:
 def run(flags: dict[str, Any], ros_args: list[str], name: str = "lrcam") -> int:
     """``lrcam ros``: start the node and spin until shutdown."""
     rospy.init_node(name, argv=[name, *ros_args])
+    exit_code = exit_code_on_shutdown()
     cfg = resolve(flags)
     team = build_team(cfg)
     compile_s = warm_up(team)
@@ -242,4 +243,4 @@ def run(flags: dict[str, Any], ros_args: list[str], name: str = "lrcam") -> int:
                   f" -> /<ns>/{cfg['cmd_topic']}")
     node.start()
     rospy.spin()
-    return 0
+    return exit_code()

@@ -20,7 +20,7 @@ from nav_msgs.msg import Odometry
 
 from lrcam.ros import settings, topic
 from lrcam.ros.kinematics import arc_step, quaternion_from_yaw
-from lrcam.ros.loop import spin_at
+from lrcam.ros.loop import exit_code_on_shutdown, spin_at
 
 
 class SimNode:
@@ -85,6 +85,7 @@ def run(flags: dict[str, Any], ros_args: list[str], name: str = "lrcam_sim") -> 
     from lrcam.config import load_profile
 
     rospy.init_node(name, argv=[name, *ros_args])
+    exit_code = exit_code_on_shutdown()
     cfg = settings.resolve(settings.SIM, flags,
                            lambda n: rospy.get_param("~" + n, settings.MISSING))
     if cfg["robots"] is None:
@@ -96,4 +97,4 @@ def run(flags: dict[str, Any], ros_args: list[str], name: str = "lrcam_sim") -> 
     node = SimNode(cfg, profile.v_max, profile.w_max)
     rospy.loginfo(f"lrcam_sim: {len(node.robots)} robots ({profile.name}) at {cfg['rate']:g} Hz")
     spin_at(cfg["rate"], node.tick)
-    return 0
+    return exit_code()
