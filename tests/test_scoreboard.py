@@ -12,8 +12,7 @@ from lrcam.cli import main
 from lrcam.config import SimConfig
 from lrcam.evaluation import evaluate
 from lrcam.policies import make_policy
-from lrcam.scoreboard import Row, Settings, rows, run_scoreboard
-from lrcam.scoreboard import report
+from lrcam.scoreboard import Row, Settings, report, rows, run_scoreboard
 from lrcam.scoreboard.run import cell_path
 
 SMALL = [Row("difficult N=2", "difficult", "difficult", 2),

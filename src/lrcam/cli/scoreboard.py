@@ -6,7 +6,14 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from lrcam.cli.common import CliError, add_profile_args, positive_int, seed_value, sim_config
+from lrcam.cli.common import (
+    CliError,
+    add_profile_args,
+    check_output,
+    positive_int,
+    seed_value,
+    sim_config,
+)
 
 # --quick: the quick matrix (a row or two per family) at this many episodes per cell.
 QUICK_TRIALS, QUICK_REPEATS = 4, 1
@@ -54,8 +61,7 @@ def cmd_scoreboard(args: argparse.Namespace) -> int:
     from lrcam.scoreboard import Settings, rows, run_scoreboard
 
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise CliError(f"--out {args.out!r} exists and is not a folder")
+    check_output(args.out, "--out", folder=True)
     policies = _policies(args.policies)
     matrix = rows(quick=args.quick)
     if args.rows:
