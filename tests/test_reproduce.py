@@ -119,10 +119,47 @@ def test_a_report_of_an_unfinished_run_says_it_is_partial(tmp_path):
     done = [sections.Section("fig2", "Fig. 2: x", "body")]
     report.write(tmp_path, plan, [], done, 1.0, "", {})
     text = (tmp_path / "report.md").read_text()
-    assert "**Partial report**: 1 of 2 parts finished (not yet: training)." in text
+    assert ("**Partial report**: 1 of 2 parts finished (not yet: training); the run is still "
+            "going, or was stopped before it could say so." in text)
+    report.write(tmp_path, plan, [], done, 1.0, "", {}, "was interrupted during training")
+    assert ("1 of 2 parts finished (not yet: training); the run was interrupted during training."
+            in (tmp_path / "report.md").read_text())
     done.append(sections.Section("training", "Training cost", "body"))
     report.write(tmp_path, plan, [], done, 2.0, "", {})
     assert "Partial report" not in (tmp_path / "report.md").read_text()
+
+
+def test_a_stopped_run_never_leaves_a_report_that_looks_complete(tmp_path):
+    """A real run into a folder that holds an earlier run's complete report, stopped at each
+    point a run can stop: killed before its first part ends (the report written at its start is
+    all there is), interrupted (Ctrl-C) or failing during a part."""
+    runner.run(tmp_path, Plan(parts=("training",)), progress=False, log=lambda _: None)
+    assert "Partial report" not in (tmp_path / "report.md").read_text()
+    seen = {}
+
+    def stop(error):
+        def log(line):
+            if line == "reproduce: training ...":  # nothing finished yet: as after kill -9
+                seen["start"] = (tmp_path / "report.md").read_text()
+                seen["results"] = (tmp_path / "results.json").read_text()
+            if line == "reproduce: fig2 ...":
+                raise error
+        return log
+
+    plan = Plan(parts=("training", "fig2"), quick=True)
+    with pytest.raises(KeyboardInterrupt):
+        runner.run(tmp_path, plan, progress=False, log=stop(KeyboardInterrupt()))
+    assert ("**Partial report**: 0 of 2 parts finished (not yet: training, fig2); the run is "
+            "still going, or was stopped before it could say so." in seen["start"])
+    assert json.loads(seen["results"]) == []
+    text = (tmp_path / "report.md").read_text()
+    assert ("**Partial report**: 1 of 2 parts finished (not yet: fig2); the run was interrupted "
+            "during fig2." in text)
+    assert "## Training cost" in text and "## Fig. 2" not in text
+    with pytest.raises(RuntimeError):
+        runner.run(tmp_path, plan, progress=False, log=stop(RuntimeError("out of disk\nspace")))
+    assert ("1 of 2 parts finished (not yet: fig2); the run failed during fig2 (RuntimeError: out "
+            "of disk space)." in (tmp_path / "report.md").read_text())
 
 
 def test_the_presenting_modules_never_import_the_experiments():

@@ -121,3 +121,145 @@ def test_a_diverging_run_stops_on_its_first_step_and_saves_nothing_of_it(tmp_pat
     # A healthy run of the same config trains and keeps its checkpoint.
     done = train(dataclasses.replace(cfg, iterations=1), tmp_path / "ok", progress=False)
     assert done["iteration"] == 1 and (tmp_path / "ok" / "checkpoint.msgpack").exists()
+
+
+# ----------------------------------------------------------------------------------------------
+# Malformed files are one line naming the file and the bad value, exit code 2 (item 6)
+
+
+def _cli_error(capsys, argv):
+    from lrcam.cli import main
+
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    return err
+
+
+@pytest.mark.parametrize(("kind", "body", "message"), [
+    ("scene", "robot = [1, 2]\n", "robot 0 must be a [[robot]] table, got 1"),
+    ("scene", "[[robot]]\nstart = [true, 0, 0]\ngoal = [1, 0]\n",
+     "robot 0: start must be a list of 3 finite numbers, got [True, 0, 0]"),
+    ("scene", "time_limit = true\n[[robot]]\nstart = [0, 0, 0]\ngoal = [1, 0]\n",
+     "time_limit must be a positive number of seconds, got True"),
+    ("profile", "profile = 3\n", "profile must be a [profile] table, got 3"),
+    ("profile", "v_max = true\nw_max = 2.0\n", "v_max must be a positive number, got True"),
+    ("profile", "v_max = 0.2\nw_max = 2.0\nradius = false\n", "radius must be a positive number"),
+    ("profile", "v_max = 0.2\nw_max = 2.0\nname = 5\n", "name must be text, got 5"),
+    ("profile", "x = 1\n[profile]\nv_max = 0.2\nw_max = 2.0\n", "keys beside its [profile]"),
+])
+def test_a_malformed_scene_or_profile_file_is_one_line_naming_it(tmp_path, capsys, kind, body,
+                                                                  message):
+    path = tmp_path / f"bad_{kind}.toml"
+    path.write_text(body)
+    args = (["--scenario", "custom", "--scenario-file", str(path)] if kind == "scene"
+            else ["--profile", str(path)])
+    err = _cli_error(capsys, ["simulate", *args])
+    assert path.name in err and message in err
+
+
+@pytest.mark.parametrize(("body", "message"), [
+    ("[model]\nhidden = -4\n", "cfg.toml [model]: hidden must be an integer in [1, 4096], got -4"),
+    ("model = 3\n", "cfg.toml [model] must be a table of settings, got 3"),
+    ("max_frozen = -3\n", "cfg.toml: max_frozen must be an integer >= 0, got -3"),
+    ("max_frozen = true\n", "cfg.toml: max_frozen must be an integer >= 0, got True"),
+    ("radius_range = [1.0, 2.0, 3.0]\n", "cfg.toml: radius_range must be two numbers"),
+    ("time_budget_min = -1\n", "cfg.toml: time_budget_min must be >= 0, got -1"),
+    ("[observation]\nvalue_clip = true\n", "cfg.toml [observation]: value_clip must be a positive"),
+])
+def test_a_malformed_training_config_is_one_line_naming_the_file(tmp_path, capsys, body, message):
+    path = tmp_path / "cfg.toml"
+    path.write_text(body)
+    err = _cli_error(capsys, ["train", "--config", str(path), "--out", str(tmp_path / "run")])
+    assert message in err
+    assert not (tmp_path / "run").exists()  # nothing trained, nothing claimed
+
+
+def _saved_run(folder, cfg):
+    """A run folder holding a train checkpoint of ``cfg`` at iteration 0 (no training)."""
+    from lrcam.training.ppo import make_optimizer
+    from lrcam.training.train import config_toml
+
+    agent = ckpt.make_agent(cfg)
+    params = agent.nets.init(jax.random.key(0))
+    folder.mkdir()
+    (folder / "config.toml").write_text(config_toml(cfg))
+    ckpt.save_train(folder / "checkpoint.msgpack", cfg, params, make_optimizer(cfg).init(params),
+                    jax.random.key(1), {"iteration": 0, "agent_steps": 0, "wall_s": 0.0,
+                                        "best_score": -math.inf}, {"v_max": 0.22, "w_max": 2.84})
+    return folder
+
+
+# The default network (so its initialisation is compiled once for this module); never trained.
+SMALL = TrainConfig(iterations=2, gamma=0.95)
+
+
+@pytest.fixture(scope="module")
+def saved_run(tmp_path_factory):
+    return _saved_run(tmp_path_factory.mktemp("resume") / "run", SMALL)
+
+
+@pytest.mark.parametrize(("rows", "message"), [
+    ('{"iteration": 1, "agent_steps": 10}\n{"iteration": 2}\n',
+     "line 2: agent_steps must be a number, got None"),
+    ('{"iteration": 1, "agent_steps": true}\n', "line 1: agent_steps must be a number, got True"),
+    ('[1, 2]\n{"iteration": 1, "agent_steps": 10}\n', "line 1 is not a JSON object: '[1, 2]'"),
+    ('{"iteration": 1, "agent_ste\n{"iteration": 2, "agent_steps": 10}\n', "line 1 is not JSON"),
+])
+def test_broken_metrics_rows_are_one_line_in_plot_training(tmp_path, capsys, rows, message):
+    (tmp_path / "metrics.jsonl").write_text(rows)
+    err = _cli_error(capsys, ["plot", "training", str(tmp_path)])
+    assert "metrics.jsonl" in err and message in err
+    assert not (tmp_path / "training.png").exists()
+
+
+def test_a_metrics_log_cut_by_an_interruption_still_plots(tmp_path, capsys):
+    from lrcam.cli import main
+
+    (tmp_path / "metrics.jsonl").write_text(
+        '{"iteration": 1, "agent_steps": 10, "train_success": 0.5}\n'
+        '{"iteration": 2, "agent_steps": 20, "train_success": 0.7}\n{"iteration": 3, "ag')
+    assert main(["plot", "training", str(tmp_path)]) == 0
+    assert (tmp_path / "training.png").stat().st_size > 0
+
+
+def test_a_non_object_metrics_line_on_resume_is_one_line(saved_run, capsys):
+    metrics = saved_run / "metrics.jsonl"
+    metrics.write_text('"iteration"\n')
+    try:
+        err = _cli_error(capsys, ["train", "--resume", "--out", str(saved_run), "--quiet"])
+    finally:
+        metrics.unlink()
+    assert "metrics.jsonl" in err and "line 1 is not a JSON object: '\"iteration\"'" in err
+
+
+# ----------------------------------------------------------------------------------------------
+# A resume goes on with the run's own config
+
+
+def test_a_resume_uses_the_runs_own_config_and_refuses_another(saved_run, tmp_path, capsys):
+    from lrcam.training.train import config_toml, resume_config
+
+    assert resume_config(saved_run) == SMALL  # from the checkpoint
+    # A config that changes only how long the run goes is taken; any other change is refused.
+    longer = dataclasses.replace(SMALL, iterations=9, time_budget_min=5.0)
+    assert resume_config(saved_run, longer) == longer
+    with pytest.raises(ValueError, match=r"differs from the run's own config \(.*checkpoint"
+                       r"\.msgpack'\) in gamma, model; a resumed run keeps its config"):
+        resume_config(saved_run, dataclasses.replace(SMALL, gamma=0.9, model=ModelConfig(8)))
+    # A run stopped before its first checkpoint: its config.toml.
+    early = tmp_path / "early"
+    early.mkdir()
+    (early / "config.toml").write_text(config_toml(SMALL))
+    assert resume_config(early) == SMALL
+    # Through the CLI: a different --config is one line naming the setting; no run, one line.
+    other = tmp_path / "other.toml"
+    other.write_text("gamma = 0.9\n")
+    err = _cli_error(capsys, ["train", "--resume", "--out", str(saved_run), "--config",
+                              str(other)])
+    assert "--config" in err and "other.toml" in err and "config ('" in err
+    assert err.endswith("in gamma; a resumed run keeps its config (only iterations and "
+                        "time_budget_min may change)")
+    err = _cli_error(capsys, ["train", "--resume", "--out", str(tmp_path / "none")])
+    assert "holds no run" in err and not (tmp_path / "none").exists()

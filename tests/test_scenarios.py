@@ -241,3 +241,43 @@ def test_difficult_goals_never_sit_on_a_frozen_robot():
     assert opposite_frozen.sum() > 200
     assert np.allclose(np.linalg.norm(goal, axis=-1), np.linalg.norm(start[..., :2], axis=-1),
                        atol=1e-5)  # still on the circle
+
+
+_PAIR = ("[[robot]]\nstart = [-1.5, 0, 0]\ngoal = [{gx}, {gy}]\n"
+         "[[robot]]\nstart = [1.5, 0.5, 3.14]\n")
+
+
+@pytest.mark.parametrize(("body", "message"), [
+    # Starts closer than d: a collision at t = 0.
+    (_PAIR.format(gx=1, gy=0) + "goal = [-1, 0]\n[[robot]]\nstart = [1.6, 0.6, 0]\ngoal = [0, 2]\n",
+     "robots 1 and 2 start 0.141 m apart, closer than d = 0.3 m (a collision at t = 0)"),
+    # A goal inside a frozen robot can be reached only by colliding with it.
+    (_PAIR.format(gx=1.4, gy=0.4) + "frozen = true\n",
+     "robot 0's goal is 0.141 m from frozen robot 1, closer than d = 0.3 m (reaching it is a "
+     "collision)"),
+    # Two goals closer than d: with stop-and-stay both robots cannot stay on them.
+    (_PAIR.format(gx=0, gy=0) + "goal = [0.2, 0]\n",
+     "robots 0 and 1 have goals 0.200 m apart, closer than d = 0.3 m: with stop-and-stay"),
+])
+def test_a_layout_that_must_collide_is_refused_naming_robots_and_distance(tmp_path, body,
+                                                                          message):
+    f = tmp_path / "scene.toml"
+    f.write_text(body)
+    with pytest.raises(ValueError) as err:
+        scenarios.validate(scenarios.make_config("custom", path=str(f)), SIM)
+    assert message in str(err.value) and str(f) in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_unusual_but_possible_layouts_are_accepted(tmp_path):
+    f = tmp_path / "scene.toml"
+    # Close goals, when finished robots leave the arena (in the file or by the caller's choice).
+    f.write_text(_PAIR.format(gx=0, gy=0) + "goal = [0.2, 0]\n")
+    scenarios.validate(scenarios.make_config("custom", path=str(f), stop_and_stay=False), SIM)
+    f.write_text("stop_and_stay = false\n" + _PAIR.format(gx=0, gy=0) + "goal = [0.2, 0]\n")
+    scenarios.validate(scenarios.make_config("custom", path=str(f)), SIM)
+    # A goal on another moving robot's start (that robot leaves it: a swap of places), and a
+    # frozen robot's own goal given beside another robot's (a frozen robot never goes there).
+    f.write_text(_PAIR.format(gx=1.5, gy=0.5) + "goal = [-1.5, 0]\n[[robot]]\n"
+                 "start = [0, 2, 0]\ngoal = [1.5, 0.5]\nfrozen = true\n")
+    scenarios.validate(scenarios.make_config("custom", path=str(f)), SIM)

@@ -34,11 +34,16 @@ def leaves(params):
     return [np.asarray(x) for x in jax.tree_util.tree_leaves(params)]
 
 
-def test_an_interrupted_run_resumes_to_the_same_parameters(tmp_path):
+def test_an_interrupted_run_resumes_to_the_same_parameters(tmp_path, capsys):
     straight = train(TINY, tmp_path / "a", progress=False)
     first = train(dataclasses.replace(TINY, iterations=2), tmp_path / "b", progress=False)
     assert first["iteration"] == 2
-    resumed = train(TINY, tmp_path / "b", progress=False, resume=True)
+    # `lrcam train --resume` without --config goes on with the run's own config (the defaults
+    # would differ from TINY and be refused), extended by --iterations.
+    capsys.readouterr()
+    assert main(["train", "--resume", "--out", str(tmp_path / "b"), "--iterations", "4",
+                 "--quiet"]) == 0
+    resumed = json.loads(capsys.readouterr().out.splitlines()[0])
     assert resumed["iteration"] == straight["iteration"] == 4
     assert resumed["agent_steps"] == straight["agent_steps"]
     _, pa, _ = policy_ckpt.load_policy_checkpoint(tmp_path / "a" / "policy.msgpack")

@@ -88,18 +88,26 @@ def _profile_from_toml(path: Path) -> RobotProfile:
 
     data = read_toml(path, "profile file")
     table = data.get("profile", data)
+    if "profile" in data and set(data) != {"profile"}:
+        raise ValueError(f"profile file {str(path)!r} has keys beside its [profile] table: "
+                         f"{sorted(set(data) - {'profile'})}")
+    if not isinstance(table, dict):
+        raise ValueError(f"profile file {str(path)!r}: profile must be a [profile] table, got "
+                         f"{table!r}")
     missing = [k for k in ("v_max", "w_max") if k not in table]
     if missing:
         raise ValueError(f"profile file {str(path)!r} is missing {', '.join(missing)}")
     unknown = set(table) - {"name", "v_max", "w_max", "radius"}
     if unknown:
         raise ValueError(f"profile file {str(path)!r} has unknown keys {sorted(unknown)}")
-    return RobotProfile(
-        name=str(table.get("name", path.stem)),
-        v_max=table["v_max"],
-        w_max=table["w_max"],
-        radius_m=table.get("radius", 0.105),
-    )
+    name = table.get("name", path.stem)
+    if not isinstance(name, str):
+        raise ValueError(f"profile file {str(path)!r}: name must be text, got {name!r}")
+    try:
+        return RobotProfile(name=name, v_max=table["v_max"], w_max=table["w_max"],
+                            radius_m=table.get("radius", 0.105))
+    except ValueError as err:
+        raise ValueError(f"profile file {str(path)!r}: {err}") from None
 
 
 @dataclass(frozen=True)

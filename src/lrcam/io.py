@@ -1,10 +1,12 @@
 """Atomic file writes (a reader never sees a half-written file, an interrupt leaves none), the
-package's shipped data files, and TOML reading with one-line errors."""
+package's shipped data files, and TOML and JSON-lines reading with one-line errors."""
 
 from __future__ import annotations
 
 import errno
 import importlib.resources
+import json
+import math
 import os
 import secrets
 import tomllib
@@ -81,6 +83,39 @@ def read_toml(path: str | Path, what: str) -> dict[str, Any]:
         raise ValueError(f"{what} {str(p)!r} does not exist") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ValueError(f"{what} {str(p)!r} is not valid TOML: {err}") from None
+
+
+def read_jsonl(path: str | Path, what: str, numbers: tuple[str, ...] = ()) -> list[dict[str, Any]]:
+    """The rows of a JSON-lines log (one JSON object per line, e.g. a run's metrics.jsonl), each
+    holding the keys ``numbers`` as finite numbers. A last line that is not JSON was cut by an
+    interruption and is dropped; any other bad line is a one-line ValueError naming the file
+    (``what`` says which kind, e.g. "metrics file"), the line and the bad value."""
+    p = Path(path)
+    try:
+        lines = p.read_text().splitlines()
+    except FileNotFoundError:
+        raise ValueError(f"{what} {str(p)!r} does not exist") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{what} {str(p)!r} is not text") from None
+    rows = []
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except (json.JSONDecodeError, RecursionError):
+            if n == len(lines):
+                break  # cut by an interruption
+            raise ValueError(f"{what} {str(p)!r} line {n} is not JSON: {line[:60]!r}") from None
+        if not isinstance(row, dict):
+            raise ValueError(f"{what} {str(p)!r} line {n} is not a JSON object: {line[:60]!r}")
+        for key in numbers:
+            v = row.get(key)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ValueError(f"{what} {str(p)!r} line {n}: {key} must be a number, "
+                                 f"got {v!r}")
+        rows.append(row)
+    return rows
 
 
 def data_path(*parts: str) -> Path:

@@ -19,7 +19,7 @@ from matplotlib.patches import Circle  # noqa: E402
 
 from lrcam.config import SimConfig  # noqa: E402
 from lrcam.env import ABSENT, COLLIDED, FROZEN, Trajectory  # noqa: E402
-from lrcam.io import atomic_write  # noqa: E402
+from lrcam.io import atomic_write, read_jsonl  # noqa: E402
 from lrcam.scenarios.base import EpisodeSpec  # noqa: E402
 
 OVERRIDE_COLOUR = "gold"
@@ -271,14 +271,7 @@ def plot_grouped_bars(
 def plot_training(metrics_jsonl: str | Path, path: str | Path) -> None:
     """Training curves of a run: success and restrictiveness (training rollouts and validation)
     against agent-steps, and the losses."""
-    import json
-
-    rows = []
-    for line in Path(metrics_jsonl).read_text().splitlines():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
+    rows = read_jsonl(metrics_jsonl, "metrics file", ("agent_steps",))
     if not rows:
         raise ValueError(f"{str(metrics_jsonl)!r} holds no metrics yet")
     steps = np.array([r["agent_steps"] for r in rows], float) / 1e6

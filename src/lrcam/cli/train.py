@@ -18,9 +18,11 @@ from lrcam.cli.common import positive_int
 
 def register(sub: Any) -> None:
     p = sub.add_parser("train", help="meta-train an LR-CAM policy (resumable)")
-    p.add_argument("--config", help="TOML file overriding the documented defaults")
+    p.add_argument("--config", help="TOML file overriding the documented defaults (with "
+                   "--resume: optional, and it may change only iterations and time_budget_min)")
     p.add_argument("--out", required=True, help="run folder (checkpoints, metrics, config)")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out with its own saved config")
     p.add_argument("--iterations", type=positive_int, help="override the config's iterations")
     p.add_argument("--init", help="start from this policy's weights (fine-tuning) instead of a "
                    "fresh initialisation; its model settings must match the config's")
@@ -46,14 +48,18 @@ def register(sub: Any) -> None:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from lrcam.training.config import load_config
-    from lrcam.training.train import train
+    from lrcam.training.train import resume_config, train
 
-    cfg = load_config(args.config)
-    if args.iterations:
-        cfg = dataclasses.replace(cfg, iterations=args.iterations)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {args.out!r} exists and is not a folder")
+    if args.resume:  # the run's own config; a --config may only extend it
+        given = load_config(args.config) if args.config else None
+        cfg = resume_config(out, given, f"--config {args.config!r}")
+    else:
+        cfg = load_config(args.config)
+    if args.iterations:
+        cfg = dataclasses.replace(cfg, iterations=args.iterations)
     init = None
     if args.init:
         from lrcam.learned.checkpoint import load_policy_checkpoint

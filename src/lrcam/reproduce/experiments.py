@@ -8,7 +8,6 @@ each experiment is set up as it is.
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ import numpy as np
 from lrcam import scenarios
 from lrcam.env import TRAVELLING, Trajectory
 from lrcam.evaluation import repeat_keys, run_policy
+from lrcam.io import read_jsonl
 from lrcam.metrics import summarise
 from lrcam.reproduce.lab import CHECKPOINTS, TRAINING_RUNS, Lab
 from lrcam.reproduce.records import (
@@ -173,16 +173,10 @@ def training_cost(lab: Lab) -> TrainingCost:
 
 
 def read_validations(path: Path) -> list[dict[str, Any]]:
-    """The validation records of a training log (``metrics.jsonl``; unreadable lines skipped)."""
-    recs = []
-    for line in path.read_text().splitlines():
-        try:
-            d = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if "val_score" in d:
-            recs.append(d)
-    return recs
+    """The validation records of a training log (``metrics.jsonl``, read by
+    :func:`lrcam.io.read_jsonl`: a broken line is a one-line error naming the file)."""
+    rows = read_jsonl(path, "training log", ("iteration", "agent_steps"))
+    return [d for d in rows if "val_score" in d]
 
 
 def run_cost(recs: list[dict[str, Any]]) -> RunCost:

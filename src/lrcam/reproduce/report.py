@@ -59,18 +59,24 @@ def software() -> dict[str, str]:
 
 
 def _policy_line(name: str, path: Path) -> str:
-    from lrcam.learned.checkpoint import load_policy_checkpoint
+    """The policy's table row: file, hash and training iteration (read from the checkpoint's
+    metadata alone, without building its network: this runs when a run is interrupted too)."""
+    from lrcam.learned.checkpoint import FORMAT_TRAIN, json_field, read_state
 
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
-    _, _, meta = load_policy_checkpoint(path)
-    it = (meta.get("info") or meta.get("progress") or {}).get("iteration", "?")
+    state = read_state(path)
+    meta = json_field(state, "progress" if state["format"] == FORMAT_TRAIN else "info", path)
+    it = meta.get("iteration", "?") if isinstance(meta, dict) else "?"
     return f"| {name} | `{path.name}` | {digest} | {it} |"
 
 
 def write(out: Path, plan: Plan, results: list[dict[str, Any]], sections: list[Section],
-          wall: float, command: str, sw: dict[str, str]) -> None:
+          wall: float, command: str, sw: dict[str, str], stopped: str = "") -> None:
     """Write ``out/results.json`` and ``out/report.md`` for the ``sections`` finished so far
-    (``wall``: seconds since the run began; ``sw``: :func:`software`, taken before it)."""
+    (``wall``: seconds since the run began; ``sw``: :func:`software`, taken before it). A report
+    of fewer parts than planned says it is partial, and why: ``stopped`` tells how the run
+    ended early (e.g. "was interrupted during fig2"); without it the run is still going or
+    was killed."""
     atomic_write_text(out / "results.json", json.dumps(results, indent=1) + "\n")
     lines = [
         "# LR-CAM: the paper's experiments, reproduced",
@@ -82,8 +88,10 @@ def write(out: Path, plan: Plan, results: list[dict[str, Any]], sections: list[S
     done = [s.key for s in sections]
     if done != list(plan.planned):
         left = [p for p in plan.planned if p not in done]
+        why = (f"the run {stopped}" if stopped
+               else "the run is still going, or was stopped before it could say so")
         lines += [f"**Partial report**: {len(done)} of {len(plan.planned)} parts finished "
-                  f"(not yet: {', '.join(left)}).", ""]
+                  f"(not yet: {', '.join(left)}); {why}.", ""]
     lines += [_METRICS, "", "## Claims checked", "", "| claim | holds | numbers |", "|---|---|---|"]
     for s in sections:
         for text, holds, numbers in s.claims:

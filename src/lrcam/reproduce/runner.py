@@ -1,6 +1,8 @@
 """``lrcam reproduce``: run a plan's parts in order (experiment, then its figures and report
 section) and rewrite the report after each one. Every number in the report is written beside
-the command that reproduces it alone; docs/results/reproduce/report.md is a full run.
+the command that reproduces it alone; docs/results/reproduce/report.md is a full run. The
+report is written before the first part too, so a run stopped at any point (Ctrl-C, an error,
+kill -9) leaves a report that says it is partial, never an earlier run's complete one.
 """
 
 from __future__ import annotations
@@ -57,10 +59,26 @@ def run(out: str | Path, plan: Plan, sim: SimConfig | None = None, progress: boo
     done: list[Section] = []
     sw = report.software()  # before the run: the code that made the numbers
     t_all = time.perf_counter()
+
+    def write(stopped: str = "") -> None:
+        report.write(out, plan, lab.results, done, time.perf_counter() - t_all, command, sw,
+                     stopped)
+
+    # At once (so an earlier run's report in ``out`` never stands for this one), after every
+    # part (an interrupted or killed run keeps what it finished, marked partial), and when a
+    # part is interrupted or fails (saying so).
+    write()
     for key in plan.planned:
-        log(f"reproduce: {key} ...")
-        done.append(run_part(key, lab))
+        try:
+            log(f"reproduce: {key} ...")
+            done.append(run_part(key, lab))
+        except KeyboardInterrupt:
+            write(f"was interrupted during {key}")
+            raise
+        except Exception as err:
+            reason = " ".join(f"{type(err).__name__}: {err}".split())[:200]
+            write(f"failed during {key} ({reason})")
+            raise
         log(f"reproduce: {key} done in {done[-1].wall_s:.0f} s")
-        # Written after every part: an interrupted run keeps what it finished.
-        report.write(out, plan, lab.results, done, time.perf_counter() - t_all, command, sw)
+        write()
     return out / "report.md"

@@ -18,7 +18,10 @@
     start = [0.0, 1.5, -1.57]
     frozen = true              # never moves; goal may be omitted
 
-Every episode of a batch is the same layout (the observation noise differs).
+Every episode of a batch is the same layout (the observation noise differs). A layout that
+cannot run without a collision is refused (:func:`check_layout`): starts closer than the danger
+radius d, a goal within d of a frozen robot, and (with stop-and-stay) two goals within d.
+Numbers are numbers: ``true`` is not 1.
 """
 
 from __future__ import annotations
@@ -64,7 +67,8 @@ def _vector(where: str, value: Any, length: int) -> np.ndarray:
     if (
         not isinstance(value, list)
         or len(value) != length
-        or not all(isinstance(v, int | float) and math.isfinite(v) for v in value)
+        or not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                   for v in value)
     ):
         raise ValueError(f"{where} must be a list of {length} finite numbers, got {value!r}")
     return np.asarray(value, np.float64)
@@ -82,6 +86,8 @@ def load_layout(path: str | Path) -> Layout:
     starts, goals, ctrls, paths, frozen = [], [], [], [], []
     for i, r in enumerate(robots):
         where = f"{p.name}: robot {i}"
+        if not isinstance(r, dict):
+            raise ValueError(f"{where} must be a [[robot]] table, got {r!r}")
         bad = set(r) - _ROBOT_KEYS
         if bad:
             raise ValueError(f"{where}: unknown keys {sorted(bad)}")
@@ -125,7 +131,8 @@ def load_layout(path: str | Path) -> Layout:
     # Pad each path by repeating its last waypoint.
     padded = np.stack([np.concatenate([pp, np.repeat(pp[-1:], w - len(pp), 0)]) for pp in paths])
     tl = data.get("time_limit")
-    if tl is not None and not (isinstance(tl, int | float) and math.isfinite(tl) and tl > 0):
+    if tl is not None and (isinstance(tl, bool) or not (
+            isinstance(tl, int | float) and math.isfinite(tl) and tl > 0)):
         raise ValueError(f"{p.name}: time_limit must be a positive number of seconds, got {tl!r}")
     sas = data.get("stop_and_stay", True)
     if not isinstance(sas, bool):
@@ -141,6 +148,42 @@ def load_layout(path: str | Path) -> Layout:
     )
 
 
+def _closest(a: np.ndarray, b: np.ndarray, pairs: np.ndarray) -> tuple[int, int, float] | None:
+    """The closest (i, j, distance) of points ``a[i]`` and ``b[j]`` among the ``pairs`` [N, N]
+    allowed (None if none is)."""
+    if not pairs.any():
+        return None
+    dist = np.where(pairs, np.linalg.norm(a[:, None] - b[None, :], axis=-1), np.inf)
+    i, j = np.unravel_index(np.argmin(dist), dist.shape)
+    return int(i), int(j), float(dist[i, j])
+
+
+def check_layout(layout: Layout, d: float, stop_and_stay: bool, where: str) -> None:
+    """Refuse a layout that cannot be run without a collision: two starts closer than the danger
+    radius ``d`` (a collision at t = 0), a moving robot's goal within ``d`` of a frozen robot
+    (reaching it is a collision), and, with stop-and-stay (finished robots stay on their goals),
+    two moving robots' goals within ``d`` of each other. A goal on another moving robot's start
+    is allowed: that robot leaves it (a swap of places)."""
+    n = len(layout.start)
+    others = ~np.eye(n, dtype=bool)
+    moving, frozen = ~layout.frozen, layout.frozen
+    start = layout.start[:, :2]
+    hit = _closest(start, start, others)
+    if hit and hit[2] < d:
+        raise ValueError(f"{where}: robots {hit[0]} and {hit[1]} start {hit[2]:.3f} m apart, "
+                         f"closer than d = {d:g} m (a collision at t = 0)")
+    hit = _closest(layout.goal, start, moving[:, None] & frozen[None, :])
+    if hit and hit[2] < d:
+        raise ValueError(f"{where}: robot {hit[0]}'s goal is {hit[2]:.3f} m from frozen robot "
+                         f"{hit[1]}, closer than d = {d:g} m (reaching it is a collision)")
+    hit = _closest(layout.goal, layout.goal, others & moving[:, None] & moving[None, :])
+    if stop_and_stay and hit and hit[2] < d:
+        raise ValueError(f"{where}: robots {hit[0]} and {hit[1]} have goals {hit[2]:.3f} m "
+                         f"apart, closer than d = {d:g} m: with stop-and-stay they cannot both "
+                         "stay on them (move a goal, or let finished robots leave: "
+                         "stop_and_stay = false or --no-stop-and-stay)")
+
+
 def validate(cfg: CustomConfig, sim: SimConfig) -> None:
     if not cfg.path:
         raise ValueError("the custom scenario needs a TOML file (--scenario-file FILE)")
@@ -148,14 +191,8 @@ def validate(cfg: CustomConfig, sim: SimConfig) -> None:
     n = len(layout.start)
     if cfg.num_agents not in (0, n):
         raise ValueError(f"{cfg.path} holds {n} robots, but {cfg.num_agents} were asked for")
-    diff = layout.start[:, None, :2] - layout.start[None, :, :2]
-    dist = np.sqrt((diff**2).sum(-1)) + np.eye(n) * 1e9
-    if np.min(dist) < sim.danger_radius:
-        i, j = np.unravel_index(np.argmin(dist), dist.shape)
-        raise ValueError(
-            f"{cfg.path}: robots {i} and {j} start {dist[i, j]:.3f} m apart, closer than "
-            f"d = {sim.danger_radius:g} m"
-        )
+    check_layout(layout, sim.danger_radius, layout.stop_and_stay and cfg.stop_and_stay,
+                 cfg.path)
 
 
 def sample(key: Array, cfg: CustomConfig, sim: SimConfig, num_envs: int) -> EpisodeSpec:

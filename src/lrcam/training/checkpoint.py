@@ -52,16 +52,26 @@ def save_train(path: str | Path, cfg: TrainConfig, params: Params, opt_state: An
     atomic_write_bytes(path, serialization.msgpack_serialize(state))
 
 
-def load_train(path: str | Path, opt_template_fn: Any) -> dict[str, Any]:
-    """A train checkpoint: config, params, opt_state, key, progress, profile."""
-    p = Path(path)
+def _train_state(p: Path) -> tuple[dict[str, Any], TrainConfig]:
     state = read_state(p)
     if state["format"] != FORMAT_TRAIN:
         raise CheckpointError(f"{str(p)!r} is a policy checkpoint; training needs a train one")
     try:
-        cfg = config_from_dict(json_field(state, "config", p), f"checkpoint {p.name}")
+        cfg = config_from_dict(json_field(state, "config", p), f"checkpoint {str(p)!r}: config")
     except ValueError as err:
-        raise CheckpointError(f"checkpoint {str(p)!r}: config is incompatible: {err}") from None
+        raise CheckpointError(str(err)) from None
+    return state, cfg
+
+
+def read_config(path: str | Path) -> TrainConfig:
+    """The training config a train checkpoint was made with."""
+    return _train_state(Path(path))[1]
+
+
+def load_train(path: str | Path, opt_template_fn: Any) -> dict[str, Any]:
+    """A train checkpoint: config, params, opt_state, key, progress, profile."""
+    p = Path(path)
+    state, cfg = _train_state(p)
     agent = make_agent(cfg)
     template = agent.nets.init(jax.random.key(0))
     params = restore_arrays(template, state.get("params"), p, "parameters")

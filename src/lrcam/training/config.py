@@ -199,7 +199,21 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
 
-def _build(cls: type, data: dict[str, Any], where: str) -> Any:
+# The settings a resumed run may change: how long it runs, nothing of how it learns.
+EXTENDABLE = ("iterations", "time_budget_min")
+
+
+def differences(a: TrainConfig, b: TrainConfig) -> list[str]:
+    """The settings (other than :data:`EXTENDABLE`) in which two configs differ."""
+    return [f.name for f in dataclasses.fields(a) if f.name not in EXTENDABLE
+            and getattr(a, f.name) != getattr(b, f.name)]
+
+
+def _build(cls: type, data: Any, where: str) -> Any:
+    """``cls`` from a table of settings; every error is a ValueError that starts with ``where``
+    (the file and table) and names the setting."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{where} must be a table of settings, got {data!r}")
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = set(data) - set(fields)
     if unknown:
@@ -214,14 +228,15 @@ def _build(cls: type, data: dict[str, Any], where: str) -> Any:
             kwargs[k] = tuple(v)
         else:
             kwargs[k] = v
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{where}: {err}") from None
 
 
 def config_from_dict(data: dict[str, Any], where: str = "config") -> TrainConfig:
-    try:
-        return _build(TrainConfig, data, where)
-    except TypeError as err:
-        raise ValueError(f"{where}: {err}") from None
+    """A TrainConfig from the settings of a file (``where`` names it in every error)."""
+    return _build(TrainConfig, data, where)
 
 
 def load_config(path: str | Path | None) -> TrainConfig:

@@ -28,7 +28,7 @@ from lrcam.policies.hj_common import load_hj
 from lrcam.rewards import RewardConfig
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.training import checkpoint as ckpt
-from lrcam.training.config import TrainConfig
+from lrcam.training.config import TrainConfig, differences
 from lrcam.training.ppo import TrainState, make_optimizer, update
 from lrcam.training.rollout import Batch, Carry, collect_groups, start_groups
 
@@ -145,9 +145,7 @@ def resume_run(cfg: TrainConfig, sim: SimConfig, ck_path: Path) -> Run:
     """The run saved in a train checkpoint; ``cfg`` may extend it (iterations, time budget)
     but must match it otherwise."""
     state = ckpt.load_train(ck_path, lambda c, p: make_optimizer(c).init(p))
-    extendable = {"iterations", "time_budget_min"}
-    changed = [f.name for f in dataclasses.fields(cfg) if f.name not in extendable
-               and getattr(cfg, f.name) != getattr(state["config"], f.name)]
+    changed = differences(cfg, state["config"])
     if changed:
         raise ValueError(f"--resume: {ck_path} was made with another config "
                          f"(differs in {', '.join(changed)})")

@@ -28,12 +28,12 @@ from tqdm.auto import tqdm
 from lrcam import scenarios
 from lrcam.config import SimConfig
 from lrcam.evaluation import evaluate
-from lrcam.io import atomic_write_text
+from lrcam.io import atomic_write_text, read_jsonl
 from lrcam.learned.agent import Agent
 from lrcam.learned.checkpoint import save_policy
 from lrcam.policies.lrcam import make_policy
 from lrcam.training import checkpoint as ckpt
-from lrcam.training.config import TrainConfig
+from lrcam.training.config import EXTENDABLE, TrainConfig, differences, load_config
 from lrcam.training.loop import Run, batch_stats, carry_state, new_run, resume_run, run_iteration
 
 VALIDATION_SEED = 10_007  # validation episodes; `lrcam evaluate` defaults to seed 0
@@ -150,6 +150,30 @@ def train(cfg: TrainConfig, run_dir: str | Path, sim: SimConfig | None = None,
     return {**last, **prog}
 
 
+def resume_config(folder: Path, given: TrainConfig | None = None,
+                  given_name: str = "--config") -> TrainConfig:
+    """The config a resumed run goes on with: the run's own, from its checkpoint (what its
+    parameters were made with) or, for a run stopped before its first checkpoint, its
+    config.toml. A ``given`` config may change only :data:`EXTENDABLE` settings (how long the
+    run goes on); one that differs in anything else is refused, naming the settings."""
+    ck, toml = folder / "checkpoint.msgpack", folder / "config.toml"
+    if ck.exists():
+        saved, source = ckpt.read_config(ck), ck
+    elif toml.exists():
+        saved, source = load_config(toml), toml
+    else:
+        raise ValueError(f"--resume: {str(folder)!r} holds no run (no checkpoint.msgpack or "
+                         "config.toml); leave out --resume to start one")
+    if given is None:
+        return saved
+    changed = differences(given, saved)
+    if changed:
+        raise ValueError(f"--resume: {given_name} differs from the run's own config "
+                         f"({str(source)!r}) in {', '.join(changed)}; a resumed run keeps its "
+                         f"config (only {' and '.join(EXTENDABLE)} may change)")
+    return dataclasses.replace(saved, **{k: getattr(given, k) for k in EXTENDABLE})
+
+
 def start_or_resume(cfg: TrainConfig, folder: Path, sim: SimConfig, resume: bool,
                     init_params: Any = None) -> Run:
     """The run in ``folder``: resumed from its checkpoint with ``resume`` (its metrics cut back
@@ -206,14 +230,10 @@ def _save(run: Run, folder: Path) -> None:
 
 
 def _truncate_metrics(path: Path, iteration: int) -> None:
-    """Drop metric records written after the checkpoint we resume from."""
+    """Drop metric records written after the checkpoint we resume from (and a last line cut by
+    the interruption); a broken record is a one-line error naming the file."""
     if not path.exists():
         return
-    keep = []
-    for line in path.read_text().splitlines():
-        try:
-            if json.loads(line).get("iteration", 0) <= iteration:
-                keep.append(line)
-        except json.JSONDecodeError:
-            continue  # a line cut by the interruption
-    atomic_write_text(path, "".join(k + "\n" for k in keep))
+    rows = read_jsonl(path, "metrics file", ("iteration",))
+    atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in rows
+                                    if r["iteration"] <= iteration))
