@@ -263,3 +263,22 @@ def test_a_resume_uses_the_runs_own_config_and_refuses_another(saved_run, tmp_pa
                         "time_budget_min may change)")
     err = _cli_error(capsys, ["train", "--resume", "--out", str(tmp_path / "none")])
     assert "holds no run" in err and not (tmp_path / "none").exists()
+
+
+def test_a_boolean_is_never_a_number_in_the_ros_settings():
+    from lrcam.ros import settings as S
+
+    numeric = (S.positive, S.non_negative, S.number, S.optional_positive, S.optional_number,
+               S.optional_gate)
+    checked = 0
+    for table in (S.TEAM, S.GOALS, S.SIM):
+        for opt in (o for o in table if o.parse in numeric):
+            with pytest.raises(ValueError, match=rf"^ROS parameter ~{opt.name}: expected a .*"
+                                                 "got True$"):
+                S.resolve(table, {}, lambda name, o=opt: True if name == o.name else S.MISSING)
+            checked += 1
+    assert checked >= 15
+    for table, name, value in ((S.SIM, "poses", {"tb3_0": [True, 0, 0]}),
+                               (S.GOALS, "goals", {"tb3_0": [[1.0, False]]})):
+        with pytest.raises(ValueError, match=f"~{name}: expected a number, got (True|False)"):
+            S.resolve(table, {}, lambda n, k=name, v=value: v if n == k else S.MISSING)
