@@ -73,6 +73,8 @@ def _policy_file(tmp_path, change):
         state["params"]["actor"]["_MLP_0"]["Dense_0"]["kernel"] = kernel
     elif change == "int":
         state["params"]["actor"]["_MLP_0"]["Dense_0"]["kernel"] = kernel.astype(np.int32)
+    elif change == "table":  # found by the fuzzer: it loaded, and the network failed later
+        state["params"]["actor"]["_MLP_0"]["Dense_0"]["kernel"] = {"kernel": kernel}
     elif change == "no_params":
         del state["params"]
     elif change in ("hidden", "mlp"):
@@ -90,6 +92,7 @@ def _policy_file(tmp_path, change):
 @pytest.mark.parametrize(("change", "message"), [
     ("nan", "actor.*holds NaN or infinity"),
     ("int", "actor.*is int32, the model needs float32"),
+    ("table", r"do not match the model \(unexpected \['actor'\].*\['kernel'\]\['kernel'\]\)"),
     ("no_params", "parameters are missing"),
     ("hidden", "settings are broken.*hidden must be an integer in"),
     ("mlp", "settings are broken.*mlp must be a list"),

@@ -10,6 +10,8 @@ import math
 import os
 import secrets
 import tomllib
+import zipfile
+import zlib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -83,6 +85,13 @@ def read_toml(path: str | Path, what: str) -> dict[str, Any]:
         raise ValueError(f"{what} {str(p)!r} does not exist") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ValueError(f"{what} {str(p)!r} is not valid TOML: {err}") from None
+
+
+# What numpy's np.load (allow_pickle=False) raises for a damaged .npy/.npz file: besides the
+# usual I/O and format errors, zipfile's for bad headers (encryption flags, unknown methods and
+# versions: RuntimeError, NotImplementedError) and zlib's for bad compressed data.
+NPZ_READ_ERRORS = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error,
+                   RuntimeError)
 
 
 def read_jsonl(path: str | Path, what: str, numbers: tuple[str, ...] = ()) -> list[dict[str, Any]]:

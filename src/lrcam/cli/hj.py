@@ -158,11 +158,13 @@ def _compute(args: argparse.Namespace) -> int:
 def _load_states(path: str) -> Any:
     import numpy as np
 
+    from lrcam.io import NPZ_READ_ERRORS
+
     try:
         arr = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise ValueError(f"states file {path!r} does not exist") from None
-    except (OSError, ValueError, EOFError) as err:
+    except NPZ_READ_ERRORS as err:
         raise ValueError(f"states file {path!r} is not a readable .npy file ({err})") from None
     if not isinstance(arr, np.ndarray):
         arr.close()

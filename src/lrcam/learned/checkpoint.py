@@ -94,7 +94,8 @@ def json_field(state: dict[str, Any], key: str, path: Path) -> Any:
 
 
 def restore_arrays(template: Any, stored: Any, path: Path, what: str) -> Any:
-    """Stored arrays into the template's structure, checking every shape."""
+    """Stored arrays into the template's structure, checking every shape, dtype and value (the
+    template's leaves may be arrays or ``jax.ShapeDtypeStruct``)."""
     flat_t = jax.tree_util.tree_flatten_with_path(serialization.to_state_dict(template))[0]
     if not isinstance(stored, dict):
         raise CheckpointError(f"checkpoint {str(path)!r}: {what} are missing")
@@ -105,6 +106,11 @@ def restore_arrays(template: Any, stored: Any, path: Path, what: str) -> Any:
             f"checkpoint {str(path)!r}: {what} do not match the model ({err})"
         ) from None
     flat_r = jax.tree_util.tree_flatten_with_path(serialization.to_state_dict(restored))[0]
+    if [kp for kp, _ in flat_r] != [kp for kp, _ in flat_t]:  # e.g. a table where an array is
+        extra = sorted({jax.tree_util.keystr(kp) for kp, _ in flat_r}
+                       - {jax.tree_util.keystr(kp) for kp, _ in flat_t})
+        raise CheckpointError(f"checkpoint {str(path)!r}: {what} do not match the model "
+                              f"(unexpected {extra[0] if extra else 'layout'})")
     for (kp, t), (_, r) in zip(flat_t, flat_r, strict=True):
         name = jax.tree_util.keystr(kp)
         if np.shape(t) != np.shape(r):
@@ -112,7 +118,7 @@ def restore_arrays(template: Any, stored: Any, path: Path, what: str) -> Any:
                 f"checkpoint {str(path)!r}: {what} {name} has shape {np.shape(r)}, "
                 f"the model needs {np.shape(t)}"
             )
-        want, have = np.asarray(t).dtype, np.asarray(r).dtype
+        want, have = np.dtype(t.dtype), np.asarray(r).dtype
         if have != want:
             raise CheckpointError(f"checkpoint {str(path)!r}: {what} {name} is {have}, "
                                   f"the model needs {want}")
@@ -155,18 +161,24 @@ def load_policy_checkpoint(path: str | Path) -> tuple[Agent, Params, dict[str, A
         meta = {"profile": json_field(state, "profile", p),
                 "progress": json_field(state, "progress", p)}
     else:
+        model_fields = json_field(state, "model", p)
+        obs_fields = json_field(state, "observation", p)
         try:
+            if not isinstance(model_fields, dict) or not isinstance(obs_fields, dict):
+                raise ValueError("model and observation must be maps")
             fields: dict[str, Any] = {k: (tuple(v) if isinstance(v, list) else v)
-                                      for k, v in json_field(state, "model", p).items()}
+                                      for k, v in model_fields.items()}
             model = ModelConfig(**fields)
-            obs = ObservationConfig(**json_field(state, "observation", p))
+            obs = ObservationConfig(**obs_fields)
             slots = int_in(state["slots"], "slots", 1, MAX_SLOTS_DECLARED)
         except (TypeError, ValueError, KeyError, AttributeError) as err:
             raise CheckpointError(f"checkpoint {str(p)!r}: settings are broken ({err})") from None
         agent = Agent(Networks(model, slots, obs.history, obs.action_history), obs)
         meta = {"profile": json_field(state, "profile", p), "info": json_field(state, "info", p)}
     _check_profile(meta["profile"], p)
-    template = agent.nets.init(jax.random.key(0))
+    # The parameters' shapes and dtypes without building the network (tracing only: a first
+    # initialisation in a process costs seconds of compilation).
+    template = jax.eval_shape(agent.nets.init, jax.random.key(0))
     net_t = {k: v for k, v in template.items() if k != "target_critic"}
     stored = state.get("params")
     if isinstance(stored, dict):

@@ -35,7 +35,7 @@ import numpy as np
 
 from lrcam.checks import positive_float, positive_int
 from lrcam.config import RobotProfile
-from lrcam.io import atomic_write
+from lrcam.io import NPZ_READ_ERRORS, atomic_write
 
 ACCURACIES = ("low", "medium", "high", "very_high")
 # The smallest grid we accept per axis: WENO5 needs a 3-cell stencil each side, and fewer cells
@@ -183,7 +183,7 @@ def _load_checkpoint(path: Path, key: str) -> tuple[np.ndarray, int, list[float]
             if str(z["key"]) != key:
                 return None
             return np.asarray(z["values"]), int(z["chunks"]), [float(x) for x in z["deltas"]]
-    except (OSError, KeyError, ValueError):
+    except NPZ_READ_ERRORS:
         return None
 
 

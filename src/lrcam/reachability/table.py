@@ -23,7 +23,6 @@ import dataclasses
 import json
 import math
 import os
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from lrcam.io import atomic_write
+from lrcam.io import NPZ_READ_ERRORS, atomic_write
 
 FORMAT_VERSION = 1
 
@@ -231,7 +230,7 @@ def read_table(path: str | os.PathLike[str], expect: dict[str, Any] | None = Non
         raise TableError(f"{where} does not exist") from None
     except TableError:
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as err:
+    except NPZ_READ_ERRORS as err:
         raise TableError(
             f"{where} is not a readable .npz file ({type(err).__name__}: {err})"
         ) from None
