@@ -14,9 +14,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import io
 import json
 import math
 import os
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -138,7 +140,7 @@ SCENE = st.fixed_dictionaries({"robot": _mostly(SCENE_ROBOTS)}, optional={
     "time_limit": _mostly(st.floats(1.0, 100.0)), "stop_and_stay": _mostly(st.booleans())})
 
 
-@fuzz(60)
+@fuzz(100)
 @given(doc=SCENE)
 def test_a_scene_file_loads_valid_or_is_one_line(folder, doc):
     from lrcam import scenarios
@@ -213,7 +215,7 @@ def _numbers_of(obj: Any) -> list[Any]:
     return [v for v in out if isinstance(v, int | float)]
 
 
-@fuzz(60)
+@fuzz(100)
 @given(doc=TRAIN_DOC)
 def test_a_training_config_loads_valid_or_is_one_line(folder, doc):
     path = folder / "train.toml"
@@ -286,7 +288,7 @@ def _write_table(path: Path, meta: Any, values: np.ndarray) -> None:
         np.savez_compressed(fh, values=values, meta=np.array(meta))
 
 
-@fuzz(60)
+@fuzz(100)
 @given(change=TABLE_CHANGE, drop_meta=st.booleans())
 def test_an_hj_table_loads_physical_or_is_one_line(table_file, folder, change, drop_meta):
     path, meta, values = table_file
@@ -353,6 +355,26 @@ def test_a_table_whose_zip_headers_are_damaged_is_one_line(table_file, folder, f
     assert_one_line(err.value)
 
 
+def test_a_table_whose_npy_header_is_garbled_is_one_line(folder):
+    """Found by the fuzzer: numpy's header parser raises tokenize.TokenError for an unbalanced
+    bracket in a .npy header (a zip with correct checksums, so only the header is wrong)."""
+    def npy(a: np.ndarray) -> bytes:
+        buf = io.BytesIO()
+        np.save(buf, a)
+        return buf.getvalue()
+
+    values = npy(np.zeros(SHAPE, np.float32))
+    garbled = values.replace(b"'shape': (11, 11, 8), }", b"'shape': (11, 11, 8,  }")
+    assert garbled != values
+    target = folder / "garbled.npz"
+    with zipfile.ZipFile(target, "w") as z:
+        z.writestr("values.npy", garbled)
+        z.writestr("meta.npy", npy(np.array("{}")))
+    with pytest.raises(TableError, match="is not a readable .npz file \\(TokenError") as err:
+        read_table(target)
+    assert_one_line(err.value)
+
+
 # ----------------------------------------------------------------------------------------------
 # policy checkpoints
 
@@ -362,7 +384,9 @@ TINY_MODEL = ModelConfig(hidden=4, latent=2, mlp=(4,))
 @pytest.fixture(scope="module")
 def policy_state(folder) -> dict[str, Any]:
     agent = policy_ckpt.make_agent(TINY_MODEL, ObservationConfig(history=1, action_history=0), 2)
-    params = agent.nets.init(jax.random.key(0))
+    # Zeros of the network's shapes: valid parameters, without compiling an initialisation.
+    params = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype),
+                                    jax.eval_shape(agent.nets.init, jax.random.key(0)))
     path = folder / "tiny.msgpack"
     policy_ckpt.save_policy(path, agent, params, {"v_max": 0.22, "w_max": 2.84})
     policy_ckpt.load_policy_checkpoint(path)  # the unchanged checkpoint loads
@@ -413,7 +437,7 @@ def _change_leaf(params: dict[str, Any], index: int, how: str) -> None:
         del node[path[-1]]
 
 
-@fuzz(50)
+@fuzz(80)
 @given(changes=st.lists(FIELD_CHANGE, min_size=1, max_size=3),
        cut=st.one_of(st.none(), st.none(), st.none(), st.integers(0, 3000)))
 def test_a_policy_checkpoint_loads_valid_or_is_one_line(policy_state, folder, changes, cut):
@@ -526,7 +550,7 @@ def test_random_arguments_are_accepted_or_one_line_with_exit_2(command, folder, 
                                                                capsys):
     from lrcam.cli import main
 
-    @fuzz(40)
+    @fuzz(60)
     @given(argv=_argv(command, folder))
     def check(argv: list[str]) -> None:
         capsys.readouterr()

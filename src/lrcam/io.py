@@ -9,6 +9,7 @@ import json
 import math
 import os
 import secrets
+import tokenize
 import tomllib
 import zipfile
 import zlib
@@ -89,9 +90,10 @@ def read_toml(path: str | Path, what: str) -> dict[str, Any]:
 
 # What numpy's np.load (allow_pickle=False) raises for a damaged .npy/.npz file: besides the
 # usual I/O and format errors, zipfile's for bad headers (encryption flags, unknown methods and
-# versions: RuntimeError, NotImplementedError) and zlib's for bad compressed data.
+# versions: RuntimeError, NotImplementedError), zlib's for bad compressed data, and the parser's
+# for a garbled .npy header (SyntaxError, tokenize.TokenError).
 NPZ_READ_ERRORS = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error,
-                   RuntimeError)
+                   RuntimeError, SyntaxError, tokenize.TokenError)
 
 
 def read_jsonl(path: str | Path, what: str, numbers: tuple[str, ...] = ()) -> list[dict[str, Any]]:
