@@ -424,15 +424,16 @@ def _change_leaf(params: dict[str, Any], index: int, how: str) -> None:
     for k in path[:-1]:
         node = node[k]
     x = np.array(node[path[-1]])
-    node[path[-1]] = {
-        "nan": lambda: np.where(np.ones_like(x, bool), np.nan, x).astype(x.dtype),
-        "int32": lambda: x.astype(np.int32),
-        "float64": lambda: x.astype(np.float64),
-        "shape": lambda: np.zeros((*x.shape, 2), x.dtype),
-        "scalar": lambda: 1.0,
-        "table": lambda: {"kernel": x},
-        "drop": lambda: None,
-    }[how]()
+    with np.errstate(all="ignore"):  # a NaN cast to an integer
+        node[path[-1]] = {
+            "nan": lambda: np.where(np.ones_like(x, bool), np.nan, x).astype(x.dtype),
+            "int32": lambda: x.astype(np.int32),
+            "float64": lambda: x.astype(np.float64),
+            "shape": lambda: np.zeros((*x.shape, 2), x.dtype),
+            "scalar": lambda: 1.0,
+            "table": lambda: {"kernel": x},
+            "drop": lambda: None,
+        }[how]()
     if how == "drop":
         del node[path[-1]]
 

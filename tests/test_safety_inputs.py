@@ -205,7 +205,7 @@ def saved_run(tmp_path_factory):
 
 @pytest.mark.parametrize(("rows", "message"), [
     ('{"iteration": 1, "agent_steps": 10}\n{"iteration": 2}\n',
-     "line 2: agent_steps must be a number, got None"),
+     "line 2 has no agent_steps: '{\"iteration\": 2}'"),
     ('{"iteration": 1, "agent_steps": true}\n', "line 1: agent_steps must be a number, got True"),
     ('[1, 2]\n{"iteration": 1, "agent_steps": 10}\n', "line 1 is not a JSON object: '[1, 2]'"),
     ('{"iteration": 1, "agent_ste\n{"iteration": 2, "agent_steps": 10}\n', "line 1 is not JSON"),

@@ -122,6 +122,8 @@ def read_jsonl(path: str | Path, what: str, numbers: tuple[str, ...] = ()) -> li
             raise ValueError(f"{what} {str(p)!r} line {n} is not a JSON object: {line[:60]!r}")
         for key in numbers:
             v = row.get(key)
+            if key not in row:
+                raise ValueError(f"{what} {str(p)!r} line {n} has no {key}: {line[:60]!r}")
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise ValueError(f"{what} {str(p)!r} line {n}: {key} must be a number, "
                                  f"got {v!r}")
