@@ -54,17 +54,22 @@ def test_shield_overrides_whenever_the_hj_value_is_low():
 
 def test_partial_adoption_reports_both_groups(tmp_path, capsys):
     out = tmp_path / "r.json"
-    assert main(["evaluate", "--policy", "lrcam", "--agents", "5", "--lrcam-agents", "2",
+    assert main(["evaluate", "--policy", "lrcam", "--agents", "5", "--filtered", "2",
                  "--trials", "6", "--repeats", "1", "--quiet", "--json", str(out)]) == 0
     result = json.loads(out.read_text())
-    assert set(result["groups"]) == {"lrcam", "default"}
-    assert "lrcam robots" in capsys.readouterr().out
+    assert set(result["groups"]) == {"filtered", "unfiltered"}
+    assert "filtered robots" in capsys.readouterr().out
     # Robots 2..4 never override.
-    cfg = scenarios.make_config("difficult", num_agents=5)
+    cfg = scenarios.make_config("difficult", num_agents=5, num_filtered=2)
     spec = scenarios.sample(jax.random.key(0), cfg, SIM, 4)
-    _, traj = run_policy(make_policy("lrcam", SIM, lrcam_agents=2), SIM, spec,
-                         jax.random.key(1), record=True)
+    _, traj = run_policy(make_policy("lrcam", SIM), SIM, spec, jax.random.key(1), record=True)
     assert not np.asarray(traj.overriding)[..., 2:].any()
+    assert np.asarray(traj.overriding)[..., :2].any()
+
+
+def test_the_old_partial_adoption_option_is_refused_with_its_new_name():
+    with pytest.raises(ValueError, match="now the scenario option num_filtered"):
+        make_policy("lrcam", SIM, lrcam_agents=2)
 
 
 @pytest.mark.parametrize("top_k", [None, 6])

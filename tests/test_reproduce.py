@@ -62,7 +62,7 @@ def test_quick_results_match_the_report(quick):
     # Fig. 3: partial adoption reports both groups; all-LR-CAM and none do not need to.
     fig3 = [r for r in results if r["part"] == "fig3"]
     assert [r["policy"] for r in fig3] == ["K=0 (none)", "K=1", "K=2", "K=3", "K=4", "K=5"]
-    assert all(set(r["groups"]) == {"lrcam", "default"} for r in fig3[1:5])
+    assert all(set(r["groups"]) == {"filtered", "unfiltered"} for r in fig3[1:5])
     # Table I: both radii, all neighbours and the 6 most critical, before and after adapting.
     t1 = [r for r in results if r["part"] == "table1"]
     assert len(t1) == 8 and {r["options"]["radius"] for r in t1} == {1.7, 5.5}

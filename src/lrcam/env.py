@@ -300,6 +300,25 @@ def follow_default(params: Any, inp: PolicyInput, memory: Any, key: Array
     return inp.default, jnp.zeros(inp.default.shape[:-1], bool), memory
 
 
+def team_commands(spec: EpisodeSpec, default: Array, command: Any, overriding: Any
+                  ) -> tuple[Array, Array]:
+    """Mixed teams, the one place for every policy: a robot outside ``spec.filtered`` gets its
+    default command and does not count as overriding, whatever the policy said."""
+    filtered = spec.filtered
+    return (jnp.where(filtered[..., None], command, default),
+            jnp.logical_and(overriding, filtered))
+
+
+def policy_step(policy: PolicyFn, params: Any, inp: PolicyInput, memory: Any, key: Array
+                ) -> tuple[Array, Array, Any]:
+    """One decision of ``policy`` as the simulator applies it (:func:`team_commands`):
+    (command [B, N, 2], overriding [B, N], memory). Jitted rollouts and the host loop of
+    ``lrcam.evaluation`` both step through here."""
+    command, overriding, memory = policy(params, inp, memory, key)
+    command, overriding = team_commands(inp.spec, inp.default, command, overriding)
+    return command, overriding, memory
+
+
 def _begin(sim: SimConfig, spec: EpisodeSpec, key: Array, params: Any,
            policy_init: PolicyInit) -> tuple:
     """The scan carry of fresh episodes: (state, policy memory, key)."""
@@ -317,7 +336,7 @@ def _scan(sim: SimConfig, spec: EpisodeSpec, carry: tuple, policy: PolicyFn, num
         st, mem, k = c
         k, sub = jax.random.split(k)
         inp = PolicyInput(sim, spec, st, default_commands(sim, spec, st))
-        command, overriding, mem = policy(params, inp, mem, sub)
+        command, overriding, mem = policy_step(policy, params, inp, mem, sub)
         st, _info = step(sim, spec, st, command, overriding)
         rec = (st.pose, overriding, st.status) if record else ()
         return (st, mem, k), rec

@@ -72,7 +72,7 @@ def _run_host(
         key, sub = jax.random.split(key)
         default = env.default_commands_jit(sim, spec, state)
         inp = env.PolicyInput(sim, spec, state, default)
-        command, overriding, memory = policy.act(policy.params, inp, memory, sub)
+        command, overriding, memory = env.policy_step(policy.act, policy.params, inp, memory, sub)
         state, info = env.step_jit(sim, spec, state, command, overriding)
         if record:
             poses.append(np.asarray(state.pose))
@@ -108,7 +108,8 @@ class EvalResult:
     per_repeat: list[Summary]
     wall_time_s: float
     options: dict[str, Any] = field(default_factory=dict)
-    # With --lrcam-agents K: the same metrics for robots 0..K-1 (LR-CAM) and the others.
+    # Mixed teams (--filtered K): the same metrics for the robots that ran the safety layer
+    # ("filtered") and for the others ("unfiltered").
     groups: dict[str, list[Summary]] = field(default_factory=dict)
 
     def group_stat(self, group: str, metric: str) -> dict[str, float | None]:
@@ -165,12 +166,11 @@ def evaluate(
     repeats: int = 5,
     seed: int = 0,
     progress: bool = True,
-    group_size: int = 0,
 ) -> EvalResult:
     """``repeats`` batches of ``trials`` episodes each; metrics pooled per repeat.
 
-    ``group_size`` K > 0 also reports robots 0..K-1 ("lrcam") and the rest ("default")
-    separately (for ``--lrcam-agents K``)."""
+    A mixed team (the scenario's ``num_filtered`` set) also reports the robots that ran the
+    safety layer ("filtered", ``spec.filtered``) and the others ("unfiltered") separately."""
     if not isinstance(trials, int) or trials < 1:
         raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
     if not isinstance(repeats, int) or repeats < 1:
@@ -180,7 +180,8 @@ def evaluate(
     if n > MAX_AGENTS:
         raise ValueError(f"at most {MAX_AGENTS} agents are supported, got {n}")
     summaries = []
-    groups: dict[str, list[Summary]] = {"lrcam": [], "default": []} if group_size else {}
+    mixed = scenario_cfg.num_filtered is not None
+    groups: dict[str, list[Summary]] = {"filtered": [], "unfiltered": []} if mixed else {}
     t0 = time.perf_counter()
     desc = f"{policy.name} {scenario_name} N={n}"
     with tqdm(total=repeats, desc=desc, disable=not progress, leave=False, unit="repeat") as bar:
@@ -189,11 +190,10 @@ def evaluate(
             spec = scenarios.sample(k_spec, scenario_cfg, sim, trials)
             state, _ = run_policy(policy, sim, spec, k_run)
             summaries.append(summarise(spec, state))
-            if group_size:
-                first = np.arange(spec.num_agents)[None, :] < group_size
-                first = np.broadcast_to(first, (spec.num_envs, spec.num_agents))
-                groups["lrcam"].append(summarise(spec, state, first))
-                groups["default"].append(summarise(spec, state, ~first))
+            if mixed:
+                filtered = np.asarray(spec.filtered)
+                groups["filtered"].append(summarise(spec, state, filtered))
+                groups["unfiltered"].append(summarise(spec, state, ~filtered))
             bar.update(1)
     wall = time.perf_counter() - t0
     options = {k: v for k, v in vars(scenario_cfg).items() if k != "num_agents"}

@@ -105,6 +105,13 @@ def add_scenario_args(p: argparse.ArgumentParser, team_sizes: bool = False) -> N
                        help="robots per episode (6; crossing: 2)")
     g.add_argument("--radius", type=positive_float, help="difficult: circle radius r [m] (1.7)")
     g.add_argument("--frozen", type=int, default=0, help="robots that never move (0)")
+    g.add_argument("--filtered", "--lrcam-agents", dest="filtered", type=int, default=None,
+                   help="mixed team: only K of the moving robots run the safety layer (robots "
+                   "0..K-1 unless --filtered-random), the others follow their default "
+                   "controller and do not cooperate; any policy (default: all robots; "
+                   "--lrcam-agents is its old name)")
+    g.add_argument("--filtered-random", action="store_true",
+                   help="draw the K filtered robots at random per episode")
     g.add_argument("--no-stop-and-stay", action="store_true",
                    help="robots that reach their goal leave the arena instead of staying")
     g.add_argument("--seed", type=seed_value, default=0,
@@ -126,7 +133,13 @@ def scenario_config(args: argparse.Namespace, num_agents: int | None = None) -> 
     options: dict[str, Any] = {
         "num_frozen": args.frozen,
         "stop_and_stay": not args.no_stop_and_stay,
+        "num_filtered": args.filtered,
+        "filtered_random": args.filtered_random,
     }
+    if args.filtered_random and args.filtered is None:
+        raise CliError("--filtered-random needs --filtered K")
+    if args.filtered is not None and args.filtered < 0:
+        raise CliError(f"--filtered must be >= 0, got {args.filtered}")
     if name == "custom":
         if not args.scenario_file:
             raise CliError("--scenario custom needs --scenario-file FILE.toml")

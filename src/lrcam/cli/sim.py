@@ -63,8 +63,6 @@ def add_policy_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("policy options")
     g.add_argument("--checkpoint", help="lrcam / lrcam-shield: policy checkpoint (default: the "
                    "one shipped in the package)")
-    g.add_argument("--lrcam-agents", type=int, default=None,
-                   help="lrcam: only the first K robots use LR-CAM, the others their default")
     g.add_argument("--top-k", type=int, default=None,
                    help="lrcam: observe only the K most critical neighbours")
     g.add_argument("--gate", type=gate_value, default=None,
@@ -77,18 +75,16 @@ def _policy(name: str, sim: Any, args: argparse.Namespace) -> Any:
     from lrcam.policies import make_policy
 
     options: dict[str, Any] = {}
-    for opt in ("checkpoint", "lrcam_agents", "top_k", "gate", "tau"):
+    for opt in ("checkpoint", "top_k", "gate", "tau"):
         value = getattr(args, opt, None)
         if value is not None:
             options[opt] = value
-    lrcam_only = {"checkpoint", "lrcam_agents", "top_k", "gate"}
+    lrcam_only = {"checkpoint", "top_k", "gate"}
     if name not in ("lrcam", "lrcam-shield") and lrcam_only & set(options):
         bad = sorted(lrcam_only & set(options))[0].replace("_", "-")
         raise CliError(f"--{bad} applies to --policy lrcam or lrcam-shield, not {name!r}")
     if name != "hj-rule" and "tau" in options:
         raise CliError(f"--tau applies to --policy hj-rule, not {name!r}")
-    if options.get("lrcam_agents", 0) < 0:
-        raise CliError(f"--lrcam-agents must be >= 0, got {options['lrcam_agents']}")
     if options.get("top_k", 1) < 1:
         raise CliError(f"--top-k must be >= 1, got {options['top_k']}")
     return make_policy(name, sim, **options)
@@ -174,8 +170,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     cfg = scenario_config(args)
     policy = _policy(args.policy, sim, args)
     result = evaluate(policy, args.scenario, cfg, sim, trials=args.trials, repeats=args.repeats,
-                      seed=args.seed, progress=not args.quiet,
-                      group_size=args.lrcam_agents or 0)
+                      seed=args.seed, progress=not args.quiet)
     print(format_table([result]))
     if args.json:
         write_json(args.json, result.as_dict())
@@ -184,6 +179,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
+    from lrcam import scenarios
     from lrcam.evaluation import evaluate, format_table
 
     names = [p.strip() for p in args.policies.split(",") if p.strip()]
@@ -195,10 +191,12 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise CliError(f"--out {args.out!r} exists and is not a folder")
     sim = sim_config(args)
+    configs = [scenario_config(args, num_agents=n) for n in args.agents]
+    for cfg in configs:  # fail fast: a bad option at the last team size, before any run
+        scenarios.validate(cfg, sim)
     policies = [_policy(name, sim, args) for name in names]  # fail fast on unknown names
     results = []
-    for n in args.agents:
-        cfg = scenario_config(args, num_agents=n)
+    for cfg in configs:
         for policy in policies:
             results.append(evaluate(policy, args.scenario, cfg, sim, trials=args.trials,
                                     repeats=args.repeats, seed=args.seed,

@@ -21,6 +21,7 @@ from typing import Any
 
 import highspy
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
@@ -143,12 +144,19 @@ def brute_force_assignment(v: np.ndarray, conflict: np.ndarray) -> tuple[np.ndar
 
 
 @partial(jax.jit, static_argnums=(1,))
-def _pair_turns(params: HJParams, sim: SimConfig, spec: EpisodeSpec, state: EnvState
-                ) -> tuple[Array, Array]:
-    """V [B, N, N] and the one-step-optimal avoidance turn of i against each j [B, N, N]."""
+def _pair_values(params: HJParams, sim: SimConfig, spec: EpisodeSpec, state: EnvState
+                 ) -> tuple[Array, Array]:
+    """V [B, N, N] and the relative states x [B, N, N, 3] (kept on the device)."""
     x, v = pair_states(sim, spec, state, params.table)
-    w = hj.avoid_turn(params.table, x, sim.profile, sim.dt)
-    return v, w
+    return v, x
+
+
+@partial(jax.jit, static_argnums=(1,))
+def _turns_against(params: HJParams, sim: SimConfig, x: Array, target: Array) -> Array:
+    """The one-step-optimal avoidance turn of each robot i against robot ``target[b, i]``
+    [B, N]: only the assigned pairs, not all N^2 (at N = 64 that is 64 times fewer)."""
+    x_j = jnp.take_along_axis(x, target[..., None, None], axis=-2)[..., 0, :]
+    return hj.avoid_turn(params.table, x_j, sim.profile, sim.dt)
 
 
 class MipPolicy:
@@ -161,32 +169,40 @@ class MipPolicy:
     def act(self, params: HJParams, inp: PolicyInput, memory: Any, key: Array
             ) -> tuple[np.ndarray, np.ndarray, Any]:
         sim, state, default = inp.sim, inp.state, inp.default
-        v_j, w_j = _pair_turns(params, sim, inp.spec, state)
-        v, w = np.asarray(v_j), np.asarray(w_j)
-        travelling = np.asarray(state.status) == TRAVELLING
-        conflict = (v <= params.eps) & travelling[:, :, None]
+        v_j, x = _pair_values(params, sim, inp.spec, state)
+        v = np.asarray(v_j)
+        # Only robots that run the filter (mixed teams: spec.filtered) are players of the
+        # assignment: the others cannot be asked to avoid anyone.
+        acting = (np.asarray(state.status) == TRAVELLING) & np.asarray(inp.spec.filtered)
+        conflict = (v <= params.eps) & acting[:, :, None]
         command = np.array(default, copy=True)
         overriding = conflict.any(axis=-1)
+        if not overriding.any():
+            return command, overriding, memory
         nearest = np.argmin(v, axis=-1)
-        b, n = travelling.shape
+        target = np.full(overriding.shape, NO_ASSIGNMENT)
         for e in np.flatnonzero(overriding.any(axis=1)):
-            c = conflict[e]
-            pairwise = np.where(c.any(axis=1), nearest[e], NO_ASSIGNMENT)
-            undirected = c | c.T
-            covered = np.zeros_like(c)
-            has = pairwise >= 0
-            covered[np.flatnonzero(has), pairwise[has]] = True
-            if np.all(~undirected | covered | covered.T):
-                assign = pairwise  # already covers every conflict: optimal, no solve needed
-            else:
-                assign = solve_assignment(v[e], c, self.highs)
-                self.solves += 1
-                # Conflicted but unassigned: fall back to the pairwise rule.
-                assign = np.where((assign < 0) & c.any(axis=1), nearest[e], assign)
-            i = np.flatnonzero(assign >= 0)
-            command[e, i, 0] = sim.profile.v_max
-            command[e, i, 1] = w[e, i, assign[i]]
+            target[e] = self._assign(v[e], conflict[e], nearest[e])
+        assigned = target >= 0
+        w = np.asarray(_turns_against(params, sim, x, jnp.asarray(np.maximum(target, 0))))
+        command[assigned, 0] = sim.profile.v_max
+        command[assigned, 1] = w[assigned]
         return command, overriding, memory
+
+    def _assign(self, v: np.ndarray, c: np.ndarray, nearest: np.ndarray) -> np.ndarray:
+        """One episode's assignment [N] (robot index or NO_ASSIGNMENT) from V [N, N], its
+        conflicts [N, N] and each robot's most critical neighbour [N]."""
+        pairwise = np.where(c.any(axis=1), nearest, NO_ASSIGNMENT)
+        undirected = c | c.T
+        covered = np.zeros_like(c)
+        has = pairwise >= 0
+        covered[np.flatnonzero(has), pairwise[has]] = True
+        if np.all(~undirected | covered | covered.T):
+            return pairwise  # already covers every conflict: optimal, no solve needed
+        assign = solve_assignment(v, c, self.highs)
+        self.solves += 1
+        # Conflicted but unassigned: fall back to the pairwise rule.
+        return np.where((assign < 0) & c.any(axis=1), nearest, assign)
 
 
 def make(sim: SimConfig, eps: float | None = None, **_: Any) -> Policy:

@@ -3,7 +3,9 @@ policy, and ``lrcam-shield``: LR-CAM with the HJ filter as a last line of defenc
 
 The acting core lives in :mod:`lrcam.learned.agent`; this adapter adds what deployment needs:
 the gate (the network may override only while min_j V_ij < ``gate``,
-:data:`~lrcam.learned.agent.DEFAULT_GATE`), partial adoption, the shield, and checkpoint loading.
+:data:`~lrcam.learned.agent.DEFAULT_GATE`), the shield, and checkpoint loading. Partial
+adoption is the scenario's ``filtered`` flags (``--filtered K``): the robots outside it follow
+their default, and their history records that.
 Reasons and measurements: docs/lrcam.md.
 """
 
@@ -36,7 +38,6 @@ class AgentParams(NamedTuple):
     table: hj.ValueTable
     eps: Array  # HJ filter margin, used by lrcam-shield
     gate: Array  # overrides only while min_j V_ij < gate (inf: never gated)
-    users: Array  # only robots 0..users-1 use LR-CAM (0: all); traced, so no recompilation
 
 
 def _init(agent: Agent, params: AgentParams, sim: SimConfig, spec: EpisodeSpec) -> Memory:
@@ -52,8 +53,10 @@ def _act(agent: Agent, shield: bool, params: AgentParams, inp: PolicyInput, memo
     action = jnp.where(fr.min_value < params.gate, action, env.FOLLOW)
     # The history holds what the robot did, so a gated step reads as "followed".
     memory = memory._replace(actions=memory.actions.at[..., 0].set(action))
-    # Only the first `users` robots use LR-CAM (all when 0); the others follow their default.
-    uses = (params.users == 0) | (jnp.arange(spec.num_agents) < params.users)
+    # Mixed teams: only the filtered robots use LR-CAM; the others follow their default (the
+    # simulator enforces it for every policy, env.team_commands; here it also keeps their
+    # action history honest).
+    uses = spec.filtered
     action = jnp.where(uses, action, env.FOLLOW)
     travelling = state.status == TRAVELLING
     action = jnp.where(travelling, action, env.FOLLOW)
@@ -72,18 +75,17 @@ def make_policy(
     net_params: Params,
     sim: SimConfig,
     shield: bool = False,
-    lrcam_agents: int = 0,
     name: str | None = None,
     gate: float = DEFAULT_GATE,
 ) -> Policy:
-    """A Policy from trained parameters. ``lrcam_agents`` > 0: only robots 0..K-1 use LR-CAM;
-    ``gate``: overrides only while min_j V_ij < gate (``math.inf`` = the bare network)."""
+    """A Policy from trained parameters. ``gate``: overrides only while min_j V_ij < gate
+    (``math.inf`` = the bare network)."""
     if not gate > 0:  # also catches NaN
         raise ValueError(f"gate must be a positive safety value (or inf), got {gate!r}")
     table = hj.load_table(sim.profile, sim.danger_radius)
     eps = hj.filter_eps(table, sim.profile, sim.dt)
     params = AgentParams(net=net_params, table=table, eps=jnp.float32(eps),
-                         gate=jnp.float32(gate), users=jnp.int32(lrcam_agents))
+                         gate=jnp.float32(gate))
     return Policy(
         name or ("lrcam-shield" if shield else "lrcam"),
         _act_fn(agent, shield),
@@ -113,14 +115,17 @@ def make(
     sim: SimConfig,
     checkpoint: str | None = None,
     shield: bool = False,
-    lrcam_agents: int = 0,
     top_k: int | None = None,
     gate: float = DEFAULT_GATE,
-    **_: Any,
+    **options: Any,
 ) -> Policy:
-    """Options: ``checkpoint`` (default: the policy shipped in the package), ``lrcam_agents``,
-    ``top_k`` (override the checkpoint's neighbour count, e.g. 6 for the paper's Table I),
-    ``gate`` (see :data:`DEFAULT_GATE`; ``math.inf`` turns it off)."""
+    """Options: ``checkpoint`` (default: the policy shipped in the package), ``top_k``
+    (override the checkpoint's neighbour count, e.g. 6 for the paper's Table I), ``gate`` (see
+    :data:`DEFAULT_GATE`; ``math.inf`` turns it off). Partial adoption, once the option
+    ``lrcam_agents``, is the scenario's ``num_filtered`` (``--filtered K``) for every policy."""
+    if "lrcam_agents" in options:
+        raise ValueError("lrcam_agents is now the scenario option num_filtered "
+                         "(--filtered K), for every policy")
     path = Path(checkpoint) if checkpoint else shipped_checkpoint()
     agent, net_params, meta = load_policy_checkpoint(path)
     if top_k is not None:
@@ -134,9 +139,7 @@ def make(
             f"checkpoint {str(path)!r} was trained for v_max={profile['v_max']}, "
             f"w_max={profile['w_max']}, not {sim.profile.v_max}, {sim.profile.w_max}"
         )
-    if lrcam_agents < 0:
-        raise ValueError(f"lrcam_agents must be >= 0, got {lrcam_agents}")
-    return make_policy(agent, net_params, sim, shield, lrcam_agents, gate=gate)
+    return make_policy(agent, net_params, sim, shield, gate=gate)
 
 
 def make_shield(sim: SimConfig, **options: Any) -> Policy:

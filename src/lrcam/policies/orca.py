@@ -155,7 +155,8 @@ class OrcaPolicy:
         status, pose = np.asarray(state.status), np.asarray(state.pose)
         observed, arena = (np.asarray(a) for a in _view(sim, spec, state))
         dflt = np.asarray(default, np.float32)
-        command, overriding = self.commands(sim, status, pose, observed, arena, dflt)
+        command, overriding = self.commands(sim, status, pose, observed, arena, dflt,
+                                            np.asarray(spec.filtered))
         return jnp.asarray(command), jnp.asarray(overriding), memory
 
     # -- the work, on numpy arrays ---------------------------------------------------------
@@ -168,9 +169,12 @@ class OrcaPolicy:
         observed: np.ndarray,
         arena: np.ndarray,
         default: np.ndarray,
+        filtered: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """(command [B, N, 2], overriding [B, N]) from true poses (own heading), observed poses
-        (what ORCA sees), the robots in the arena and default commands."""
+        (what ORCA sees), the robots in the arena and default commands; only ``filtered``
+        robots (mixed teams; default all) are given ORCA's velocity. The others still enter
+        ORCA as agents, which expects them to take half of each avoidance (docs/baselines.md)."""
         p, dt = sim.profile, sim.dt
         b, n = status.shape
         travelling = status == TRAVELLING
@@ -184,6 +188,8 @@ class OrcaPolicy:
         dist2 = np.einsum("bijk,bijk->bij", diff, diff)
         near = (dist2 < self.reach**2) & env.neighbour_mask(arena)
         need = travelling & near.any(axis=-1)
+        if filtered is not None:
+            need &= filtered
 
         command = default.copy()
         overriding = np.zeros((b, n), bool)

@@ -66,10 +66,10 @@ def fig3_partial(lab: Lab) -> PartialAdoption:
             r = lab.evaluate("fig3", lab.lrcam("paper", f"K={k}"), "difficult", n, radius=1.7)
             lr, other = r.stat("success_rate"), missing
         else:
-            pol = lab.lrcam("paper", f"K={k}", lrcam_agents=k)
-            r = lab.evaluate("fig3", pol, "difficult", n, group_size=k, radius=1.7)
-            lr = r.group_stat("lrcam", "success_rate")
-            other = r.group_stat("default", "success_rate")
+            pol = lab.lrcam("paper", f"K={k}")
+            r = lab.evaluate("fig3", pol, "difficult", n, radius=1.7, num_filtered=k)
+            lr = r.group_stat("filtered", "success_rate")
+            other = r.group_stat("unfiltered", "success_rate")
         rows.append(Adoption(k, lr, other, r.stat("success_rate")))
     return PartialAdoption(n, rows)
 

@@ -118,17 +118,17 @@ class Lab:
         return self.policy("lrcam-shield" if shield else "lrcam", label,
                            checkpoint=CHECKPOINTS[which], **options)
 
-    def evaluate(self, part: str, policy: Policy, scenario: str, n: int, group_size: int = 0,
+    def evaluate(self, part: str, policy: Policy, scenario: str, n: int,
                  **scenario_options: Any) -> EvalResult:
         """Evaluate on the plan's seed; an evaluation another part already ran (the same policy
         on the same episodes) is reused under this part's label, not run again."""
-        run = (self._base_of[id(policy)], scenario, n, group_size,
+        run = (self._base_of[id(policy)], scenario, n,
                tuple(sorted(scenario_options.items())))
         if run not in self._runs:
             cfg = scenarios.make_config(scenario, num_agents=n, **scenario_options)
             self._runs[run] = evaluate(policy, scenario, cfg, self.sim, trials=self.plan.trials,
                                        repeats=self.plan.repeats, seed=self.plan.seed,
-                                       progress=self.progress, group_size=group_size)
+                                       progress=self.progress)
         r = dataclasses.replace(self._runs[run], policy=policy.name)
         self.results.append({"part": part, **r.as_dict()})
         return r

@@ -101,7 +101,7 @@ def fig3(rec: records.PartialAdoption, plan: Plan) -> Section:
         + "\n![partial adoption](fig3_partial.png)\n\n"
         + "Command (K = 2): "
         + _cmd(f"lrcam evaluate --policy lrcam --checkpoint {_paper_ckpt()} "
-               f"--lrcam-agents 2 --scenario difficult --agents {rec.n} --radius 1.7",
+               f"--filtered 2 --scenario difficult --agents {rec.n} --radius 1.7",
                _episodes(plan))
         + "\n"
     )

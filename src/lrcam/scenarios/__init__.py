@@ -12,11 +12,16 @@ import dataclasses
 from types import ModuleType
 from typing import Any
 
+import jax
 from jax import Array
 
 from lrcam.config import SimConfig
 from lrcam.scenarios import crossing, custom, difficult, moderate
-from lrcam.scenarios.base import EpisodeSpec, ScenarioConfig, pad_spec
+from lrcam.scenarios.base import EpisodeSpec, ScenarioConfig, choose_filtered, pad_spec
+
+# The key of the mixed-team draw is folded out of the scenario's key, so that asking for a mixed
+# team leaves the episodes (starts, goals, frozen robots) exactly as they were.
+_TEAM_STREAM = 0x7EA1
 
 SCENARIOS: dict[str, tuple[type[ScenarioConfig], ModuleType]] = {
     "difficult": (difficult.DifficultConfig, difficult),
@@ -47,13 +52,17 @@ def module_of(cfg: ScenarioConfig) -> ModuleType:
 
 def validate(cfg: ScenarioConfig, sim: SimConfig) -> None:
     module_of(cfg).validate(cfg, sim)
+    cfg.validate_team()
 
 
 def sample(key: Array, cfg: ScenarioConfig, sim: SimConfig, num_envs: int) -> EpisodeSpec:
-    """Draw ``num_envs`` episodes; the same key gives the same episodes."""
+    """Draw ``num_envs`` episodes; the same key gives the same episodes. The mixed-team
+    options (``num_filtered``, ``filtered_random``) are applied here, for every scenario."""
     if not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"number of environments must be an integer >= 1, got {num_envs!r}")
-    return module_of(cfg).sample(key, cfg, sim, num_envs)
+    cfg.validate_team()
+    spec = module_of(cfg).sample(key, cfg, sim, num_envs)
+    return choose_filtered(jax.random.fold_in(key, _TEAM_STREAM), cfg, spec)
 
 
 __all__ = [

@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -35,6 +36,10 @@ class EpisodeSpec(NamedTuple):
         time_limit: episode time limit [s] [B].
         nominal_time: time to travel each robot's path at v_max until within the goal
             tolerance of its end [s] [B, N].
+        filtered: robots that run the safety layer [B, N] (mixed teams, ``--filtered K``); the
+            others get their default command whatever the policy says
+            (:func:`lrcam.env.team_commands`) and are still seen by everyone. All present
+            robots by default; padding is False.
     """
 
     start: Array
@@ -46,6 +51,7 @@ class EpisodeSpec(NamedTuple):
     stop_and_stay: Array
     time_limit: Array
     nominal_time: Array
+    filtered: Array
 
     @property
     def num_envs(self) -> int:
@@ -64,11 +70,19 @@ class ScenarioConfig:
         num_agents: robots per episode (frozen ones included).
         num_frozen: how many of them, chosen at random per episode, never move.
         stop_and_stay: a robot that reached its goal stays as an obstacle (the paper's case).
+        num_filtered: mixed teams: only this many of the moving (not frozen) robots run the
+            safety layer, the others follow their default controller and do not cooperate
+            (None: every robot). Which ones: see :func:`choose_filtered`.
+        filtered_random: draw the filtered robots at random per episode instead of taking the
+            first ``num_filtered`` moving robots by index (so that results do not depend on
+            robot indices).
     """
 
     num_agents: int = 6
     num_frozen: int = 0
     stop_and_stay: bool = True
+    num_filtered: int | None = None
+    filtered_random: bool = False
 
     def validate_common(self) -> None:
         if not isinstance(self.num_agents, int) or self.num_agents < 1:
@@ -78,6 +92,24 @@ class ScenarioConfig:
                 f"number of frozen robots must be in [0, {self.num_agents}], "
                 f"got {self.num_frozen!r}"
             )
+
+    def validate_team(self) -> None:
+        """The mixed-team options (every scenario; the custom one, whose frozen robots are in
+        its file, is checked against them in :func:`choose_filtered`)."""
+        if not isinstance(self.filtered_random, bool):
+            raise ValueError(f"filtered_random must be true or false, got {self.filtered_random!r}")
+        k = self.num_filtered
+        if k is None:
+            if self.filtered_random:
+                raise ValueError("filtered_random needs num_filtered (--filtered-random needs "
+                                 "--filtered K)")
+            return
+        moving = self.num_agents - self.num_frozen if self.num_agents else None
+        if isinstance(k, bool) or not isinstance(k, int) or k < 0 or (
+                moving is not None and k > moving):
+            top = "N" if moving is None else str(moving)
+            raise ValueError(f"number of filtered robots must be in [0, {top}] (the moving "
+                             f"robots), got {k!r}")
 
 
 def path_length(waypoints: Array, start_xy: Array) -> Array:
@@ -97,8 +129,10 @@ def finish_spec(
     waypoints: Array | None = None,
     present: Array | None = None,
     time_limit: float | None = None,
+    filtered: Array | None = None,
 ) -> EpisodeSpec:
-    """Fill in the derived fields (waypoints, nominal times, the time limit) of a spec."""
+    """Fill in the derived fields (waypoints, nominal times, the time limit) of a spec;
+    ``filtered`` defaults to every present robot."""
     b, n = start.shape[:2]
     if waypoints is None:
         waypoints = goal[:, :, None, :]
@@ -125,7 +159,31 @@ def finish_spec(
         stop_and_stay=jnp.broadcast_to(jnp.asarray(stop_and_stay, bool), (b,)),
         time_limit=jnp.asarray(limit, jnp.float32),
         nominal_time=jnp.asarray(nominal, jnp.float32),
+        filtered=jnp.asarray(present if filtered is None else filtered & present, bool),
     )
+
+
+def choose_filtered(key: Array, cfg: ScenarioConfig, spec: EpisodeSpec) -> EpisodeSpec:
+    """Set ``spec.filtered`` from the config: every robot when ``num_filtered`` is None,
+    otherwise K of each episode's moving robots (present, not frozen): the first K by index, or
+    with ``filtered_random`` K drawn uniformly per episode. One batched argsort, no loop."""
+    cfg.validate_team()
+    k = cfg.num_filtered
+    if k is None:
+        return spec
+    moving = spec.present & ~spec.frozen
+    fewest = int(jnp.min(jnp.sum(moving, axis=1)))
+    if k > fewest:
+        raise ValueError(f"number of filtered robots must be in [0, {fewest}] (the moving "
+                         f"robots), got {k}")
+    b, n = moving.shape
+    if cfg.filtered_random:
+        score = jax.random.uniform(key, (b, n))
+    else:
+        score = jnp.broadcast_to(jnp.arange(n, dtype=jnp.float32) / n, (b, n))
+    score = jnp.where(moving, score, 2.0 + score)  # robots that do not move rank last
+    rank = jnp.argsort(jnp.argsort(score, axis=1), axis=1)
+    return spec._replace(filtered=rank < k)
 
 
 def random_frozen(rng: np.random.Generator, num_envs: int, n: int, k: int) -> np.ndarray:
@@ -158,4 +216,5 @@ def pad_spec(spec: EpisodeSpec, num_slots: int) -> EpisodeSpec:
         frozen=cat(spec.frozen, jnp.zeros((b, extra), bool)),
         present=cat(spec.present, jnp.zeros((b, extra), bool)),
         nominal_time=cat(spec.nominal_time, jnp.zeros((b, extra))),
+        filtered=cat(spec.filtered, jnp.zeros((b, extra), bool)),
     )
