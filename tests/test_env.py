@@ -11,7 +11,7 @@ import pytest
 from helpers import make_spec
 from lrcam import env, scenarios
 from lrcam.config import SimConfig
-from lrcam.env import ABSENT, COLLIDED, FROZEN, REACHED, TIMEOUT, TRAVELLING
+from lrcam.env import ABSENT, COLLIDED, FROZEN, REACHED, SURVIVED, TIMEOUT, TRAVELLING
 from lrcam.metrics import summarise
 from lrcam.scenarios.base import pad_spec
 
@@ -203,6 +203,29 @@ def test_path_follower_visits_its_waypoints_and_ends_at_the_last():
         assert np.min(np.linalg.norm(xy - wp, axis=1)) < SIM.lookahead
     # Pure pursuit cuts corners a little but stays near the polyline.
     assert xy[:, 0].max() < 1.2 and xy[:, 1].max() < 1.2
+
+
+def test_a_wanderer_keeps_regoaling_round_its_ring_and_survives_the_time_limit():
+    # A 2 m square ring (8 m a lap, 36 s at v_max); 60 s: the ring's first point passes twice.
+    ring = [[2.0, 0.0], [2.0, 2.0], [0.0, 2.0], [0.0, 0.0]]
+    spec = make_spec(SIM, [[0, 0.0, 0]], [ring[0]], controller="wanderer", waypoints=[ring],
+                     time_limit=60.0)
+    state, traj = run(spec)
+    status = np.asarray(traj.status[:, 0, 0])
+    assert not np.any(status == REACHED)  # its goal is never counted as reached
+    assert np.all(status[:-1] == TRAVELLING) and status[-1] == SURVIVED
+    assert len(status) - 1 == 600  # it travelled to the limit
+    # Arrivals, counted from the poses alone: within the tolerance of the next ring point.
+    xy, k, arrivals = np.asarray(traj.pose[:, 0, 0, :2]), 0, 0
+    for p in xy:
+        if np.linalg.norm(p - ring[k]) <= SIM.goal_tolerance:
+            k, arrivals = (k + 1) % len(ring), arrivals + 1
+    assert arrivals >= len(ring) + 1  # round the whole ring and on to its first point again
+    assert int(state.waypoint[0, 0]) == arrivals % len(ring)  # the env's index agrees
+    s = summarise(spec, state)
+    assert (s.success_rate, s.timeout_rate, s.collision_rate) == (1.0, 0.0, 0.0)
+    assert math.isnan(s.extra_time_to_goal_s)  # no goal, no time to it
+    assert s.restrictiveness == 0.0
 
 
 def test_six_robots_on_the_difficult_scenario_collide_with_default_controllers():

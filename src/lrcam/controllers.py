@@ -26,9 +26,10 @@ from lrcam.config import SimConfig
 class ControllerInput(NamedTuple):
     """What a default controller may look at (true state of its own robot).
 
-    pose [B, N, 3]; goal [B, N, 2]; target [B, N, 2]: the pure-pursuit look-ahead point on the
-    robot's path (see :func:`lookahead_point`; for a batch whose paths are single waypoints it is
-    the goal itself); t [B] time since the start [s]; sim: the static simulator settings.
+    pose [B, N, 3]; goal [B, N, 2] (a wanderer's: the current point of its ring); target
+    [B, N, 2]: the pure-pursuit look-ahead point on the robot's path (see
+    :func:`lookahead_point`; for a batch whose paths are single waypoints it is the goal
+    itself); t [B] time since the start [s]; sim: the static simulator settings.
     """
 
     pose: Array
@@ -88,11 +89,15 @@ def stationary(inp: ControllerInput) -> Array:
 
 
 # Registry: id = position in this list. Order of the built-ins is part of the file formats.
+# "wanderer" steers like "goal"; the simulator makes its goal a ring of waypoints
+# (lrcam.env: it heads for the current one, takes the next on arrival, and never arrives).
 _REGISTRY: list[tuple[str, ControllerFn]] = [
     ("goal", goal_reaching),
     ("path", pure_pursuit),
     ("stationary", stationary),
+    ("wanderer", goal_reaching),
 ]
+WANDERER = 3  # the wanderer's id (the simulator treats it apart)
 
 
 def controller_names() -> list[str]:
@@ -121,14 +126,27 @@ def register_controller(name: str, fn: ControllerFn) -> int:
     return len(_REGISTRY) - 1
 
 
-def advance_waypoints(pose: Array, waypoints: Array, index: Array, lookahead: float) -> Array:
-    """Move each robot's waypoint index on once it is within ``lookahead`` (never past the last)."""
+def current_waypoint(waypoints: Array, index: Array) -> Array:
+    """Waypoint ``index`` of each robot's path [B, N, 2]."""
+    return jnp.take_along_axis(waypoints, index[..., None, None], axis=-2)[..., 0, :]
+
+
+def advance_waypoints(pose: Array, waypoints: Array, index: Array, lookahead: float,
+                      ring: Array | None = None, arrival: float = 0.0) -> Array:
+    """Move each robot's waypoint index on once it is within ``lookahead`` (never past the last).
+
+    Robots in ``ring`` [B, N] (wanderers) cycle instead: on coming within ``arrival`` of their
+    current waypoint they take the next one, and the first again after the last."""
     last = waypoints.shape[-2] - 1
     if last == 0:  # a single waypoint (the goal): nothing to advance, skip the gather
         return index
-    current = jnp.take_along_axis(waypoints, index[..., None, None], axis=-2)[..., 0, :]
-    near = jnp.linalg.norm(current - pose[..., :2], axis=-1) < lookahead
-    return jnp.where(near & (index < last), index + 1, index)
+    dist = jnp.linalg.norm(current_waypoint(waypoints, index) - pose[..., :2], axis=-1)
+    near = dist < lookahead
+    along = jnp.where(near & (index < last), index + 1, index)
+    if ring is None:
+        return along
+    cycled = jnp.where(dist <= arrival, (index + 1) % (last + 1), index)
+    return jnp.where(ring, cycled, along)
 
 
 def lookahead_point(
@@ -138,7 +156,7 @@ def lookahead_point(
     leaves the current segment (previous waypoint, or the start, to waypoint ``index``); the
     segment's end if the robot is off the path by more than that or the end is inside the circle.
     """
-    end = jnp.take_along_axis(waypoints, index[..., None, None], axis=-2)[..., 0, :]
+    end = current_waypoint(waypoints, index)
     prev = jnp.take_along_axis(waypoints, jnp.maximum(index - 1, 0)[..., None, None], axis=-2)
     seg_start = jnp.where((index > 0)[..., None], prev[..., 0, :], start[..., :2])
     d = end - seg_start

@@ -14,6 +14,10 @@ such commands. Physics:
 - A travelling robot within ``goal_tolerance`` of its goal (and not colliding on that step) has
   reached it; it stops and stays as an obstacle (stop-and-stay), or leaves the arena when the
   episode's ``stop_and_stay`` is off. A robot that already finished keeps its outcome if hit.
+- A wanderer (controller ``wanderer``) never arrives: it heads for the current waypoint of its
+  ring (``spec.waypoints``), takes the next one on coming within ``goal_tolerance`` (the first
+  again after the last), and a wanderer still travelling at the time limit has *survived*
+  (a success, not a timeout: its episode has no end but the limit).
 - Frozen robots never move; they are obstacles and are not counted in rates. Absent slots
   (padding) are parked far away and take no part.
 - The others see each robot's pose with white Gaussian noise (``SimConfig.pos_noise`` /
@@ -41,9 +45,9 @@ from lrcam.scenarios.base import EpisodeSpec
 
 ArrayT = TypeVar("ArrayT", Array, np.ndarray)
 
-# Robot status codes.
-TRAVELLING, REACHED, COLLIDED, TIMEOUT, FROZEN, ABSENT = 0, 1, 2, 3, 4, 5
-STATUS_NAMES = ("travelling", "reached", "collided", "timeout", "frozen", "absent")
+# Robot status codes. SURVIVED: a wanderer that reached the time limit without colliding.
+TRAVELLING, REACHED, COLLIDED, TIMEOUT, FROZEN, ABSENT, SURVIVED = 0, 1, 2, 3, 4, 5, 6
+STATUS_NAMES = ("travelling", "reached", "collided", "timeout", "frozen", "absent", "survived")
 
 # Discrete actions (paper): 0 = default controller, 1 = [v_max, +w_max], 2 = [v_max, -w_max].
 # Under ROS REP-103 (angles counter-clockwise positive) action 1 turns LEFT and action 2 turns
@@ -81,6 +85,7 @@ class StepInfo(NamedTuple):
     collided: Array  # robots that collided on this step [B, N]
     timed_out: Array  # robots that ran out of time on this step [B, N]
     done: Array  # no robot is travelling any more [B]
+    survived: Array  # wanderers that reached the time limit on this step [B, N]
 
 
 def limit_steps(sim: SimConfig, spec: EpisodeSpec) -> Array:
@@ -176,12 +181,21 @@ def reset(sim: SimConfig, spec: EpisodeSpec, key: Array) -> EnvState:
     )
 
 
+def wandering(spec: EpisodeSpec) -> Array:
+    """Robots whose controller is the wanderer [B, N]."""
+    return spec.controller == controllers.WANDERER
+
+
 def controller_input(
     sim: SimConfig, spec: EpisodeSpec, state: EnvState
 ) -> controllers.ControllerInput:
+    goal = spec.goal
+    if spec.waypoints.shape[2] > 1:  # a wanderer's goal is the current point of its ring
+        ring_point = controllers.current_waypoint(spec.waypoints, state.waypoint)
+        goal = jnp.where(wandering(spec)[..., None], ring_point, goal)
     return controllers.ControllerInput(
         pose=state.pose,
-        goal=spec.goal,
+        goal=goal,
         target=(
             spec.goal  # single-waypoint paths: head straight for it, no geometry to do
             if spec.waypoints.shape[2] == 1
@@ -226,14 +240,17 @@ def step(
 
     to_goal = pose[..., :2] - spec.goal
     near_goal = jnp.sum(to_goal * to_goal, axis=-1) <= sim.goal_tolerance**2
-    reached = travelling & ~collided & near_goal
+    wander = wandering(spec)
+    reached = travelling & ~collided & near_goal & ~wander
 
     t_next = state.step + 1
     out_of_time = (t_next >= limit_steps(sim, spec))[:, None]
-    timed_out = travelling & ~collided & ~reached & out_of_time
+    timed_out = travelling & ~collided & ~reached & out_of_time & ~wander
+    survived = travelling & ~collided & out_of_time & wander
 
     status = jnp.where(collided, COLLIDED, state.status)
     status = jnp.where(reached, REACHED, status)
+    status = jnp.where(survived, SURVIVED, status)
     status = jnp.where(timed_out, TIMEOUT, status).astype(jnp.int32)
 
     now = t_next.astype(jnp.float32)[:, None] * sim.dt
@@ -246,7 +263,8 @@ def step(
             stats.min_separation, _min_separation(dist2, in_arena(status, spec) | arena)
         ),
     )
-    waypoint = controllers.advance_waypoints(pose, spec.waypoints, state.waypoint, sim.lookahead)
+    waypoint = controllers.advance_waypoints(pose, spec.waypoints, state.waypoint, sim.lookahead,
+                                             ring=wander, arrival=sim.goal_tolerance)
     new_state = EnvState(
         pose=pose,
         status=status,
@@ -256,7 +274,8 @@ def step(
         stats=stats,
     )
     done = ~jnp.any(status == TRAVELLING, axis=1)
-    return new_state, StepInfo(reached=reached, collided=collided, timed_out=timed_out, done=done)
+    return new_state, StepInfo(reached=reached, collided=collided, timed_out=timed_out, done=done,
+                               survived=survived)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -3,11 +3,14 @@
 Counted robots are those present and not frozen. Definitions:
 
 - success rate: fraction of counted robots that reached their goal without colliding (the
-  paper's definition); collision rate and timeout rate likewise.
+  paper's definition), or, for a wanderer (a robot with no goal to reach, ``lrcam.env``),
+  that did not collide before the time limit (status "survived");
+  collision rate and timeout rate likewise (a wanderer never times out).
 - restrictiveness factor: steps on which a robot did not follow its default controller, over the
   steps it was still travelling (the paper: "fraction of interrupting actions over all actions").
+  A wanderer travels until the time limit, so all its steps count, as for any robot.
 - extra time to goal: time to reach the goal minus the straight-line time at v_max, averaged over
-  the robots that succeeded [s].
+  the robots that reached one [s] (wanderers have none and do not enter it).
 - minimum separation: closest centre distance of any two robots in the arena [m].
 
 Pooled figures sum counts over all episodes of a batch (so an episode with more robots weighs
@@ -20,7 +23,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from lrcam.env import ABSENT, COLLIDED, FROZEN, REACHED, TIMEOUT, EnvState
+from lrcam.env import ABSENT, COLLIDED, FROZEN, REACHED, SURVIVED, TIMEOUT, EnvState
 from lrcam.scenarios.base import EpisodeSpec
 
 
@@ -45,10 +48,15 @@ def counted(state: EnvState, mask: np.ndarray | None = None) -> np.ndarray:
     return out if mask is None else out & np.asarray(mask, bool)
 
 
+def succeeded(status: np.ndarray) -> np.ndarray:
+    """Robots that succeeded: reached their goal, or (wanderers) survived to the time limit."""
+    return (status == REACHED) | (status == SURVIVED)
+
+
 def per_episode_success(state: EnvState) -> np.ndarray:
     """Success rate of each episode [B] (NaN for an episode with no counted robot)."""
     c = counted(state)
-    ok = (np.asarray(state.status) == REACHED) & c
+    ok = succeeded(np.asarray(state.status)) & c
     n = c.sum(1)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(n > 0, ok.sum(1) / np.maximum(n, 1), np.nan)
@@ -62,8 +70,8 @@ def summarise(spec: EpisodeSpec, state: EnvState, mask: np.ndarray | None = None
     total = int(c.sum())
     stats = state.stats
 
-    def rate(code: int) -> float:
-        return float(((status == code) & c).sum() / total) if total else float("nan")
+    def rate(hit: np.ndarray) -> float:
+        return float((hit & c).sum() / total) if total else float("nan")
 
     travel = np.asarray(stats.travel_steps)[c].sum()
     override = np.asarray(stats.override_steps)[c].sum()
@@ -72,9 +80,9 @@ def summarise(spec: EpisodeSpec, state: EnvState, mask: np.ndarray | None = None
     return Summary(
         episodes=int(status.shape[0]),
         robots=total,
-        success_rate=rate(REACHED),
-        collision_rate=rate(COLLIDED),
-        timeout_rate=rate(TIMEOUT),
+        success_rate=rate(succeeded(status)),
+        collision_rate=rate(status == COLLIDED),
+        timeout_rate=rate(status == TIMEOUT),
         restrictiveness=float(override / travel) if travel else 0.0,
         extra_time_to_goal_s=float(extra[ok].mean()) if ok.any() else float("nan"),
         min_separation_m=float(np.min(np.asarray(stats.min_separation))),

@@ -213,7 +213,7 @@ class LrcamParallelEnv(ParallelEnv[AgentID, np.ndarray, int]):
             self.sim, self._spec, self._state, jnp.asarray(act), self._gain
         )
         # Whole arrays in one transfer (indexing device arrays would cost a dispatch each).
-        status, reward, obs, reached, collided, timed_out = (
+        status, reward, obs, reached, collided, timed_out, survived = (
             x[0]
             for x in jax.device_get(
                 (
@@ -223,6 +223,7 @@ class LrcamParallelEnv(ParallelEnv[AgentID, np.ndarray, int]):
                     info.reached,
                     info.collided,
                     info.timed_out,
+                    info.survived,
                 )
             )
         )
@@ -232,7 +233,7 @@ class LrcamParallelEnv(ParallelEnv[AgentID, np.ndarray, int]):
             observations[agent] = obs[i]
             rewards[agent] = float(reward[i])
             terminations[agent] = bool(reached[i] or collided[i])
-            truncations[agent] = bool(timed_out[i])
+            truncations[agent] = bool(timed_out[i] or survived[i])  # the time limit
             infos[agent] = {"status": lenv.STATUS_NAMES[int(status[i])]}
         self.agents = [a for a in live if status[self._index[a]] == lenv.TRAVELLING]
         return observations, rewards, terminations, truncations, infos

@@ -7,7 +7,8 @@
     [[robot]]
     start = [-1.5, 0.0, 0.0]   # x [m], y [m], heading [rad]
     goal = [1.5, 0.0]
-    controller = "goal"        # goal | path | stationary | a registered name (default "goal")
+    controller = "goal"        # goal | path | stationary | wanderer | a registered name
+                               # (default "goal"; a wanderer cycles through its waypoints)
 
     [[robot]]
     start = [1.5, 0.2, 3.14]
@@ -109,8 +110,8 @@ def load_layout(path: str | Path) -> Layout:
         elif "goal" in r:
             goal = _vector(f"{where}: goal", r["goal"], 2)
             path_pts = goal[None]
-            if name == "path":
-                raise ValueError(f"{where}: controller 'path' needs waypoints")
+            if name in ("path", "wanderer"):
+                raise ValueError(f"{where}: controller {name!r} needs waypoints")
         elif is_frozen or name == "stationary":
             goal = start[:2].copy()
             path_pts = goal[None]
