@@ -66,6 +66,14 @@ def gate_value(text: str) -> float:
     )
 
 
+def name_list(text: str) -> tuple[str, ...]:
+    """Comma-separated names, e.g. ``goal,path`` (checked where they are used)."""
+    names = tuple(v.strip() for v in text.split(",") if v.strip())
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected names like goal,path, got {text!r}")
+    return names
+
+
 def agent_list(text: str) -> list[int]:
     """Comma-separated team sizes, e.g. ``3,4,5,6`` (their range is checked later)."""
     try:
@@ -95,15 +103,24 @@ def add_scenario_args(p: argparse.ArgumentParser, team_sizes: bool = False) -> N
     """The scenario options; ``team_sizes``: ``--agents`` takes a list of team sizes (compare)."""
     g = p.add_argument_group("scenario")
     g.add_argument("--scenario", default="difficult",
-                   help="difficult, moderate, crossing (2 robots) or custom")
+                   help="difficult, moderate, crossing (2 robots), random (a square) or custom")
     g.add_argument("--scenario-file", help="TOML layout for --scenario custom")
     if team_sizes:
         g.add_argument("--agents", type=agent_list, default=DEFAULT_TEAM_SIZES,
                        help="comma-separated agent counts (3,4,5,6)")
     else:
         g.add_argument("--agents", type=positive_int, default=None,
-                       help="robots per episode (6; crossing: 2)")
+                       help="robots per episode (6; crossing: 2; random: 8)")
     g.add_argument("--radius", type=positive_float, help="difficult: circle radius r [m] (1.7)")
+    g.add_argument("--preset", help="random: sparse (0.056 robots/m^2, the default) or dense "
+                   "(0.22 robots/m^2)")
+    g.add_argument("--density", type=positive_float,
+                   help="random: robots per m^2; the square's side is sqrt(N / density)")
+    g.add_argument("--side", type=positive_float, help="random: the square's side [m]")
+    g.add_argument("--heading", help="random: uniform (default) or goal (facing the path)")
+    g.add_argument("--controllers", type=name_list,
+                   help="random: default controllers drawn per robot and episode from "
+                   "goal,path,wanderer (goal)")
     g.add_argument("--frozen", type=int, default=0, help="robots that never move (0)")
     g.add_argument("--filtered", "--lrcam-agents", dest="filtered", type=int, default=None,
                    help="mixed team: only K of the moving robots run the safety layer (robots "
@@ -150,13 +167,25 @@ def scenario_config(args: argparse.Namespace, num_agents: int | None = None) -> 
     else:
         if args.scenario_file:
             raise CliError(f"--scenario-file is only for --scenario custom, not {name!r}")
-        default_n = 2 if name == "crossing" else 6
+        default_n = {"crossing": 2, "random": 8}.get(name, 6)
         options["num_agents"] = default_n if agents is None else agents
-        if args.radius is not None:
-            if name != "difficult":
-                raise CliError(f"--radius applies to the difficult scenario, not {name!r}")
-            options["radius"] = args.radius
+        for flag, scene in _SCENE_OPTIONS.items():
+            value = getattr(args, flag)
+            if value is None:
+                continue
+            if name != scene:
+                raise CliError(f"--{flag} applies to the {scene} scenario, not {name!r}")
+            options[flag] = value
+        if args.preset is not None and (args.density is not None or args.side is not None):
+            raise CliError("--preset names a density: give --preset, --density or --side, "
+                           "not two of them")
     return scenarios.make_config(name, **options)
+
+
+# Options of one scenario only: the flag (its dest) and the scenario. The value keeps the
+# scenario config's field name.
+_SCENE_OPTIONS = {"radius": "difficult", "preset": "random", "density": "random",
+                  "side": "random", "heading": "random", "controllers": "random"}
 
 
 # ----------------------------------------------------------------------------------------------

@@ -1,5 +1,5 @@
-"""Scenarios: one module each (``difficult``, ``moderate``, ``crossing``, ``custom``) with the
-same hooks.
+"""Scenarios: one module each (``difficult``, ``moderate``, ``crossing``, ``random``,
+``custom``) with the same hooks.
 
 A new scenario is one new module with a frozen config dataclass (deriving
 :class:`~lrcam.scenarios.base.ScenarioConfig`), ``validate(cfg, sim)`` and
@@ -16,7 +16,7 @@ import jax
 from jax import Array
 
 from lrcam.config import SimConfig
-from lrcam.scenarios import crossing, custom, difficult, moderate
+from lrcam.scenarios import crossing, custom, difficult, moderate, random
 from lrcam.scenarios.base import EpisodeSpec, ScenarioConfig, choose_filtered, pad_spec
 
 # The key of the mixed-team draw is folded out of the scenario's key, so that asking for a mixed
@@ -27,6 +27,7 @@ SCENARIOS: dict[str, tuple[type[ScenarioConfig], ModuleType]] = {
     "difficult": (difficult.DifficultConfig, difficult),
     "moderate": (moderate.ModerateConfig, moderate),
     "crossing": (crossing.CrossingConfig, crossing),
+    "random": (random.RandomConfig, random),
     "custom": (custom.CustomConfig, custom),
 }
 

@@ -7,6 +7,7 @@ A scenario is one module with a fixed set of hooks (after VMAS): a config datacl
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -16,9 +17,15 @@ import numpy as np
 from jax import Array
 
 from lrcam.config import SimConfig
+from lrcam.controllers import WANDERER
 
 # Where absent (padding) robots are parked: far from everything and from each other.
 ABSENT_PARK_M = 1.0e4
+# Largest share of a scene's area that N exclusion discs of radius d may cover. Random sequential
+# placement jams near 0.55; staying well below keeps rejection sampling quick and certain.
+MAX_COVER = 0.35
+# Episodes redrawn (a fresh key each time) where some robot found no place, before giving up.
+REDRAW_ATTEMPTS = 50
 
 
 class EpisodeSpec(NamedTuple):
@@ -26,16 +33,18 @@ class EpisodeSpec(NamedTuple):
 
     Attributes:
         start: initial poses (x, y, theta) [B, N, 3].
-        goal: goal positions [B, N, 2]; for path following, the last waypoint.
-        controller: default controller id per robot [B, N] (see lrcam.controllers.CONTROLLERS).
-        waypoints: path-following waypoints [B, N, W, 2]; padded by repeating the last one.
+        goal: goal positions [B, N, 2]; for path following, the last waypoint; for a wanderer,
+            the first point of its ring.
+        controller: default controller id per robot [B, N] (see lrcam.controllers).
+        waypoints: path-following waypoints [B, N, W, 2], padded by repeating the last one; a
+            wanderer's ring (it cycles through all W).
         frozen: robots that never move (static obstacles, not counted in rates) [B, N].
         present: slot holds a robot (False = padding, so one batch can mix team sizes) [B, N].
         stop_and_stay: a robot that reached its goal stays there as an obstacle; if False it
             leaves the arena (is no longer an obstacle) [B].
         time_limit: episode time limit [s] [B].
         nominal_time: time to travel each robot's path at v_max until within the goal
-            tolerance of its end [s] [B, N].
+            tolerance of its end [s] [B, N] (a wanderer: its first leg).
         filtered: robots that run the safety layer [B, N] (mixed teams, ``--filtered K``); the
             others get their default command whatever the policy says
             (:func:`lrcam.env.team_commands`) and are still seen by everyone. All present
@@ -112,6 +121,55 @@ class ScenarioConfig:
                              f"robots), got {k!r}")
 
 
+def place_apart(cand: Array, min_sep: float, avoid: Array | None = None, min_avoid: float = 0.0,
+                blocked: Array | None = None) -> tuple[Array, Array]:
+    """Per robot slot k in turn, the first of its M candidates ``cand[:, k]`` that is >= min_sep
+    from the points picked for the slots before it, >= min_avoid from ``avoid[b, k]`` (e.g. its
+    own start) and >= min_sep from every point ``j`` with ``blocked[b, j]`` set (then ``avoid``
+    holds those points too: e.g. the starts of frozen robots, which a goal must not sit on).
+    One ``lax.scan`` over slots, every episode and candidate at once.
+    cand [B, N, M, 2] -> (points [B, N, 2], ok [B]: every slot found a candidate)."""
+    b, n, m, _ = cand.shape
+
+    def body(carry: tuple[Array, Array], k: Array) -> tuple[tuple[Array, Array], None]:
+        placed, ok = carry
+        c = cand[:, k]  # [B, M, 2]
+        gap = jnp.linalg.norm(c[:, :, None, :] - placed[:, None, :, :], axis=-1)  # [B, M, N]
+        earlier = jnp.arange(n) < k
+        good = jnp.all((gap >= min_sep) | ~earlier, axis=-1)
+        if avoid is not None:
+            good &= jnp.linalg.norm(c - avoid[:, k][:, None, :], axis=-1) >= min_avoid
+            if blocked is not None:
+                clear = jnp.linalg.norm(c[:, :, None, :] - avoid[:, None, :, :], axis=-1)
+                good &= jnp.all((clear >= min_sep) | ~blocked[:, None, :], axis=-1)
+        first = jnp.argmax(good, axis=1)
+        pick = jnp.take_along_axis(c, first[:, None, None], axis=1)[:, 0]
+        placed = placed.at[:, k].set(pick)
+        return (placed, ok & jnp.any(good, axis=1)), None
+
+    init = (jnp.zeros((b, n, 2)), jnp.ones((b,), bool))
+    (placed, ok), _ = jax.lax.scan(body, init, jnp.arange(n))
+    return placed, ok
+
+
+def redraw_failures(draw: Callable[[Array], tuple[Array, ...]], key: Array, what: str,
+                    hint: str) -> tuple[Array, ...]:
+    """``draw(key) -> (*arrays [B, ...], ok [B])``, with the episodes that are not ok drawn
+    again under ``fold_in(key, attempt)`` (at most :data:`REDRAW_ATTEMPTS` draws in all); a
+    one-line ValueError "could not place WHAT ...; HINT" if some are still not ok."""
+    *out, ok = draw(key)
+    for attempt in range(1, REDRAW_ATTEMPTS):
+        bad = np.flatnonzero(~np.asarray(ok))
+        if bad.size == 0:
+            return tuple(out)
+        *again, ok2 = draw(jax.random.fold_in(key, attempt))
+        out = [a.at[bad].set(a2[bad]) for a, a2 in zip(out, again, strict=True)]
+        ok = ok.at[bad].set(ok2[bad])
+    if not bool(np.all(np.asarray(ok))):
+        raise ValueError(f"could not place {what} in {REDRAW_ATTEMPTS} draws; {hint}")
+    return tuple(out)
+
+
 def path_length(waypoints: Array, start_xy: Array) -> Array:
     """Length of start -> waypoint 0 -> ... -> last waypoint, [B, N]."""
     pts = jnp.concatenate([start_xy[..., None, :], waypoints], axis=-2)
@@ -139,6 +197,9 @@ def finish_spec(
     if present is None:
         present = jnp.ones((b, n), bool)
     length = path_length(waypoints, start[..., :2])
+    # A wanderer's ring has no end: its first leg stands for its path in the time limit.
+    first_leg = jnp.linalg.norm(waypoints[:, :, 0, :] - start[..., :2], axis=-1)
+    length = jnp.where(jnp.asarray(controller) == WANDERER, first_leg, length)
     # Straight-line time to get within the goal tolerance (the moment a robot counts as there).
     nominal = jnp.maximum(length - sim.goal_tolerance, 0.0) / sim.profile.v_max
     moving = present & ~frozen

@@ -14,13 +14,18 @@ from jax import Array
 
 from lrcam.config import SimConfig
 from lrcam.controllers import controller_id
-from lrcam.scenarios.base import EpisodeSpec, ScenarioConfig, finish_spec, random_frozen
+from lrcam.scenarios.base import (
+    MAX_COVER,
+    EpisodeSpec,
+    ScenarioConfig,
+    finish_spec,
+    place_apart,
+    random_frozen,
+    redraw_failures,
+)
 
 # Candidates drawn per robot slot; the first one that keeps its distances is taken.
 _CANDIDATES = 64
-# Largest share of the annulus that N exclusion discs of radius d may cover. Random sequential
-# placement jams near 0.55; staying well below keeps rejection sampling quick and certain.
-_MAX_COVER = 0.35
 
 
 @dataclass(frozen=True)
@@ -55,10 +60,10 @@ def validate(cfg: ModerateConfig, sim: SimConfig) -> None:
     d = sim.danger_radius
     area = math.pi * (r2 * r2 - r1 * r1)
     cover = cfg.num_agents * math.pi * d * d / area
-    if cover > _MAX_COVER:
+    if cover > MAX_COVER:
         raise ValueError(
             f"annulus {r1:g}..{r2:g} m is too small to place {cfg.num_agents} robots 2d = "
-            f"{2 * d:g} m apart (cover {cover:.2f} > {_MAX_COVER}); enlarge the outer radius"
+            f"{2 * d:g} m apart (cover {cover:.2f} > {MAX_COVER}); enlarge the outer radius"
         )
 
 
@@ -69,50 +74,28 @@ def _annulus_points(key: Array, shape: tuple[int, ...], r1: float, r2: float) ->
     return rho[..., None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], axis=-1)
 
 
-def _place(
-    cand: Array, min_sep: float, avoid: Array | None, min_avoid: float
-) -> tuple[Array, Array]:
-    """Sequentially pick, per slot, the first candidate >= min_sep from the slots before it (and
-    >= min_avoid from ``avoid[b, slot]``). cand [B, N, M, 2] -> (points [B, N, 2], ok [B])."""
-    b, n, m, _ = cand.shape
-
-    def body(carry: tuple[Array, Array], k: Array) -> tuple[tuple[Array, Array], None]:
-        placed, ok = carry
-        c = cand[:, k]  # [B, M, 2]
-        gap = jnp.linalg.norm(c[:, :, None, :] - placed[:, None, :, :], axis=-1)  # [B, M, N]
-        earlier = jnp.arange(n) < k
-        good = jnp.all((gap >= min_sep) | ~earlier, axis=-1)
-        if avoid is not None:
-            good &= jnp.linalg.norm(c - avoid[:, k][:, None, :], axis=-1) >= min_avoid
-        first = jnp.argmax(good, axis=1)
-        pick = jnp.take_along_axis(c, first[:, None, None], axis=1)[:, 0]
-        placed = placed.at[:, k].set(pick)
-        return (placed, ok & jnp.any(good, axis=1)), None
-
-    init = (jnp.zeros((b, n, 2)), jnp.ones((b,), bool))
-    (placed, ok), _ = jax.lax.scan(body, init, jnp.arange(n))
-    return placed, ok
-
-
 def _sample_once(
-    key: Array, cfg: ModerateConfig, sim: SimConfig, num_envs: int
+    key: Array, cfg: ModerateConfig, sim: SimConfig, frozen: Array
 ) -> tuple[Array, Array, Array]:
     # Only the geometry is static: configs that differ in frozen robots or stop-and-stay share
     # one compiled sampler.
     geometry = (cfg.num_agents, cfg.inner_radius, cfg.outer_radius, cfg.min_travel,
                 cfg.heading_perturbation_deg, sim.danger_radius)
-    return _sample_geometry(key, geometry, num_envs)
+    return _sample_geometry(key, geometry, frozen)
 
 
-@partial(jax.jit, static_argnums=(1, 2))
+@partial(jax.jit, static_argnums=(1,))
 def _sample_geometry(
-    key: Array, geometry: tuple, num_envs: int
+    key: Array, geometry: tuple, frozen: Array
 ) -> tuple[Array, Array, Array]:
     n, r1, r2, min_travel, heading_deg, d = geometry
+    num_envs = frozen.shape[0]
     k_s, k_g, k_h = jax.random.split(key, 3)
     shape = (num_envs, n, _CANDIDATES)
-    starts, ok_s = _place(_annulus_points(k_s, shape, r1, r2), 2 * d, None, 0.0)
-    goals, ok_g = _place(_annulus_points(k_g, shape, r1, r2), 2 * d, starts, min_travel)
+    starts, ok_s = place_apart(_annulus_points(k_s, shape, r1, r2), 2 * d)
+    # Goals keep 2d from each other and from every frozen robot (a goal on one is unreachable).
+    goals, ok_g = place_apart(_annulus_points(k_g, shape, r1, r2), 2 * d, starts, min_travel,
+                              blocked=frozen)
     half = math.radians(heading_deg)
     bearing = jnp.arctan2(goals[..., 1] - starts[..., 1], goals[..., 0] - starts[..., 0])
     heading = bearing + jax.random.uniform(k_h, (num_envs, n), minval=-half, maxval=half)
@@ -122,20 +105,10 @@ def _sample_geometry(
 def sample(key: Array, cfg: ModerateConfig, sim: SimConfig, num_envs: int) -> EpisodeSpec:
     validate(cfg, sim)
     k_place, k_frozen = jax.random.split(key)
-    start, goal, ok = _sample_once(k_place, cfg, sim, num_envs)
-    # Redraw the (rare) episodes where some slot found no candidate.
-    for attempt in range(1, 50):
-        bad = np.flatnonzero(~np.asarray(ok))
-        if bad.size == 0:
-            break
-        s2, g2, ok2 = _sample_once(jax.random.fold_in(k_place, attempt), cfg, sim, num_envs)
-        start = start.at[bad].set(s2[bad])
-        goal = goal.at[bad].set(g2[bad])
-        ok = ok.at[bad].set(ok2[bad])
-    else:
-        raise ValueError(f"could not place {cfg.num_agents} robots in the annulus; enlarge it")
     n = cfg.num_agents
     seed = int(jax.random.randint(k_frozen, (), 0, 2**31 - 1))
-    frozen = random_frozen(np.random.default_rng(seed), num_envs, n, cfg.num_frozen)
+    frozen = jnp.asarray(random_frozen(np.random.default_rng(seed), num_envs, n, cfg.num_frozen))
+    start, goal = redraw_failures(lambda k: _sample_once(k, cfg, sim, frozen), k_place,
+                                  f"{n} robots in the annulus", "enlarge it")
     controller = jnp.full((num_envs, n), controller_id("goal"), jnp.int32)
-    return finish_spec(sim, start, goal, controller, jnp.asarray(frozen), cfg.stop_and_stay)
+    return finish_spec(sim, start, goal, controller, frozen, cfg.stop_and_stay)
