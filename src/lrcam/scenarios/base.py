@@ -121,8 +121,9 @@ class ScenarioConfig:
                              f"robots), got {k!r}")
 
 
-def place_apart(cand: Array, min_sep: float, avoid: Array | None = None, min_avoid: float = 0.0,
-                blocked: Array | None = None) -> tuple[Array, Array]:
+def place_apart(cand: Array, min_sep: float, avoid: Array | None = None,
+                min_avoid: float | Array = 0.0, blocked: Array | None = None
+                ) -> tuple[Array, Array]:
     """Per robot slot k in turn, the first of its M candidates ``cand[:, k]`` that is >= min_sep
     from the points picked for the slots before it, >= min_avoid from ``avoid[b, k]`` (e.g. its
     own start) and >= min_sep from every point ``j`` with ``blocked[b, j]`` set (then ``avoid``

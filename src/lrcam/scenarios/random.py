@@ -116,12 +116,12 @@ def validate(cfg: RandomConfig, sim: SimConfig) -> None:
             f"more than {MAX_COVER} (at most {top:.2f} robots/m^2)")
 
 
-def _square(key: Array, shape: tuple[int, ...], side: float) -> Array:
+def _square(key: Array, shape: tuple[int, ...], side: Array) -> Array:
     """Points uniform in the square [-L/2, L/2]^2, shape + (2,)."""
     return jax.random.uniform(key, shape + (2,), minval=-side / 2, maxval=side / 2)
 
 
-def _clear_points(key: Array, shape: tuple[int, ...], side: float, park: Array,
+def _clear_points(key: Array, shape: tuple[int, ...], side: Array, park: Array,
                   parked: Array, sep: float) -> tuple[Array, Array]:
     """Points uniform in the square [B, N, K, 2], each >= sep from every ``park[b, j]`` with
     ``parked[b, j]``: a point too near is drawn again, all at once, for a bounded number of
@@ -140,10 +140,11 @@ def _clear_points(key: Array, shape: tuple[int, ...], side: float, park: Array,
 
 
 @partial(jax.jit, static_argnums=(1,))
-def _sample_geometry(key: Array, geometry: tuple, frozen: Array, controller: Array
-                     ) -> tuple[Array, Array, Array, Array]:
-    """(start [B, N, 3], goal [B, N, 2], waypoints [B, N, W, 2], ok [B]) for one draw."""
-    n, side, min_travel, d, w, heading_to_goal, ids = geometry
+def _sample_geometry(key: Array, geometry: tuple, side: Array, min_travel: Array,
+                     frozen: Array, controller: Array) -> tuple[Array, Array, Array, Array]:
+    """(start [B, N, 3], goal [B, N, 2], waypoints [B, N, W, 2], ok [B]) for one draw. The
+    side and the least travel are traced: every density of a team size shares one compilation."""
+    n, d, w, heading_to_goal, ids = geometry
     b = frozen.shape[0]
     k_s, k_g, k_w, k_h = jax.random.split(key, 4)
     shape = (b, n, _CANDIDATES)
@@ -186,10 +187,10 @@ def sample(key: Array, cfg: RandomConfig, sim: SimConfig, num_envs: int) -> Epis
     moving_kinds = set(cfg.controllers) - {"goal"}
     w = cfg.waypoints if moving_kinds else 1  # goal-reaching only: single-waypoint paths
     ids = tuple(controller_id(c) for c in CONTROLLERS)
-    geometry = (n, side, cfg.min_travel_fraction * side, sim.danger_radius, w,
-                cfg.heading == "goal", ids)
+    geometry = (n, sim.danger_radius, w, cfg.heading == "goal", ids)
+    length, travel = jnp.float32(side), jnp.float32(cfg.min_travel_fraction * side)
     start, goal, waypoints = redraw_failures(
-        lambda k: _sample_geometry(k, geometry, frozen, controller), k_place,
+        lambda k: _sample_geometry(k, geometry, length, travel, frozen, controller), k_place,
         f"{n} robots in a {side:.2f} m square", "lower the density")
     return finish_spec(sim, start, goal, controller, frozen, cfg.stop_and_stay,
                        waypoints=waypoints)
