@@ -150,7 +150,7 @@ def test_compare_runs_every_policy_on_the_same_episodes(tmp_path):
          "give --preset, --density or --side, not two of them"),
         (["evaluate", "--scenario", "moderate", "--density", "0.1"],
          "--density applies to the random scenario, not 'moderate'"),
-        (["simulate", "--scenario", "random", "--controllers", "goal,fly"],
+        (["evaluate", "--scenario", "random", "--controllers", "goal,fly"],
          "unknown controller 'fly' for the random scenario"),
         (["evaluate", "--trials", "0"], "--trials: must be >= 1, got 0"),
     ],
