@@ -246,9 +246,10 @@ def test_large_batches_and_teams_step():
 
 
 def test_chunked_run_equals_one_scan_of_the_exact_length_for_a_stateful_policy():
-    """run_episodes runs fixed-size chunks past the time limit; finished robots idle, so the
-    outcome and the recording equal one scan of exactly max_steps steps (LR-CAM's memory and
-    the noise key travel across chunks)."""
+    """run_episodes runs fixed-size chunks past the time limit, and stops after the chunk in
+    which the last robot finished; finished robots idle, so the outcome and the (padded)
+    recording equal one scan of exactly max_steps steps (LR-CAM's memory and the noise key
+    travel across chunks)."""
     from lrcam.policies import make_policy
 
     cfg = scenarios.make_config("moderate", num_agents=4)
@@ -265,3 +266,4 @@ def test_chunked_run_equals_one_scan_of_the_exact_length_for_a_stateful_policy()
     assert np.allclose(np.asarray(a.pose), np.asarray(b.pose), atol=1e-5)
     assert np.array_equal(np.asarray(ta.overriding), np.asarray(tb.overriding))
     assert summarise(spec, a) == summarise(spec, b)
+    assert int(a.step[0]) < n_steps - env.ROLLOUT_CHUNK  # it did stop early

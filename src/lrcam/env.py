@@ -416,9 +416,12 @@ def run_episodes(
     params: Any = None,
     policy_init: PolicyInit = no_memory,
 ) -> tuple[EnvState, Trajectory | None]:
-    """Run every episode of the batch to its time limit: the same result as
-    ``rollout(num_steps=max_steps(sim, spec))``, computed in chunks of ``ROLLOUT_CHUNK`` steps
-    (steps past every time limit change nothing: finished robots idle)."""
+    """Run every episode of the batch to its time limit: the same outcome (statuses, poses,
+    tallies, recording) as ``rollout(num_steps=max_steps(sim, spec))``, computed in chunks of
+    ``ROLLOUT_CHUNK`` steps, and no chunk once no robot of the batch travels any more (the
+    steps left would change nothing: finished robots idle; the recording is padded as they
+    would have left it). Only the returned state's step counter and key tell the difference.
+    """
     num_steps = max_steps(sim, spec)
     carry = _begin_jit(sim, spec, key, params, policy_init)
     first = carry[0]
@@ -426,10 +429,17 @@ def run_episodes(
     for _ in range(-(-num_steps // ROLLOUT_CHUNK)):
         carry, rec = _chunk(sim, spec, carry, policy, record, params)
         recs.append(rec)
+        if not bool(jnp.any(carry[0].status == TRAVELLING)):
+            break  # one host sync per chunk; most batches end long before their time limit
     if not record:
         return carry[0], None
-    joined = tuple(jnp.concatenate([r[i] for r in recs])[:num_steps] for i in range(3))
-    return carry[0], _trajectory(first, joined)
+    pose, over, status = (jnp.concatenate([r[i] for r in recs])[:num_steps] for i in range(3))
+    missing = num_steps - pose.shape[0]
+    if missing:
+        pose = jnp.concatenate([pose, jnp.repeat(pose[-1:], missing, axis=0)])
+        over = jnp.concatenate([over, jnp.zeros((missing, *over.shape[1:]), bool)])
+        status = jnp.concatenate([status, jnp.repeat(status[-1:], missing, axis=0)])
+    return carry[0], _trajectory(first, (pose, over, status))
 
 
 step_jit = jax.jit(step, static_argnums=0)
