@@ -163,7 +163,8 @@ def test_distance_reward_terms_batched() -> None:
     state = lenv.reset(sim, spec, jax.random.key(0))
     action = np.array([[1, 0], [2, 0]])
     no = np.zeros((2, 2), bool)
-    info = lenv.StepInfo(reached=no, collided=no, timed_out=no, done=np.zeros(2, bool))
+    info = lenv.StepInfo(reached=no, collided=no, timed_out=no, done=np.zeros(2, bool),
+                         survived=no)
     r = np.asarray(distance_reward(sim, spec, state, state, action, info, k=4.0))
     np.testing.assert_allclose(r[0], [DEVIATION_PENALTY, 0.0])
     np.testing.assert_allclose(r[1], [4.0 * (0.25 - sim.danger_radius)] * 2, rtol=1e-5)
