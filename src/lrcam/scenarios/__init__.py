@@ -1,5 +1,5 @@
-"""Scenarios: one module each (``difficult``, ``moderate``, ``crossing``, ``custom``) with the
-same hooks.
+"""Scenarios: one module each (``difficult``, ``moderate``, ``crossing``, ``random``,
+``custom``) with the same hooks.
 
 A new scenario is one new module with a frozen config dataclass (deriving
 :class:`~lrcam.scenarios.base.ScenarioConfig`), ``validate(cfg, sim)`` and
@@ -12,16 +12,28 @@ import dataclasses
 from types import ModuleType
 from typing import Any
 
+import jax
 from jax import Array
 
 from lrcam.config import SimConfig
-from lrcam.scenarios import crossing, custom, difficult, moderate
-from lrcam.scenarios.base import EpisodeSpec, ScenarioConfig, check_spec, pad_spec
+from lrcam.scenarios import crossing, custom, difficult, moderate, random
+from lrcam.scenarios.base import (
+    EpisodeSpec,
+    ScenarioConfig,
+    check_spec,
+    choose_filtered,
+    pad_spec,
+)
+
+# The key of the mixed-team draw is folded out of the scenario's key, so that asking for a mixed
+# team leaves the episodes (starts, goals, frozen robots) exactly as they were.
+_TEAM_STREAM = 0x7EA1
 
 SCENARIOS: dict[str, tuple[type[ScenarioConfig], ModuleType]] = {
     "difficult": (difficult.DifficultConfig, difficult),
     "moderate": (moderate.ModerateConfig, moderate),
     "crossing": (crossing.CrossingConfig, crossing),
+    "random": (random.RandomConfig, random),
     "custom": (custom.CustomConfig, custom),
 }
 
@@ -47,17 +59,20 @@ def module_of(cfg: ScenarioConfig) -> ModuleType:
 
 def validate(cfg: ScenarioConfig, sim: SimConfig) -> None:
     module_of(cfg).validate(cfg, sim)
+    cfg.validate_team()
 
 
 def sample(key: Array, cfg: ScenarioConfig, sim: SimConfig, num_envs: int) -> EpisodeSpec:
-    """Draw ``num_envs`` episodes; the same key gives the same episodes. A scene beyond the
-    bounds of :mod:`lrcam.limits` (more than MAX_AGENTS robots, a time limit of more than
-    MAX_EPISODE_STEPS steps) is a one-line ValueError."""
+    """Draw ``num_envs`` episodes; the same key gives the same episodes. The mixed-team
+    options (``num_filtered``, ``filtered_random``) are applied here, for every scenario. A
+    scene beyond the bounds of :mod:`lrcam.limits` (more than MAX_AGENTS robots, a time limit of
+    more than MAX_EPISODE_STEPS steps) is a one-line ValueError."""
     if not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"number of environments must be an integer >= 1, got {num_envs!r}")
+    cfg.validate_team()
     spec = module_of(cfg).sample(key, cfg, sim, num_envs)
     check_spec(sim, spec)
-    return spec
+    return choose_filtered(jax.random.fold_in(key, _TEAM_STREAM), cfg, spec)
 
 
 __all__ = [
