@@ -227,21 +227,20 @@ def test_failures_name_the_robots_partners_and_outcomes_of_a_crash(tmp_path, cap
 
 class GatedParams(NamedTuple):
     gate: jax.Array
-    users: jax.Array
 
 
-def test_gate_and_partial_adoption_fields_against_the_value_along_the_path(tmp_path):
-    """A policy whose params carry LR-CAM's gate and user count (the default controllers act),
-    in a suite:
-    robot 2's approach of the frozen robot is a straight line, so when its value fell below the
-    gate follows from V along that line; robot 1 is past the single LR-CAM user, so robot 0's
-    partner is 'not filtered' and robot 1's is 'travelling'."""
+def test_gate_and_mixed_team_fields_against_the_value_along_the_path(tmp_path):
+    """A policy whose params carry LR-CAM's gate (the default controllers act), in a suite of a
+    mixed team: robot 2's approach of the frozen robot is a straight line, so when its value
+    fell below the gate follows from V along that line; only robot 0 runs the safety layer
+    (--filtered 1), so robot 0's partner is 'not filtered' and robot 1's is 'travelling'."""
     crash = tmp_path / "crash.toml"
     crash.write_text(CRASH)
     gate = 0.3
-    policy = Policy("none-gated", follow_default, GatedParams(jnp.float32(gate), jnp.int32(1)))
+    policy = Policy("none-gated", follow_default, GatedParams(jnp.float32(gate)))
     recorder = FailureRecorder(policy, SIM, tmp_path / "fail", max_records=1)
-    evaluate_suite(policy, [crash], SIM, trials=2, repeats=1, progress=False, on_batch=recorder)
+    evaluate_suite(policy, [crash], SIM, trials=2, repeats=1, progress=False, num_filtered=1,
+                   on_batch=recorder)
     assert (recorder.failing, len(recorder.records)) == (2, 1)  # the cap
     rec = recorder.records[0]
     # A suite has one noise key per episode: only the failing episode ran again, the same.

@@ -14,15 +14,18 @@ such commands. Physics:
 - A travelling robot within ``goal_tolerance`` of its goal (and not colliding on that step) has
   reached it; it stops and stays as an obstacle (stop-and-stay), or leaves the arena when the
   episode's ``stop_and_stay`` is off. A robot that already finished keeps its outcome if hit.
+- A wanderer (controller ``wanderer``) never arrives: it heads for the current waypoint of its
+  ring (``spec.waypoints``), takes the next one on coming within ``goal_tolerance`` (the first
+  again after the last), and a wanderer still travelling at the time limit has *survived*
+  (a success, not a timeout: its episode has no end but the limit).
 - Frozen robots never move; they are obstacles and are not counted in rates. Absent slots
   (padding) are parked far away and take no part.
 - The others see each robot's pose with white Gaussian noise (``SimConfig.pos_noise`` /
   ``heading_noise``): :func:`observe` draws it from the state's key, which every step renews, so
   each step has one fixed noisy view. It is drawn only by the policies that look (drawing it
   costs as much as the rest of the step). A robot knows its own pose exactly (odometry); the
-  true state drives physics and metrics. The noise key is one for the whole batch, or one per
-  episode (``run_episodes(noise_keys=...)``): then an episode's noise depends on its own key
-  only, not on the batch it runs in (fixed test suites batch many layouts together).
+  true state drives physics and metrics. The noise key is one for the batch, or one per episode
+  (:mod:`lrcam.rng`).
 """
 
 from __future__ import annotations
@@ -36,16 +39,17 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from lrcam import controllers
+from lrcam import controllers, rng
 from lrcam.config import SimConfig
 from lrcam.dynamics import pairwise_relative_states, unicycle_step, wrap_angle
-from lrcam.scenarios.base import EpisodeSpec
+from lrcam.limits import check_memory
+from lrcam.scenarios.base import EpisodeSpec, check_spec
 
 ArrayT = TypeVar("ArrayT", Array, np.ndarray)
 
-# Robot status codes.
-TRAVELLING, REACHED, COLLIDED, TIMEOUT, FROZEN, ABSENT = 0, 1, 2, 3, 4, 5
-STATUS_NAMES = ("travelling", "reached", "collided", "timeout", "frozen", "absent")
+# Robot status codes. SURVIVED: a wanderer that reached the time limit without colliding.
+TRAVELLING, REACHED, COLLIDED, TIMEOUT, FROZEN, ABSENT, SURVIVED = 0, 1, 2, 3, 4, 5, 6
+STATUS_NAMES = ("travelling", "reached", "collided", "timeout", "frozen", "absent", "survived")
 
 # Discrete actions (paper): 0 = default controller, 1 = [v_max, +w_max], 2 = [v_max, -w_max].
 # Under ROS REP-103 (angles counter-clockwise positive) action 1 turns LEFT and action 2 turns
@@ -83,6 +87,7 @@ class StepInfo(NamedTuple):
     collided: Array  # robots that collided on this step [B, N]
     timed_out: Array  # robots that ran out of time on this step [B, N]
     done: Array  # no robot is travelling any more [B]
+    survived: Array  # wanderers that reached the time limit on this step [B, N]
 
 
 def limit_steps(sim: SimConfig, spec: EpisodeSpec) -> Array:
@@ -91,7 +96,10 @@ def limit_steps(sim: SimConfig, spec: EpisodeSpec) -> Array:
 
 
 def max_steps(sim: SimConfig, spec: EpisodeSpec) -> int:
-    """Steps needed to run every episode of the batch to its limit (a host int)."""
+    """Steps needed to run every episode of the batch to its limit (a host int). A batch beyond
+    the bounds of :mod:`lrcam.limits` (:func:`lrcam.scenarios.base.check_spec`) is a ValueError:
+    every run asks this first."""
+    check_spec(sim, spec)
     return int(np.max(np.asarray(limit_steps(sim, spec))))
 
 
@@ -122,25 +130,10 @@ def _min_separation(dist2: Array, arena: Array) -> Array:
     return jnp.sqrt(jnp.min(jnp.where(pair, dist2, jnp.inf), axis=(1, 2)))
 
 
-def _normal(key: Array, shape: tuple[int, ...], dtype: Any) -> Array:
-    """Standard normal noise of ``shape`` [B, ...] from one key, or from one key per episode [B]
-    (episode b's noise then depends on key b alone)."""
-    if key.ndim == 0:
-        return jax.random.normal(key, shape, dtype)
-    return jax.vmap(lambda k: jax.random.normal(k, shape[1:], dtype))(key)
-
-
-def _next_key(key: Array) -> Array:
-    """The key of the next step (each key of a batch of keys renewed on its own)."""
-    if key.ndim == 0:
-        return jax.random.split(key)[0]
-    return jax.vmap(lambda k: jax.random.split(k)[0])(key)
-
-
 def observe(sim: SimConfig, state: EnvState) -> Array:
     """The poses [B, N, 3] as the other robots see them now (true pose + white noise)."""
     pose = state.pose
-    noise = _normal(state.key, pose.shape, pose.dtype)
+    noise = rng.normal(state.key, pose.shape, pose.dtype)
     scale = jnp.array([sim.pos_noise, sim.pos_noise, sim.heading_noise], pose.dtype)
     noisy = pose + noise * scale
     return noisy.at[..., 2].set(wrap_angle(noisy[..., 2]))
@@ -194,23 +187,27 @@ def reset(sim: SimConfig, spec: EpisodeSpec, key: Array) -> EnvState:
     )
 
 
+def wandering(spec: EpisodeSpec) -> Array:
+    """Robots whose controller is the wanderer [B, N]."""
+    return spec.controller == controllers.WANDERER
+
+
 def controller_input(
     sim: SimConfig, spec: EpisodeSpec, state: EnvState
 ) -> controllers.ControllerInput:
+    goal = target = spec.goal  # single-waypoint paths: head straight for it, no geometry to do
+    if spec.waypoints.shape[2] > 1:  # a wanderer's goal is the current point of its ring
+        ring_point = controllers.current_waypoint(spec.waypoints, state.waypoint)
+        goal = jnp.where(wandering(spec)[..., None], ring_point, goal)
+        ahead = controllers.lookahead_point(state.pose, spec.start, spec.waypoints,
+                                            state.waypoint, sim.lookahead)
+        # A single waypoint padded into a longer batch: as above.
+        target = jnp.where((controllers.last_waypoint(spec.waypoints) == 0)[..., None],
+                           spec.goal, ahead)
     return controllers.ControllerInput(
         pose=state.pose,
-        goal=spec.goal,
-        target=(
-            spec.goal  # single-waypoint paths: head straight for it, no geometry to do
-            if spec.waypoints.shape[2] == 1
-            else jnp.where(  # the same for a single waypoint padded into a longer batch
-                (controllers.last_waypoint(spec.waypoints) == 0)[..., None],
-                spec.goal,
-                controllers.lookahead_point(
-                    state.pose, spec.start, spec.waypoints, state.waypoint, sim.lookahead
-                ),
-            )
-        ),
+        goal=goal,
+        target=target,
         t=state.step.astype(jnp.float32) * sim.dt,
         sim=sim,
     )
@@ -248,14 +245,17 @@ def step(
 
     to_goal = pose[..., :2] - spec.goal
     near_goal = jnp.sum(to_goal * to_goal, axis=-1) <= sim.goal_tolerance**2
-    reached = travelling & ~collided & near_goal
+    wander = wandering(spec)
+    reached = travelling & ~collided & near_goal & ~wander
 
     t_next = state.step + 1
     out_of_time = (t_next >= limit_steps(sim, spec))[:, None]
-    timed_out = travelling & ~collided & ~reached & out_of_time
+    timed_out = travelling & ~collided & ~reached & out_of_time & ~wander
+    survived = travelling & ~collided & out_of_time & wander
 
     status = jnp.where(collided, COLLIDED, state.status)
     status = jnp.where(reached, REACHED, status)
+    status = jnp.where(survived, SURVIVED, status)
     status = jnp.where(timed_out, TIMEOUT, status).astype(jnp.int32)
 
     now = t_next.astype(jnp.float32)[:, None] * sim.dt
@@ -268,17 +268,19 @@ def step(
             stats.min_separation, _min_separation(dist2, in_arena(status, spec) | arena)
         ),
     )
-    waypoint = controllers.advance_waypoints(pose, spec.waypoints, state.waypoint, sim.lookahead)
+    waypoint = controllers.advance_waypoints(pose, spec.waypoints, state.waypoint, sim.lookahead,
+                                             ring=wander, arrival=sim.goal_tolerance)
     new_state = EnvState(
         pose=pose,
         status=status,
         waypoint=waypoint,
         step=t_next,
-        key=_next_key(state.key),
+        key=rng.next_key(state.key),
         stats=stats,
     )
     done = ~jnp.any(status == TRAVELLING, axis=1)
-    return new_state, StepInfo(reached=reached, collided=collided, timed_out=timed_out, done=done)
+    return new_state, StepInfo(reached=reached, collided=collided, timed_out=timed_out, done=done,
+                               survived=survived)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -287,7 +289,8 @@ def step(
 
 class Trajectory(NamedTuple):
     """Per-step record of a rollout, time-major: pose [T+1, B, N, 3] (initial pose first),
-    overriding [T, B, N], status [T+1, B, N]."""
+    overriding [T, B, N] (robots travelling on the step whose command was not their default
+    controller's: a finished robot never overrides), status [T+1, B, N]."""
 
     pose: Array
     overriding: Array
@@ -322,10 +325,29 @@ def follow_default(params: Any, inp: PolicyInput, memory: Any, key: Array
     return inp.default, jnp.zeros(inp.default.shape[:-1], bool), memory
 
 
+def team_commands(spec: EpisodeSpec, default: Array, command: Any, overriding: Any
+                  ) -> tuple[Array, Array]:
+    """Mixed teams, the one place for every policy: a robot outside ``spec.filtered`` gets its
+    default command and does not count as overriding, whatever the policy said."""
+    filtered = spec.filtered
+    return (jnp.where(filtered[..., None], command, default),
+            jnp.logical_and(overriding, filtered))
+
+
+def policy_step(policy: PolicyFn, params: Any, inp: PolicyInput, memory: Any, key: Array
+                ) -> tuple[Array, Array, Any]:
+    """One decision of ``policy`` as the simulator applies it (:func:`team_commands`):
+    (command [B, N, 2], overriding [B, N], memory). Jitted rollouts and the host loop of
+    ``lrcam.evaluation`` both step through here."""
+    command, overriding, memory = policy(params, inp, memory, key)
+    command, overriding = team_commands(inp.spec, inp.default, command, overriding)
+    return command, overriding, memory
+
+
 def _begin(sim: SimConfig, spec: EpisodeSpec, key: Array, params: Any,
            policy_init: PolicyInit, noise_keys: Array | None = None) -> tuple:
-    """The scan carry of fresh episodes: (state, policy memory, key). The observation noise
-    comes from a key split off ``key``, or from ``noise_keys`` [B] (one per episode)."""
+    """The scan carry of fresh episodes: (state, policy memory, key); noise from a key split
+    off ``key`` or from ``noise_keys`` [B]."""
     key, reset_key = jax.random.split(key)
     state = reset(sim, spec, reset_key if noise_keys is None else noise_keys)
     return state, policy_init(params, sim, spec), key
@@ -340,9 +362,10 @@ def _scan(sim: SimConfig, spec: EpisodeSpec, carry: tuple, policy: PolicyFn, num
         st, mem, k = c
         k, sub = jax.random.split(k)
         inp = PolicyInput(sim, spec, st, default_commands(sim, spec, st))
-        command, overriding, mem = policy(params, inp, mem, sub)
+        command, overriding, mem = policy_step(policy, params, inp, mem, sub)
+        travelling = st.status == TRAVELLING
         st, _info = step(sim, spec, st, command, overriding)
-        rec = (st.pose, overriding, st.status) if record else ()
+        rec = (st.pose, overriding & travelling, st.status) if record else ()
         return (st, mem, k), rec
 
     # unroll=2 measured ~6% faster than 1 (and than 4 or 8) for B = 1024, N = 6 on default
@@ -392,6 +415,43 @@ def _chunk(sim: SimConfig, spec: EpisodeSpec, carry: tuple, policy: PolicyFn, re
     return _scan(sim, spec, carry, policy, ROLLOUT_CHUNK, record, params)
 
 
+def trajectory_bytes(spec: EpisodeSpec, num_steps: int) -> int:
+    """Memory a recorded Trajectory of ``num_steps`` steps takes, twice over (the recorded
+    chunks and their concatenation are alive together)."""
+    robots = spec.num_envs * spec.num_agents
+    per_step = robots * (3 * 4 + 4 + 1)  # pose float32 x 3, status int32, overriding bool
+    return 2 * (num_steps + 1) * per_step
+
+
+def check_recording(spec: EpisodeSpec, num_steps: int) -> None:
+    """Refuse a recording that would not fit in memory (one line with the figures)."""
+    check_memory(trajectory_bytes(spec, num_steps),
+                 f"recording {spec.num_envs:,} episodes x {spec.num_agents} robots x "
+                 f"{num_steps:,} steps")
+
+
+def pad_trajectory(recs: tuple, num_steps: int) -> tuple:
+    """(poses, overriding, statuses) of the steps run, as numpy arrays, extended to
+    ``num_steps`` steps the way the steps after every episode's end would record them: poses
+    and statuses repeat the last, nobody overrides."""
+    pose, over, status = (np.asarray(r) for r in recs)
+    extra = num_steps - over.shape[0]
+    if extra <= 0:
+        return pose[: num_steps + 1], over[:num_steps], status[: num_steps + 1]
+
+    def repeat_last(a: np.ndarray) -> np.ndarray:
+        return np.concatenate([a, np.repeat(a[-1:], extra, axis=0)])
+
+    idle = np.zeros((extra, *over.shape[1:]), bool)
+    return repeat_last(pose), np.concatenate([over, idle]), repeat_last(status)
+
+
+def _any_travelling(state: EnvState) -> bool:
+    """Whether a robot of the batch still travels: a host bool, so asking waits for the step
+    that made ``state`` (which is what lets Ctrl-C act between chunks)."""
+    return bool(jnp.any(state.status == TRAVELLING))
+
+
 def run_episodes(
     sim: SimConfig,
     spec: EpisodeSpec,
@@ -402,36 +462,36 @@ def run_episodes(
     policy_init: PolicyInit = no_memory,
     noise_keys: Array | None = None,
 ) -> tuple[EnvState, Trajectory | None]:
-    """Run every episode of the batch to its time limit: the same outcomes and statistics as
-    ``rollout(num_steps=max_steps(sim, spec))``, computed in chunks of ``ROLLOUT_CHUNK`` steps
-    (steps past every time limit change nothing: finished robots idle). Once no robot of the
-    batch is travelling it stops after the chunk (``state.step`` then tells how far it ran); a
-    recording is padded to the full length with the final poses and statuses and no overrides,
-    as the idle steps would have left them.
+    """Run every episode of the batch to its time limit, in chunks of ``ROLLOUT_CHUNK`` steps.
 
-    ``noise_keys`` [B]: one observation-noise key per episode instead of one for the batch, so
-    each episode runs as it would alone or in any other batch (for policies that draw nothing
-    from their own key, as every greedy policy here)."""
+    The outcome is that of ``rollout(num_steps=max_steps(sim, spec))``: statuses, poses and every
+    tally of the stats are the same, and so is the recording. Each chunk is waited for before
+    the next is started (so Ctrl-C acts between chunks, not after a whole queue of them), and
+    the run stops after the chunk at whose end no robot travels any more: later steps would
+    change nothing (finished robots idle), except the returned state's step counter, noise key,
+    waypoint indices and policy memory, which are those of the last step run. A recording is
+    padded to the full length as those steps would record it (:func:`pad_trajectory`), and one
+    that would not fit in memory is refused before the run (:func:`check_recording`).
+    ``noise_keys`` [B]: one noise key per episode, so that each runs as it would in any batch
+    (for policies that draw nothing from their own key, as every greedy policy here)."""
     num_steps = max_steps(sim, spec)
+    if record:
+        check_recording(spec, num_steps)
     carry = _begin_jit(sim, spec, key, params, policy_init, noise_keys)
     first = carry[0]
     recs = []
     for _ in range(-(-num_steps // ROLLOUT_CHUNK)):
         carry, rec = _chunk(sim, spec, carry, policy, record, params)
         recs.append(rec)
-        if not bool(jnp.any(carry[0].status == TRAVELLING)):  # the rest would only idle
+        if not _any_travelling(carry[0]):
             break
     if not record:
         return carry[0], None
-    joined = [jnp.concatenate([r[i] for r in recs])[:num_steps] for i in range(3)]
-    short = num_steps - joined[0].shape[0]
-    if short > 0:
-        joined = [
-            jnp.concatenate([a, jnp.repeat(a[-1:], short, axis=0) if i != 1
-                             else jnp.zeros((short, *a.shape[1:]), a.dtype)])
-            for i, a in enumerate(joined)
-        ]
-    return carry[0], _trajectory(first, tuple(joined))
+    joined = tuple(jnp.concatenate([r[i] for r in recs]) for i in range(3))
+    pose, over, status = pad_trajectory(
+        (jnp.concatenate([first.pose[None], joined[0]]), joined[1],
+         jnp.concatenate([first.status[None], joined[2]])), num_steps)
+    return carry[0], Trajectory(jnp.asarray(pose), jnp.asarray(over), jnp.asarray(status))
 
 
 step_jit = jax.jit(step, static_argnums=0)

@@ -22,6 +22,7 @@ from tqdm.auto import tqdm
 from lrcam import env, scenarios
 from lrcam.config import SimConfig
 from lrcam.env import EnvState, Trajectory
+from lrcam.limits import MAX_AGENTS
 from lrcam.metrics import Summary, summarise
 from lrcam.policies import Policy
 from lrcam.scenarios.base import EpisodeSpec, ScenarioConfig
@@ -34,7 +35,8 @@ METRICS = (
     "extra_time_to_goal_s",
     "min_separation_m",
 )
-MAX_AGENTS = 64
+__all__ = ["MAX_AGENTS", "METRICS", "EvalResult", "evaluate", "format_markdown", "format_table",
+           "repeat_keys", "run_policy"]
 
 
 class Batch(NamedTuple):
@@ -90,23 +92,28 @@ def _run_host(
     progress: Callable[[int, int], None] | None,
     noise_keys: jax.Array | None = None,
 ) -> tuple[EnvState, Trajectory | None]:
-    """A Python loop over steps for policies that call out of JAX (HiGHS, ORCA)."""
+    """A Python loop over steps for policies that call out of JAX (HiGHS, ORCA): each step is
+    waited for (Ctrl-C acts between steps), and the loop stops once no robot travels, with the
+    recording padded as :func:`lrcam.env.run_episodes` pads it."""
     if policy.reset is not None:
         policy.reset(sim, spec)
     key, reset_key = jax.random.split(key)
     state = env.reset(sim, spec, reset_key if noise_keys is None else noise_keys)
     total = env.max_steps(sim, spec)
+    if record:
+        env.check_recording(spec, total)
     memory = policy.init(policy.params, sim, spec)
     poses, overs, statuses = [np.asarray(state.pose)], [], [np.asarray(state.status)]
     for t in range(total):
         key, sub = jax.random.split(key)
         default = env.default_commands_jit(sim, spec, state)
         inp = env.PolicyInput(sim, spec, state, default)
-        command, overriding, memory = policy.act(policy.params, inp, memory, sub)
+        command, overriding, memory = env.policy_step(policy.act, policy.params, inp, memory, sub)
+        travelling = np.asarray(state.status) == env.TRAVELLING
         state, info = env.step_jit(sim, spec, state, command, overriding)
         if record:
             poses.append(np.asarray(state.pose))
-            overs.append(np.asarray(overriding))
+            overs.append(np.asarray(overriding) & travelling)
             statuses.append(np.asarray(state.status))
         if progress is not None:
             progress(t + 1, total)
@@ -114,17 +121,13 @@ def _run_host(
             break
     if not record:
         return state, None
-    # Pad to the full length so host and jitted rollouts record the same shapes.
-    while len(poses) < total + 1:
+    if not overs:  # a batch in which nobody travels
+        overs.append(np.zeros(spec.present.shape, bool))
         poses.append(poses[-1])
-        overs.append(np.zeros_like(overs[-1]) if overs else np.zeros(spec.present.shape, bool))
         statuses.append(statuses[-1])
-    traj = Trajectory(
-        pose=jnp.asarray(np.stack(poses)),
-        overriding=jnp.asarray(np.stack(overs)),
-        status=jnp.asarray(np.stack(statuses)),
-    )
-    return state, traj
+    pose, over, status = env.pad_trajectory((np.stack(poses), np.stack(overs),
+                                             np.stack(statuses)), total)
+    return state, Trajectory(jnp.asarray(pose), jnp.asarray(over), jnp.asarray(status))
 
 
 @dataclass
@@ -138,7 +141,8 @@ class EvalResult:
     per_repeat: list[Summary]
     wall_time_s: float
     options: dict[str, Any] = field(default_factory=dict)
-    # With --lrcam-agents K: the same metrics for robots 0..K-1 (LR-CAM) and the others.
+    # Mixed teams (--filtered K): the same metrics for the robots that ran the safety layer
+    # ("filtered") and for the others ("unfiltered").
     groups: dict[str, list[Summary]] = field(default_factory=dict)
 
     def group_stat(self, group: str, metric: str) -> dict[str, float | None]:
@@ -201,24 +205,23 @@ def evaluate(
     repeats: int = 5,
     seed: int = 0,
     progress: bool = True,
-    group_size: int = 0,
     on_batch: BatchHook | None = None,
 ) -> EvalResult:
     """``repeats`` batches of ``trials`` episodes each; metrics pooled per repeat.
 
-    ``group_size`` K > 0 also reports robots 0..K-1 ("lrcam") and the rest ("default")
-    separately (for ``--lrcam-agents K``). ``on_batch`` sees every batch once it has run (e.g.
-    :class:`lrcam.failures.FailureRecorder`)."""
+    A mixed team (the scenario's ``num_filtered`` set) also reports the robots that ran the
+    safety layer ("filtered", ``spec.filtered``) and the others ("unfiltered") separately.
+    ``on_batch`` sees every batch once it has run (e.g. :class:`lrcam.failures.FailureRecorder`).
+    """
     if not isinstance(trials, int) or trials < 1:
         raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
     if not isinstance(repeats, int) or repeats < 1:
         raise ValueError(f"repeats must be an integer >= 1, got {repeats!r}")
-    scenarios.validate(scenario_cfg, sim)
+    scenarios.validate(scenario_cfg, sim)  # at most MAX_AGENTS robots, among the rest
     n = getattr(scenario_cfg, "num_agents", 0)
-    if n > MAX_AGENTS:
-        raise ValueError(f"at most {MAX_AGENTS} agents are supported, got {n}")
     summaries = []
-    groups: dict[str, list[Summary]] = {"lrcam": [], "default": []} if group_size else {}
+    mixed = scenario_cfg.num_filtered is not None
+    groups: dict[str, list[Summary]] = {"filtered": [], "unfiltered": []} if mixed else {}
     t0 = time.perf_counter()
     desc = f"{policy.name} {scenario_name} N={n}"
     with tqdm(total=repeats, desc=desc, disable=not progress, leave=False, unit="repeat") as bar:
@@ -229,11 +232,10 @@ def evaluate(
             summaries.append(summarise(spec, state))
             if on_batch is not None:
                 on_batch(Batch(r, spec, state, k_run))
-            if group_size:
-                first = np.arange(spec.num_agents)[None, :] < group_size
-                first = np.broadcast_to(first, (spec.num_envs, spec.num_agents))
-                groups["lrcam"].append(summarise(spec, state, first))
-                groups["default"].append(summarise(spec, state, ~first))
+            if mixed:
+                filtered = np.asarray(spec.filtered)
+                groups["filtered"].append(summarise(spec, state, filtered))
+                groups["unfiltered"].append(summarise(spec, state, ~filtered))
             bar.update(1)
     wall = time.perf_counter() - t0
     options = {k: v for k, v in vars(scenario_cfg).items() if k != "num_agents"}

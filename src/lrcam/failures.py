@@ -14,8 +14,7 @@ Per failed robot the record gives:
 - for a collision, each ``partner`` (the robots within d of it on that step, as the simulator
   checks) and its ``type`` just before the contact: ``travelling``, ``parked`` (reached its goal
   and stayed), ``frozen``, ``collided`` (a wreck of an earlier collision), or ``not filtered``
-  (travelling without the safety layer: the spec's ``filtered`` field is False, or it is not
-  one of LR-CAM's ``--lrcam-agents``);
+  (travelling without the safety layer in a mixed team: the spec's ``filtered`` is False);
 - ``min_value_last_1s``: the smallest pairwise HJ safety value min_j V_ij over the last second
   of decisions before the failure (the shipped table, on true poses; the policy saw noisy ones,
   0.01 m and 0.01 rad off), ``value_at_last_decision``, and the same against the partner;
@@ -142,14 +141,14 @@ class FailureRecorder:
         self.records.append(record)
 
     def _filtered(self, spec: EpisodeSpec, e: int) -> np.ndarray | None:
-        """Which robots of episode e run the safety layer [N], or None (all of them)."""
+        """Which robots of episode e run the safety layer [N]; None when all present ones do
+        (not a mixed team)."""
         flags = getattr(spec, "filtered", None)
-        if flags is not None:
-            return np.asarray(flags)[e].astype(bool)
-        users = int(getattr(self.policy.params, "users", 0) or 0)
-        if users > 0:
-            return np.arange(spec.num_agents) < users
-        return None
+        if flags is None:
+            return None
+        flags = np.asarray(flags)[e].astype(bool)
+        present = np.asarray(spec.present)[e]
+        return None if flags[present].all() else flags
 
     def _describe(self, spec: EpisodeSpec, traj: Trajectory, e: int) -> list[dict[str, Any]]:
         sim = self.sim

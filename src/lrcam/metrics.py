@@ -3,11 +3,14 @@
 Counted robots are those present and not frozen. Definitions:
 
 - success rate: fraction of counted robots that reached their goal without colliding (the
-  paper's definition); collision rate and timeout rate likewise.
+  paper's definition), or, for a wanderer (a robot with no goal to reach, ``lrcam.env``),
+  that did not collide before the time limit (status "survived");
+  collision rate and timeout rate likewise (a wanderer never times out).
 - restrictiveness factor: steps on which a robot did not follow its default controller, over the
   steps it was still travelling (the paper: "fraction of interrupting actions over all actions").
+  A wanderer travels until the time limit, so all its steps count, as for any robot.
 - extra time to goal: time to reach the goal minus the straight-line time at v_max, averaged over
-  the robots that succeeded [s].
+  the robots that reached one [s] (wanderers have none and do not enter it).
 - minimum separation: closest centre distance of any two robots in the arena [m].
 
 Pooled figures sum counts over all episodes of a batch (so an episode with more robots weighs
@@ -21,7 +24,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from lrcam.env import ABSENT, COLLIDED, FROZEN, REACHED, TIMEOUT, EnvState
+from lrcam.env import ABSENT, COLLIDED, FROZEN, REACHED, SURVIVED, TIMEOUT, EnvState
 from lrcam.scenarios.base import EpisodeSpec
 
 
@@ -46,10 +49,15 @@ def counted(state: EnvState, mask: np.ndarray | None = None) -> np.ndarray:
     return out if mask is None else out & np.asarray(mask, bool)
 
 
+def succeeded(status: np.ndarray) -> np.ndarray:
+    """Robots that succeeded: reached their goal, or (wanderers) survived to the time limit."""
+    return (status == REACHED) | (status == SURVIVED)
+
+
 def per_episode_success(state: EnvState) -> np.ndarray:
     """Success rate of each episode [B] (NaN for an episode with no counted robot)."""
     c = counted(state)
-    ok = (np.asarray(state.status) == REACHED) & c
+    ok = succeeded(np.asarray(state.status)) & c
     n = c.sum(1)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(n > 0, ok.sum(1) / np.maximum(n, 1), np.nan)
@@ -63,7 +71,8 @@ class Tally:
 
     episodes: int
     robots: int
-    reached: int
+    succeeded: int  # reached their goal, or (wanderers) survived
+    reached: int  # reached their goal (the robots the extra time is over)
     collided: int
     timed_out: int
     travel_steps: int
@@ -75,6 +84,7 @@ class Tally:
         return Tally(
             episodes=self.episodes + other.episodes,
             robots=self.robots + other.robots,
+            succeeded=self.succeeded + other.succeeded,
             reached=self.reached + other.reached,
             collided=self.collided + other.collided,
             timed_out=self.timed_out + other.timed_out,
@@ -91,7 +101,7 @@ class Tally:
         return Summary(
             episodes=self.episodes,
             robots=self.robots,
-            success_rate=rate(self.reached),
+            success_rate=rate(self.succeeded),
             collision_rate=rate(self.collided),
             timeout_rate=rate(self.timed_out),
             restrictiveness=(
@@ -120,6 +130,7 @@ def tally(spec: EpisodeSpec, state: EnvState, mask: np.ndarray | None = None,
     return Tally(
         episodes=int(rows.sum()),
         robots=int(c.sum()),
+        succeeded=int((succeeded(status) & c).sum()),
         reached=int(ok.sum()),
         collided=int(((status == COLLIDED) & c).sum()),
         timed_out=int(((status == TIMEOUT) & c).sum()),

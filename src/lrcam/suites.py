@@ -9,7 +9,7 @@
   episode).
 - Trials: each layout runs ``trials`` times per repeat. Trial t of every layout draws its
   observation noise from its own key, ``fold_in(fold_in(rollout key of the repeat, 1), t)``
-  (:func:`trial_noise_keys`; the rollout key is that of ``lrcam evaluate``,
+  (:func:`trial_keys`; the rollout key is that of ``lrcam evaluate``,
   :func:`lrcam.evaluation.repeat_keys`), so a file's numbers depend neither on the other files
   of the suite nor on their order: a suite of that file alone gives the same numbers.
 - Results: per file the metrics of ``lrcam evaluate`` (mean and std over the repeats), and
@@ -32,6 +32,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from lrcam.config import SimConfig
+from lrcam.controllers import WANDERER
 from lrcam.evaluation import (
     MAX_AGENTS,
     METRICS,
@@ -46,7 +47,7 @@ from lrcam.evaluation import (
 from lrcam.metrics import Summary, Tally, tally
 from lrcam.policies import Policy
 from lrcam.scenarios import custom
-from lrcam.scenarios.base import EpisodeSpec, finish_spec
+from lrcam.scenarios.base import EpisodeSpec, ScenarioConfig, choose_filtered, finish_spec
 
 
 def find_files(paths: Sequence[str | Path]) -> list[Path]:
@@ -99,8 +100,9 @@ class SuiteBatch:
 
 def build_batches(paths: Sequence[str | Path], sim: SimConfig, trials: int,
                   num_agents: int = 0, stop_and_stay: bool = True) -> list[SuiteBatch]:
-    """The suite's batches, one per team size (ascending). ``num_agents`` > 0: every file must
-    hold that many robots. Every file is validated first (one line naming the file).
+    """The suite's batches, one per team size (ascending; layouts with a wanderer: one per team
+    size and waypoint count). ``num_agents`` > 0: every file must hold that many robots. Every
+    file is validated first (one line naming the file).
 
     Built on the host: the derived fields (nominal times, time limits) of every layout come
     from one :func:`~lrcam.scenarios.base.finish_spec` call over all of them (each padded to the
@@ -109,18 +111,21 @@ def build_batches(paths: Sequence[str | Path], sim: SimConfig, trials: int,
     layouts = []
     for p in find_files(paths):
         lay = custom.load_layout(p)
-        custom.check_layout(lay, str(p), num_agents, sim)
+        custom.check_file(lay, str(p), num_agents, stop_and_stay, sim)
         if len(lay.start) > MAX_AGENTS:
             raise ValueError(f"{p}: at most {MAX_AGENTS} robots are supported, got "
                              f"{len(lay.start)}")
         layouts.append((str(p), lay))
     derived = _derived(sim, [lay for _, lay in layouts], stop_and_stay)
-    by_size: dict[int, list[int]] = {}
+    # A wanderer cycles through every waypoint of its ring, padding included: a layout with one
+    # runs only with layouts of its own waypoint count (key (N, W)); the others pad (N, 0).
+    by_shape: dict[tuple[int, int], list[int]] = {}
     for k, (_, lay) in enumerate(layouts):
-        by_size.setdefault(len(lay.start), []).append(k)
+        ring = bool(np.any(lay.controller == WANDERER))
+        by_shape.setdefault((len(lay.start), lay.waypoints.shape[1] if ring else 0), []).append(k)
     batches = []
-    for n in sorted(by_size):
-        ks = by_size[n]
+    for key in sorted(by_shape):
+        n, ks = key[0], by_shape[key]
         w = max(layouts[k][1].waypoints.shape[1] for k in ks)
         rows = np.repeat(np.asarray(ks), trials)  # trials rows per file, in file order
 
@@ -142,12 +147,14 @@ def _derived(sim: SimConfig, layouts: list[custom.Layout], stop_and_stay: bool) 
     w = max(lay.waypoints.shape[1] for lay in layouts)
     start = np.zeros((f, n, 3), np.float32)
     waypoints = np.zeros((f, n, w, 2), np.float32)
+    goal = np.zeros((f, n, 2), np.float32)
     controller = np.zeros((f, n), np.int32)
     frozen = np.zeros((f, n), bool)
     present = np.zeros((f, n), bool)
     for k, lay in enumerate(layouts):
         m, lw = len(lay.start), lay.waypoints.shape[1]
         start[k, :m] = lay.start
+        goal[k, :m] = lay.goal
         waypoints[k, :m, :lw] = lay.waypoints
         waypoints[k, :m, lw:] = lay.waypoints[:, -1:]
         controller[k, :m] = lay.controller
@@ -155,22 +162,24 @@ def _derived(sim: SimConfig, layouts: list[custom.Layout], stop_and_stay: bool) 
         present[k, :m] = True
     limits = np.array([np.nan if lay.time_limit is None else lay.time_limit for lay in layouts])
     stay = np.array([lay.stop_and_stay and stop_and_stay for lay in layouts])
-    return finish_spec(sim, jnp.asarray(start), jnp.asarray(waypoints[:, :, -1]),
+    return finish_spec(sim, jnp.asarray(start), jnp.asarray(goal),
                        jnp.asarray(controller), jnp.asarray(frozen), jnp.asarray(stay),
                        waypoints=jnp.asarray(waypoints), present=jnp.asarray(present),
                        time_limit=limits)
 
 
-def trial_noise_keys(rollout_key: jax.Array, trials: int, files: int) -> jax.Array:
-    """Noise keys [files * trials] of a batch: trial t's key for every file (module docstring)."""
-    base = jax.random.fold_in(rollout_key, 1)
+def trial_keys(rollout_key: jax.Array, trials: int, files: int, stream: int = 1) -> jax.Array:
+    """Keys [files * trials] of a batch, trial t's for every file: ``fold_in(fold_in(rollout
+    key, stream), t)``; stream 1 draws the observation noise, 2 the robots of a mixed team."""
+    base = jax.random.fold_in(rollout_key, stream)
     keys = jax.vmap(lambda t: jax.random.fold_in(base, t))(jnp.arange(trials))
     return keys[jnp.tile(jnp.arange(trials), files)]
 
 
 @dataclass
 class SuiteResult:
-    """Per file and pooled summaries, one per repeat."""
+    """Per file and pooled summaries, one per repeat; ``groups``: with a mixed team, the pooled
+    summaries of the robots that ran the safety layer ("filtered") and the others."""
 
     policy: str
     trials: int
@@ -182,9 +191,10 @@ class SuiteResult:
     batches: list[dict[str, int]]
     wall_time_s: float
     options: dict[str, Any] = field(default_factory=dict)
+    groups: dict[str, list[Summary]] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
-        return {
+        out = {
             "policy": self.policy,
             "scenario": "custom",
             "suite_files": len(self.files),
@@ -199,6 +209,9 @@ class SuiteResult:
             "wall_time_s": self.wall_time_s,
             "options": self.options,
         }
+        if self.groups:
+            out["groups"] = {g: metric_block(s) for g, s in self.groups.items()}
+        return out
 
 
 def evaluate_suite(
@@ -211,49 +224,74 @@ def evaluate_suite(
     progress: bool = True,
     num_agents: int = 0,
     stop_and_stay: bool = True,
+    num_filtered: int | None = None,
+    filtered_random: bool = False,
     on_batch: BatchHook | None = None,
 ) -> SuiteResult:
-    """Run every layout of the suite ``trials`` times per repeat (module docstring); ``on_batch``
-    sees each batch once it has run, its episodes labelled by file and trial."""
+    """Run every layout of the suite ``trials`` times per repeat (module docstring).
+
+    ``num_filtered`` K: a mixed team, only K of each episode's moving robots run the safety
+    layer (:func:`lrcam.scenarios.base.choose_filtered`; with ``filtered_random`` drawn per
+    trial from its own key, :func:`trial_keys`). ``on_batch`` sees each batch once it has run,
+    its episodes labelled by file and trial."""
     if not isinstance(trials, int) or trials < 1:
         raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
     if not isinstance(repeats, int) or repeats < 1:
         raise ValueError(f"repeats must be an integer >= 1, got {repeats!r}")
+    team = ScenarioConfig(num_agents=0, num_filtered=num_filtered,
+                          filtered_random=filtered_random)
+    team.validate_team()
     batches = build_batches(paths, sim, trials, num_agents, stop_and_stay)
     files: dict[str, list[Summary]] = {f: [] for b in batches for f in b.files}
     pooled: list[Summary] = []
+    groups: dict[str, list[Summary]] = (
+        {} if num_filtered is None else {"filtered": [], "unfiltered": []})
     t0 = time.perf_counter()
     with tqdm(total=repeats * len(batches), desc=f"{policy.name} suite of {len(files)}",
               disable=not progress, leave=False, unit="batch") as bar:
         for r in range(repeats):
             _, k_run = repeat_keys(seed, r)
-            total: Tally | None = None
+            totals: dict[str, Tally] = {}
             for b in batches:
-                keys = trial_noise_keys(k_run, trials, len(b.files))
-                state, _ = run_policy(policy, sim, b.spec, k_run, noise_keys=keys)
+                spec = b.spec if num_filtered is None else choose_filtered(
+                    trial_keys(k_run, trials, len(b.files), 2), team, b.spec)
+                keys = trial_keys(k_run, trials, len(b.files))
+                state, _ = run_policy(policy, sim, spec, k_run, noise_keys=keys)
                 for k, f in enumerate(b.files):
-                    t = tally(b.spec, state, episodes=b.rows(k))
+                    t = tally(spec, state, episodes=b.rows(k))
                     files[f].append(t.summary())
-                    total = t if total is None else total + t
+                    _add(totals, "all", t)
+                for g, mask in _group_masks(spec, groups):
+                    _add(totals, g, tally(spec, state, mask))
                 if on_batch is not None:
-                    on_batch(Batch(r, b.spec, state, k_run, keys, b.labels()))
+                    on_batch(Batch(r, spec, state, k_run, keys, b.labels()))
                 bar.update(1)
-            assert total is not None
-            pooled.append(total.summary())
+            pooled.append(totals["all"].summary())
+            for g in groups:
+                groups[g].append(totals[g].summary())
     return SuiteResult(
-        policy=policy.name,
-        trials=trials,
-        repeats=repeats,
-        seed=seed,
-        files=files,
-        agents={f: b.agents for b in batches for f in b.files},
-        pooled=pooled,
+        policy=policy.name, trials=trials, repeats=repeats, seed=seed, files=files,
+        agents={f: b.agents for b in batches for f in b.files}, pooled=pooled,
         batches=[{"agents": b.agents, "files": len(b.files),
                   "waypoints": int(b.spec.waypoints.shape[2]), "episodes": b.spec.num_envs}
                  for b in batches],
         wall_time_s=time.perf_counter() - t0,
-        options={"stop_and_stay": stop_and_stay},
+        options={"stop_and_stay": stop_and_stay, "num_filtered": num_filtered,
+                 "filtered_random": filtered_random},
+        groups=groups,
     )
+
+
+def _add(totals: dict[str, Tally], name: str, t: Tally) -> None:
+    totals[name] = t if name not in totals else totals[name] + t
+
+
+def _group_masks(spec: EpisodeSpec, groups: dict[str, list[Summary]]
+                 ) -> list[tuple[str, np.ndarray]]:
+    if not groups:
+        return []
+    filtered = np.asarray(spec.filtered)
+    return [("filtered", filtered), ("unfiltered", ~filtered)]
 
 
 def format_suite_table(result: SuiteResult, worst: int = 5) -> str:

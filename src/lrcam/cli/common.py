@@ -66,6 +66,14 @@ def gate_value(text: str) -> float:
     )
 
 
+def name_list(text: str) -> tuple[str, ...]:
+    """Comma-separated names, e.g. ``goal,path`` (checked where they are used)."""
+    names = tuple(v.strip() for v in text.split(",") if v.strip())
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected names like goal,path, got {text!r}")
+    return names
+
+
 def agent_list(text: str) -> list[int]:
     """Comma-separated team sizes, e.g. ``3,4,5,6`` (their range is checked later)."""
     try:
@@ -95,7 +103,7 @@ def add_scenario_args(p: argparse.ArgumentParser, team_sizes: bool = False) -> N
     """The scenario options; ``team_sizes``: ``--agents`` takes a list of team sizes (compare)."""
     g = p.add_argument_group("scenario")
     g.add_argument("--scenario", default="difficult",
-                   help="difficult, moderate, crossing (2 robots) or custom")
+                   help="difficult, moderate, crossing (2 robots), random (a square) or custom")
     g.add_argument("--scenario-file", nargs="+", metavar="FILE",
                    help="TOML layout for --scenario custom; evaluate also takes several files "
                    "or folders (searched recursively for *.toml): a fixed test suite")
@@ -104,9 +112,25 @@ def add_scenario_args(p: argparse.ArgumentParser, team_sizes: bool = False) -> N
                        help="comma-separated agent counts (3,4,5,6)")
     else:
         g.add_argument("--agents", type=positive_int, default=None,
-                       help="robots per episode (6; crossing: 2)")
+                       help="robots per episode (6; crossing: 2; random: 8)")
     g.add_argument("--radius", type=positive_float, help="difficult: circle radius r [m] (1.7)")
+    g.add_argument("--preset", help="random: sparse (0.056 robots/m^2, the default) or dense "
+                   "(0.22 robots/m^2)")
+    g.add_argument("--density", type=positive_float,
+                   help="random: robots per m^2; the square's side is sqrt(N / density)")
+    g.add_argument("--side", type=positive_float, help="random: the square's side [m]")
+    g.add_argument("--heading", help="random: uniform (default) or goal (facing the path)")
+    g.add_argument("--controllers", type=name_list,
+                   help="random: default controllers drawn per robot and episode from "
+                   "goal,path,wanderer (goal)")
     g.add_argument("--frozen", type=int, default=0, help="robots that never move (0)")
+    g.add_argument("--filtered", "--lrcam-agents", dest="filtered", type=int, default=None,
+                   help="mixed team: only K of the moving robots run the safety layer (robots "
+                   "0..K-1 unless --filtered-random), the others follow their default "
+                   "controller and do not cooperate; any policy (default: all robots; "
+                   "--lrcam-agents is its old name)")
+    g.add_argument("--filtered-random", action="store_true",
+                   help="draw the K filtered robots at random per episode")
     g.add_argument("--no-stop-and-stay", action="store_true",
                    help="robots that reach their goal leave the arena instead of staying")
     g.add_argument("--seed", type=seed_value, default=0,
@@ -128,7 +152,10 @@ def scenario_config(args: argparse.Namespace, num_agents: int | None = None) -> 
     options: dict[str, Any] = {
         "num_frozen": args.frozen,
         "stop_and_stay": not args.no_stop_and_stay,
+        "num_filtered": args.filtered,
+        "filtered_random": args.filtered_random,
     }
+    check_team(args)
     if name == "custom":
         check_custom(args)
         if suite_paths(args) is not None:
@@ -139,13 +166,25 @@ def scenario_config(args: argparse.Namespace, num_agents: int | None = None) -> 
     else:
         if args.scenario_file:
             raise CliError(f"--scenario-file is only for --scenario custom, not {name!r}")
-        default_n = 2 if name == "crossing" else 6
+        default_n = {"crossing": 2, "random": 8}.get(name, 6)
         options["num_agents"] = default_n if agents is None else agents
-        if args.radius is not None:
-            if name != "difficult":
-                raise CliError(f"--radius applies to the difficult scenario, not {name!r}")
-            options["radius"] = args.radius
+        for flag, scene in _SCENE_OPTIONS.items():
+            value = getattr(args, flag)
+            if value is None:
+                continue
+            if name != scene:
+                raise CliError(f"--{flag} applies to the {scene} scenario, not {name!r}")
+            options[flag] = value
+        if args.preset is not None and (args.density is not None or args.side is not None):
+            raise CliError("--preset names a density: give --preset, --density or --side, "
+                           "not two of them")
     return scenarios.make_config(name, **options)
+
+
+# Options of one scenario only: the flag (its dest) and the scenario. The value keeps the
+# scenario config's field name.
+_SCENE_OPTIONS = {"radius": "difficult", "preset": "random", "density": "random",
+                  "side": "random", "heading": "random", "controllers": "random"}
 
 
 def check_custom(args: argparse.Namespace) -> None:
@@ -154,8 +193,17 @@ def check_custom(args: argparse.Namespace) -> None:
         raise CliError("--scenario custom needs --scenario-file FILE.toml")
     if args.frozen:
         raise CliError("--frozen does not apply to custom scenarios (set frozen in the file)")
-    if args.radius is not None:
-        raise CliError("--radius applies to the difficult scenario, not 'custom'")
+    for flag, scene in _SCENE_OPTIONS.items():
+        if getattr(args, flag) is not None:
+            raise CliError(f"--{flag} applies to the {scene} scenario, not 'custom'")
+
+
+def check_team(args: argparse.Namespace) -> None:
+    """The mixed-team options ``--filtered K`` and ``--filtered-random``."""
+    if args.filtered_random and args.filtered is None:
+        raise CliError("--filtered-random needs --filtered K")
+    if args.filtered is not None and args.filtered < 0:
+        raise CliError(f"--filtered must be >= 0, got {args.filtered}")
 
 
 def suite_paths(args: argparse.Namespace) -> list[str] | None:
@@ -171,18 +219,32 @@ def suite_paths(args: argparse.Namespace) -> list[str] | None:
 # output
 
 
-def check_writable(path: str) -> None:
-    """The file's folder exists and is writable."""
-    parent = Path(path).resolve().parent
-    if not parent.is_dir():
+def check_output(path: str | None, option: str, suffix: str | None = None, *,
+                 folder: bool = False, make_folders: bool = True) -> None:
+    """Check an output option before any work is done, so that a bad path is refused at once
+    rather than after minutes of work: one CliError line naming the option and the path.
+
+    ``folder``: the path is a folder to write into (it may exist; it must not be a file).
+    Otherwise it is a file: not an existing folder, and ending in ``suffix`` (e.g. ".png",
+    letter case ignored) when given. Either way the nearest existing folder on the way to it
+    must be writable; with ``make_folders=False`` a file's own folder must exist already. Only
+    the names the user gave are shown, never a temporary file's. ``None`` (option not given)
+    passes.
+    """
+    if path is None:
+        return
+    target = Path(path)
+    if folder:
+        if target.exists() and not target.is_dir():
+            raise CliError(f"{option} {path!r} exists and is not a folder")
+    else:
+        if target.is_dir() or path.endswith(("/", os.sep)):
+            raise CliError(f"{option} {path!r} is a folder; it must name a file")
+        if suffix is not None and target.suffix.lower() != suffix:
+            raise CliError(f"{option} must name a {suffix} file, got {path!r}")
+    parent = target.resolve() if folder else target.resolve().parent
+    if not make_folders and not folder and not parent.is_dir():
         raise CliError(f"cannot write {path!r}: folder {str(parent)!r} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise CliError(f"cannot write {path!r}: folder {str(parent)!r} is not writable")
-
-
-def check_writable_or_creatable(path: str) -> None:
-    """The file's folder exists and is writable, or can be created."""
-    parent = Path(path).resolve().parent
     while not parent.exists():
         parent = parent.parent
     if not parent.is_dir() or not os.access(parent, os.W_OK):

@@ -17,9 +17,10 @@ from lrcam.cli.common import (
     add_profile_args,
     add_scenario_args,
     check_custom,
-    check_writable,
-    check_writable_or_creatable,
+    check_output,
+    check_team,
     gate_value,
+    positive_float,
     positive_int,
     scenario_config,
     sim_config,
@@ -71,41 +72,40 @@ def add_policy_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("policy options")
     g.add_argument("--checkpoint", help="lrcam / lrcam-shield: policy checkpoint (default: the "
                    "one shipped in the package)")
-    g.add_argument("--lrcam-agents", type=int, default=None,
-                   help="lrcam: only the first K robots use LR-CAM, the others their default")
     g.add_argument("--top-k", type=int, default=None,
                    help="lrcam: observe only the K most critical neighbours")
     g.add_argument("--gate", type=gate_value, default=None,
                    help="lrcam: override only while the smallest safety value is below this "
                    "(0.3; inf = the bare network)")
-    g.add_argument("--tau", type=float, default=None, help="hj-rule: trigger value (0.3)")
+    g.add_argument("--tau", type=positive_float, default=None,
+                   help="hj-rule: turn while the smallest safety value is at or below this "
+                   "(a positive number; 0.3)")
 
 
 def _policy(name: str, sim: Any, args: argparse.Namespace) -> Any:
     from lrcam.policies import make_policy
 
     options: dict[str, Any] = {}
-    for opt in ("checkpoint", "lrcam_agents", "top_k", "gate", "tau"):
+    for opt in ("checkpoint", "top_k", "gate", "tau"):
         value = getattr(args, opt, None)
         if value is not None:
             options[opt] = value
-    lrcam_only = {"checkpoint", "lrcam_agents", "top_k", "gate"}
+    lrcam_only = {"checkpoint", "top_k", "gate"}
     if name not in ("lrcam", "lrcam-shield") and lrcam_only & set(options):
         bad = sorted(lrcam_only & set(options))[0].replace("_", "-")
         raise CliError(f"--{bad} applies to --policy lrcam or lrcam-shield, not {name!r}")
     if name != "hj-rule" and "tau" in options:
         raise CliError(f"--tau applies to --policy hj-rule, not {name!r}")
-    if options.get("lrcam_agents", 0) < 0:
-        raise CliError(f"--lrcam-agents must be >= 0, got {options['lrcam_agents']}")
     if options.get("top_k", 1) < 1:
         raise CliError(f"--top-k must be >= 1, got {options['top_k']}")
     return make_policy(name, sim, **options)
 
 
-def _check_agents(n: int) -> None:
-    from lrcam.evaluation import MAX_AGENTS
+def _check_agents(n: int | None) -> None:
+    """--agents within lrcam.limits.MAX_AGENTS (the same bound for every command)."""
+    from lrcam.limits import MAX_AGENTS
 
-    if not 1 <= n <= MAX_AGENTS:
+    if n is not None and not 1 <= n <= MAX_AGENTS:
         raise CliError(f"agent count must be in [1, {MAX_AGENTS}], got {n}")
 
 
@@ -118,12 +118,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from lrcam.evaluation import repeat_keys, run_policy
     from lrcam.metrics import summarise
 
+    check_output(args.plot, "--plot", ".png")
+    check_output(args.gif, "--gif", ".gif")
+    _check_agents(args.agents)
     sim = sim_config(args)
     cfg = scenario_config(args)
     policy = _policy(args.policy, sim, args)
-    for path in (args.plot, args.gif):
-        if path:
-            check_writable_or_creatable(path)
     # The same keys as the first trial of `lrcam evaluate --seed S` (same episode).
     k_spec, k_run = repeat_keys(args.seed, 0)
     spec = scenarios.sample(k_spec, cfg, sim, 1)
@@ -175,15 +175,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     """One scene (``evaluate``) or a fixed test suite of custom files (``evaluate_suite``)."""
     from lrcam.evaluation import evaluate, format_table
 
-    if args.agents is not None:
-        _check_agents(args.agents)
-    if args.json:
-        check_writable(args.json)
+    _check_agents(args.agents)
+    check_output(args.json, "--json", ".json", make_folders=False)
     recorder = _failure_recorder(args)  # checks the folder before any work
     sim = sim_config(args)
     paths = suite_paths(args) if args.scenario == "custom" else None
     if paths is not None:
         check_custom(args)
+        check_team(args)
     else:
         cfg = scenario_config(args)
     policy = _policy(args.policy, sim, args)
@@ -195,12 +194,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         result = evaluate_suite(policy, paths, sim, trials=args.trials, repeats=args.repeats,
                                 seed=args.seed, progress=not args.quiet,
                                 num_agents=args.agents or 0,
-                                stop_and_stay=not args.no_stop_and_stay, on_batch=hook)
+                                stop_and_stay=not args.no_stop_and_stay,
+                                num_filtered=args.filtered,
+                                filtered_random=args.filtered_random, on_batch=hook)
         print(format_suite_table(result))
     else:
         result = evaluate(policy, args.scenario, cfg, sim, trials=args.trials,
                           repeats=args.repeats, seed=args.seed, progress=not args.quiet,
-                          group_size=args.lrcam_agents or 0, on_batch=hook)
+                          on_batch=hook)
         print(format_table([result]))
     if args.json:
         write_json(args.json, result.as_dict())
@@ -216,10 +217,8 @@ def _failure_recorder(args: argparse.Namespace) -> Any:
         if args.failures_max is not None:
             raise CliError("--failures-max applies only with --failures DIR")
         return None
+    check_output(args.failures, "--failures", folder=True)
     out = Path(args.failures)
-    if out.exists() and not out.is_dir():
-        raise CliError(f"--failures {args.failures!r} exists and is not a folder")
-    check_writable_or_creatable(str(out / "summary.json"))
     from lrcam.failures import DEFAULT_MAX, FailureRecorder
 
     cap = DEFAULT_MAX if args.failures_max is None else args.failures_max
@@ -240,6 +239,7 @@ def _report_failures(recorder: Any, out: str) -> None:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
+    from lrcam import scenarios
     from lrcam.evaluation import evaluate, format_table
 
     names = [p.strip() for p in args.policies.split(",") if p.strip()]
@@ -247,14 +247,15 @@ def cmd_compare(args: argparse.Namespace) -> int:
         raise CliError(f"--policies needs at least one name, got {args.policies!r}")
     for n in args.agents:
         _check_agents(n)
+    check_output(args.out, "--out", folder=True)
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise CliError(f"--out {args.out!r} exists and is not a folder")
     sim = sim_config(args)
+    configs = [scenario_config(args, num_agents=n) for n in args.agents]
+    for cfg in configs:  # fail fast: a bad option at the last team size, before any run
+        scenarios.validate(cfg, sim)
     policies = [_policy(name, sim, args) for name in names]  # fail fast on unknown names
     results = []
-    for n in args.agents:
-        cfg = scenario_config(args, num_agents=n)
+    for cfg in configs:
         for policy in policies:
             results.append(evaluate(policy, args.scenario, cfg, sim, trials=args.trials,
                                     repeats=args.repeats, seed=args.seed,

@@ -13,14 +13,16 @@ import json
 from pathlib import Path
 from typing import Any
 
-from lrcam.cli.common import positive_int
+from lrcam.cli.common import check_output, positive_int
 
 
 def register(sub: Any) -> None:
     p = sub.add_parser("train", help="meta-train an LR-CAM policy (resumable)")
-    p.add_argument("--config", help="TOML file overriding the documented defaults")
+    p.add_argument("--config", help="TOML file overriding the documented defaults (with "
+                   "--resume: optional, and it may change only iterations and time_budget_min)")
     p.add_argument("--out", required=True, help="run folder (checkpoints, metrics, config)")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out with its own saved config")
     p.add_argument("--iterations", type=positive_int, help="override the config's iterations")
     p.add_argument("--init", help="start from this policy's weights (fine-tuning) instead of a "
                    "fresh initialisation; its model settings must match the config's")
@@ -46,14 +48,17 @@ def register(sub: Any) -> None:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from lrcam.training.config import load_config
-    from lrcam.training.train import train
+    from lrcam.training.train import resume_config, train
 
-    cfg = load_config(args.config)
+    check_output(args.out, "--out", folder=True)
+    out = Path(args.out)
+    if args.resume:  # the run's own config; a --config may only extend it
+        given = load_config(args.config) if args.config else None
+        cfg = resume_config(out, given, f"--config {args.config!r}")
+    else:
+        cfg = load_config(args.config)
     if args.iterations:
         cfg = dataclasses.replace(cfg, iterations=args.iterations)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {args.out!r} exists and is not a folder")
     init = None
     if args.init:
         from lrcam.learned.checkpoint import load_policy_checkpoint
@@ -77,9 +82,8 @@ def cmd_adapt(args: argparse.Namespace) -> int:
 
     if args.scenario not in ("difficult", "moderate"):
         raise ValueError(f"--scenario must be difficult or moderate, got {args.scenario!r}")
+    check_output(args.out, "--out", ".msgpack")
     out = Path(args.out)
-    if out.suffix != ".msgpack":
-        raise ValueError(f"--out must name a .msgpack file, got {args.out!r}")
     result = adapt(args.checkpoint, args.scenario, args.agents, args.iterations, out,
                    progress=not args.quiet)
     print(json.dumps(result))
@@ -95,6 +99,7 @@ def cmd_plot_training(args: argparse.Namespace) -> int:
     if not metrics.exists():
         raise ValueError(f"{str(run)!r} has no metrics.jsonl (is it a training run folder?)")
     out = Path(args.out) if args.out else run / "training.png"
+    check_output(str(out), "--out", ".png")
     plot_training(metrics, out)
     print(f"wrote {out}")
     return 0

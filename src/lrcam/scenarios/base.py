@@ -7,17 +7,27 @@ A scenario is one module with a fixed set of hooks (after VMAS): a config datacl
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from lrcam import rng
 from lrcam.config import SimConfig
+from lrcam.controllers import WANDERER
+from lrcam.limits import check_agents, check_episode_steps
 
 # Where absent (padding) robots are parked: far from everything and from each other.
 ABSENT_PARK_M = 1.0e4
+# Largest share of a scene's area that N exclusion discs of radius d may cover. Random sequential
+# placement jams near 0.55; staying well below keeps rejection sampling quick and certain.
+MAX_COVER = 0.35
+# Episodes redrawn (a fresh key each time) where some robot found no place, before giving up.
+REDRAW_ATTEMPTS = 50
 
 
 class EpisodeSpec(NamedTuple):
@@ -25,16 +35,22 @@ class EpisodeSpec(NamedTuple):
 
     Attributes:
         start: initial poses (x, y, theta) [B, N, 3].
-        goal: goal positions [B, N, 2]; for path following, the last waypoint.
-        controller: default controller id per robot [B, N] (see lrcam.controllers.CONTROLLERS).
-        waypoints: path-following waypoints [B, N, W, 2]; padded by repeating the last one.
+        goal: goal positions [B, N, 2]; for path following, the last waypoint; for a wanderer,
+            the first point of its ring.
+        controller: default controller id per robot [B, N] (see lrcam.controllers).
+        waypoints: path-following waypoints [B, N, W, 2], padded by repeating the last one; a
+            wanderer's ring (it cycles through all W).
         frozen: robots that never move (static obstacles, not counted in rates) [B, N].
         present: slot holds a robot (False = padding, so one batch can mix team sizes) [B, N].
         stop_and_stay: a robot that reached its goal stays there as an obstacle; if False it
             leaves the arena (is no longer an obstacle) [B].
         time_limit: episode time limit [s] [B].
         nominal_time: time to travel each robot's path at v_max until within the goal
-            tolerance of its end [s] [B, N].
+            tolerance of its end [s] [B, N] (a wanderer: its first leg).
+        filtered: robots that run the safety layer [B, N] (mixed teams, ``--filtered K``); the
+            others get their default command whatever the policy says
+            (:func:`lrcam.env.team_commands`) and are still seen by everyone. All present
+            robots by default; padding is False.
     """
 
     start: Array
@@ -46,6 +62,7 @@ class EpisodeSpec(NamedTuple):
     stop_and_stay: Array
     time_limit: Array
     nominal_time: Array
+    filtered: Array
 
     @property
     def num_envs(self) -> int:
@@ -64,20 +81,95 @@ class ScenarioConfig:
         num_agents: robots per episode (frozen ones included).
         num_frozen: how many of them, chosen at random per episode, never move.
         stop_and_stay: a robot that reached its goal stays as an obstacle (the paper's case).
+        num_filtered: mixed teams: only this many of the moving (not frozen) robots run the
+            safety layer, the others follow their default controller and do not cooperate
+            (None: every robot). Which ones: see :func:`choose_filtered`.
+        filtered_random: draw the filtered robots at random per episode instead of taking the
+            first ``num_filtered`` moving robots by index (so that results do not depend on
+            robot indices).
     """
 
     num_agents: int = 6
     num_frozen: int = 0
     stop_and_stay: bool = True
+    num_filtered: int | None = None
+    filtered_random: bool = False
 
     def validate_common(self) -> None:
-        if not isinstance(self.num_agents, int) or self.num_agents < 1:
-            raise ValueError(f"number of agents must be an integer >= 1, got {self.num_agents!r}")
+        check_agents(self.num_agents)
         if not isinstance(self.num_frozen, int) or not 0 <= self.num_frozen <= self.num_agents:
             raise ValueError(
                 f"number of frozen robots must be in [0, {self.num_agents}], "
                 f"got {self.num_frozen!r}"
             )
+
+    def validate_team(self) -> None:
+        """The mixed-team options (every scenario; the custom one, whose frozen robots are in
+        its file, is checked against them in :func:`choose_filtered`)."""
+        if not isinstance(self.filtered_random, bool):
+            raise ValueError(f"filtered_random must be true or false, got {self.filtered_random!r}")
+        k = self.num_filtered
+        if k is None:
+            if self.filtered_random:
+                raise ValueError("filtered_random needs num_filtered (--filtered-random needs "
+                                 "--filtered K)")
+            return
+        moving = self.num_agents - self.num_frozen if self.num_agents else None
+        if isinstance(k, bool) or not isinstance(k, int) or k < 0 or (
+                moving is not None and k > moving):
+            top = "N" if moving is None else str(moving)
+            raise ValueError(f"number of filtered robots must be in [0, {top}] (the moving "
+                             f"robots), got {k!r}")
+
+
+def place_apart(cand: Array, min_sep: float, avoid: Array | None = None,
+                min_avoid: float | Array = 0.0, blocked: Array | None = None
+                ) -> tuple[Array, Array]:
+    """Per robot slot k in turn, the first of its M candidates ``cand[:, k]`` that is >= min_sep
+    from the points picked for the slots before it, >= min_avoid from ``avoid[b, k]`` (e.g. its
+    own start) and >= min_sep from every point ``j`` with ``blocked[b, j]`` set (then ``avoid``
+    holds those points too: e.g. the starts of frozen robots, which a goal must not sit on).
+    One ``lax.scan`` over slots, every episode and candidate at once.
+    cand [B, N, M, 2] -> (points [B, N, 2], ok [B]: every slot found a candidate)."""
+    b, n, m, _ = cand.shape
+
+    def body(carry: tuple[Array, Array], k: Array) -> tuple[tuple[Array, Array], None]:
+        placed, ok = carry
+        c = cand[:, k]  # [B, M, 2]
+        gap = jnp.linalg.norm(c[:, :, None, :] - placed[:, None, :, :], axis=-1)  # [B, M, N]
+        earlier = jnp.arange(n) < k
+        good = jnp.all((gap >= min_sep) | ~earlier, axis=-1)
+        if avoid is not None:
+            good &= jnp.linalg.norm(c - avoid[:, k][:, None, :], axis=-1) >= min_avoid
+            if blocked is not None:
+                clear = jnp.linalg.norm(c[:, :, None, :] - avoid[:, None, :, :], axis=-1)
+                good &= jnp.all((clear >= min_sep) | ~blocked[:, None, :], axis=-1)
+        first = jnp.argmax(good, axis=1)
+        pick = jnp.take_along_axis(c, first[:, None, None], axis=1)[:, 0]
+        placed = placed.at[:, k].set(pick)
+        return (placed, ok & jnp.any(good, axis=1)), None
+
+    init = (jnp.zeros((b, n, 2)), jnp.ones((b,), bool))
+    (placed, ok), _ = jax.lax.scan(body, init, jnp.arange(n))
+    return placed, ok
+
+
+def redraw_failures(draw: Callable[[Array], tuple[Array, ...]], key: Array, what: str,
+                    hint: str) -> tuple[Array, ...]:
+    """``draw(key) -> (*arrays [B, ...], ok [B])``, with the episodes that are not ok drawn
+    again under ``fold_in(key, attempt)`` (at most :data:`REDRAW_ATTEMPTS` draws in all); a
+    one-line ValueError "could not place WHAT ...; HINT" if some are still not ok."""
+    *out, ok = draw(key)
+    for attempt in range(1, REDRAW_ATTEMPTS):
+        bad = np.flatnonzero(~np.asarray(ok))
+        if bad.size == 0:
+            return tuple(out)
+        *again, ok2 = draw(jax.random.fold_in(key, attempt))
+        out = [a.at[bad].set(a2[bad]) for a, a2 in zip(out, again, strict=True)]
+        ok = ok.at[bad].set(ok2[bad])
+    if not bool(np.all(np.asarray(ok))):
+        raise ValueError(f"could not place {what} in {REDRAW_ATTEMPTS} draws; {hint}")
+    return tuple(out)
 
 
 def path_length(waypoints: Array, start_xy: Array) -> Array:
@@ -101,8 +193,10 @@ def finish_spec(
     waypoints: Array | None = None,
     present: Array | None = None,
     time_limit: float | np.ndarray | None = None,
+    filtered: Array | None = None,
 ) -> EpisodeSpec:
-    """Fill in the derived fields (waypoints, nominal times, the time limit) of a spec.
+    """Fill in the derived fields (waypoints, nominal times, the time limit) of a spec;
+    ``filtered`` defaults to every present robot.
 
     ``time_limit``: None (the rule: ``time_limit_factor`` x the longest nominal time of a moving
     robot, at least ``min_time_limit``), one limit for every episode [s], or one per episode
@@ -113,6 +207,9 @@ def finish_spec(
     if present is None:
         present = jnp.ones((b, n), bool)
     length = path_length(waypoints, start[..., :2])
+    # A wanderer's ring has no end: its first leg stands for its path in the time limit.
+    first_leg = jnp.linalg.norm(waypoints[:, :, 0, :] - start[..., :2], axis=-1)
+    length = jnp.where(jnp.asarray(controller) == WANDERER, first_leg, length)
     # Straight-line time to get within the goal tolerance (the moment a robot counts as there).
     nominal = jnp.maximum(length - sim.goal_tolerance, 0.0) / sim.profile.v_max
     moving = present & ~frozen
@@ -141,7 +238,42 @@ def finish_spec(
         stop_and_stay=jnp.broadcast_to(jnp.asarray(stop_and_stay, bool), (b,)),
         time_limit=jnp.asarray(limit, jnp.float32),
         nominal_time=jnp.asarray(nominal, jnp.float32),
+        filtered=jnp.asarray(present if filtered is None else filtered & present, bool),
     )
+
+
+def check_spec(sim: SimConfig, spec: EpisodeSpec) -> None:
+    """The bounds of :mod:`lrcam.limits` on a batch: at most MAX_AGENTS robot slots, and no
+    time limit that needs more than MAX_EPISODE_STEPS steps (one-line ValueErrors). Every
+    scenario's episodes pass here (:func:`lrcam.scenarios.sample`), and so does every batch that
+    is run (:func:`lrcam.env.max_steps`)."""
+    check_agents(spec.num_agents, "robots per episode")
+    check_episode_steps(float(np.max(np.asarray(spec.time_limit, np.float64))), sim.dt)
+
+
+def choose_filtered(key: Array, cfg: ScenarioConfig, spec: EpisodeSpec) -> EpisodeSpec:
+    """Set ``spec.filtered`` from the config: every robot when ``num_filtered`` is None,
+    otherwise K of each episode's moving robots (present, not frozen): the first K by index, or
+    with ``filtered_random`` K drawn uniformly per episode, from ``key`` or from one key per
+    episode (``key`` [B]: an episode's draw then depends on its own key alone). One batched
+    argsort, no loop."""
+    cfg.validate_team()
+    k = cfg.num_filtered
+    if k is None:
+        return spec
+    moving = spec.present & ~spec.frozen
+    fewest = int(jnp.min(jnp.sum(moving, axis=1)))
+    if k > fewest:
+        raise ValueError(f"number of filtered robots must be in [0, {fewest}] (the moving "
+                         f"robots), got {k}")
+    b, n = moving.shape
+    if cfg.filtered_random:
+        score = rng.uniform(key, (b, n))
+    else:
+        score = jnp.broadcast_to(jnp.arange(n, dtype=jnp.float32) / n, (b, n))
+    score = jnp.where(moving, score, 2.0 + score)  # robots that do not move rank last
+    rank = jnp.argsort(jnp.argsort(score, axis=1), axis=1)
+    return spec._replace(filtered=rank < k)
 
 
 def random_frozen(rng: np.random.Generator, num_envs: int, n: int, k: int) -> np.ndarray:
@@ -174,6 +306,7 @@ def pad_spec(spec: EpisodeSpec, num_slots: int) -> EpisodeSpec:
         frozen=cat(spec.frozen, jnp.zeros((b, extra), bool)),
         present=cat(spec.present, jnp.zeros((b, extra), bool)),
         nominal_time=cat(spec.nominal_time, jnp.zeros((b, extra))),
+        filtered=cat(spec.filtered, jnp.zeros((b, extra), bool)),
     )
 
 
