@@ -60,6 +60,20 @@ def test_stop_and_stay_makes_a_finished_robot_an_obstacle():
     assert np.asarray(off.status[0]).tolist() == [REACHED, REACHED]
 
 
+def test_team_success_counts_the_episodes_in_which_every_robot_succeeded():
+    # Episode 0: robot 0 reaches its goal, robot 1 then drives into it (stop and stay): one of
+    # two robots succeeds, the team does not. Episode 1: the same pair, far apart: both reach.
+    bad = make_spec(SIM, [[0.5, 0, 0], [1.0, -2.0, math.pi / 2]], [[1.0, 0], [1.0, 2.0]])
+    good = make_spec(SIM, [[0.5, 0, 0], [5.0, -2.0, math.pi / 2]], [[1.0, 0], [5.0, 2.0]])
+    spec = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), bad, good)
+    state, _ = run(spec, record=False)
+    assert np.asarray(state.status).tolist() == [[REACHED, COLLIDED], [REACHED, REACHED]]
+    s = summarise(spec, state)
+    assert s.success_rate == 0.75 and s.team_success_rate == 0.5
+    # Restricted to robot 0 (who succeeds in both), every "team" succeeds.
+    assert summarise(spec, state, np.array([[True, False]] * 2)).team_success_rate == 1.0
+
+
 def test_frozen_robot_never_moves_is_an_obstacle_and_is_not_counted():
     spec = make_spec(SIM, [[0, 0, 0], [1.5, 0, 0]], [[3, 0], [1.5, 0]], frozen=[False, True])
     state, traj = run(spec)

@@ -29,6 +29,7 @@ from lrcam.scenarios.base import EpisodeSpec, ScenarioConfig
 
 METRICS = (
     "success_rate",
+    "team_success_rate",
     "collision_rate",
     "timeout_rate",
     "restrictiveness",
@@ -273,7 +274,7 @@ def _cell(r: EvalResult, metric: str) -> str:
 
 def format_table(results: list[EvalResult]) -> str:
     """A plain-text table, one row per result, mean ± std."""
-    head = ["policy", "scenario", "N", "success", "collision", "timeout", "restrict.",
+    head = ["policy", "scenario", "N", "success", "team succ.", "collision", "timeout", "restrict.",
             "extra t [s]", "min sep [m]", "time [s]"]
     rows = [head]
     for r in results:
@@ -298,8 +299,9 @@ def text_table(rows: list[list[str]]) -> str:
 
 
 def format_markdown(results: list[EvalResult]) -> str:
-    lines = ["| policy | scenario | N | success | collision | timeout | restrictiveness | "
-             "extra time [s] | min sep [m] |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| policy | scenario | N | success | team success | collision | timeout | "
+             "restrictiveness | extra time [s] | min sep [m] |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         cells = [_cell(r, m) for m in METRICS]
         lines.append(f"| {r.policy} | {r.scenario} | {r.agents} | " + " | ".join(cells) + " |")

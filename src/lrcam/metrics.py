@@ -12,6 +12,8 @@ Counted robots are those present and not frozen. Definitions:
 - extra time to goal: time to reach the goal minus the straight-line time at v_max, averaged over
   the robots that reached one [s] (wanderers have none and do not enter it).
 - minimum separation: closest centre distance of any two robots in the arena [m].
+- team success rate: share of the episodes in which every counted robot succeeded (what a
+  multi-robot user watches: one collision spoils the whole episode).
 
 Pooled figures sum counts over all episodes of a batch (so an episode with more robots weighs
 more), as the paper's rates over 100 trials do; :class:`Tally` holds those counts, so batches of
@@ -38,6 +40,8 @@ class Summary:
     restrictiveness: float
     extra_time_to_goal_s: float  # NaN if no robot succeeded
     min_separation_m: float  # smallest over all episodes
+    # Share of the episodes (with a counted robot) in which every counted robot succeeded.
+    team_success_rate: float = float("nan")
 
     def as_dict(self) -> dict[str, float | int]:
         return asdict(self)
@@ -79,6 +83,8 @@ class Tally:
     override_steps: int
     extra_time_sum_s: float  # over the robots that reached their goal
     min_separation_m: float
+    teams: int = 0  # episodes with at least one counted robot
+    teams_succeeded: int = 0  # of those, the episodes in which every counted robot succeeded
 
     def __add__(self, other: Tally) -> Tally:
         return Tally(
@@ -92,6 +98,8 @@ class Tally:
             override_steps=self.override_steps + other.override_steps,
             extra_time_sum_s=self.extra_time_sum_s + other.extra_time_sum_s,
             min_separation_m=min(self.min_separation_m, other.min_separation_m),
+            teams=self.teams + other.teams,
+            teams_succeeded=self.teams_succeeded + other.teams_succeeded,
         )
 
     def summary(self) -> Summary:
@@ -111,6 +119,9 @@ class Tally:
                 self.extra_time_sum_s / self.reached if self.reached else float("nan")
             ),
             min_separation_m=self.min_separation_m,
+            team_success_rate=(
+                self.teams_succeeded / self.teams if self.teams else float("nan")
+            ),
         )
 
 
@@ -138,6 +149,8 @@ def tally(spec: EpisodeSpec, state: EnvState, mask: np.ndarray | None = None,
         override_steps=int(np.asarray(stats.override_steps)[c].sum()),
         extra_time_sum_s=float(extra[ok].sum()),
         min_separation_m=float(np.min(sep)) if sep.size else float("inf"),
+        teams=int(c.any(axis=1).sum()),
+        teams_succeeded=int((c.any(axis=1) & ~(c & ~succeeded(status)).any(axis=1)).sum()),
     )
 
 

@@ -296,7 +296,7 @@ def _group_masks(spec: EpisodeSpec, groups: dict[str, list[Summary]]
 
 def format_suite_table(result: SuiteResult, worst: int = 5) -> str:
     """The pooled row and the ``worst`` files (lowest mean success, then most collisions)."""
-    head = ["", "N", "success", "collision", "timeout", "restrict.", "extra t [s]",
+    head = ["", "N", "success", "team succ.", "collision", "timeout", "restrict.", "extra t [s]",
             "min sep [m]"]
     sizes = sorted(set(result.agents.values()))
     span = str(sizes[0]) if len(sizes) == 1 else f"{sizes[0]}..{sizes[-1]}"
