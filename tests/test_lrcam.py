@@ -95,7 +95,7 @@ def test_reward_matches_the_papers_cases():
     action = jnp.array([1, 0, 2, 0, 1, 0])
     z = jnp.zeros(6, bool)
     info = StepInfo(reached=z.at[5].set(True), collided=z.at[4].set(True), timed_out=z,
-                    done=z)
+                    done=z, survived=z)
     r = np.asarray(lrcam_reward(cfg, SIM, before, after, action, info))
     # 0: far from everyone and overriding: -5. 1: far, following: 0. 2: in (0, 1): 0.
     # 3: inside the tube after the step: k * min R = -2. 4: collision: -300. 5: goal: +300.
@@ -111,7 +111,7 @@ def test_distance_reward_variant_uses_centre_distances():
     after = Frame(jnp.zeros((2, 1, 5)), jnp.ones((2, 1), bool), jnp.array([-1.0, -1.0]),
                   jnp.array([1.1, 0.3]))
     z = jnp.zeros(2, bool)
-    r = lrcam_reward(cfg, SIM, before, after, jnp.array([1, 1]), StepInfo(z, z, z, z))
+    r = lrcam_reward(cfg, SIM, before, after, jnp.array([1, 1]), StepInfo(z, z, z, z, z))
     # Robot 0 is 1.2 m from everyone (>= 1 m) and overrode: -5, although V (-1) says danger.
     # Robot 1 ends exactly at d: k * (0.3 - d) = 0.
     assert np.asarray(r).tolist() == pytest.approx([-5.0, 0.0])

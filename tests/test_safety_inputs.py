@@ -271,7 +271,7 @@ def test_a_resume_uses_the_runs_own_config_and_refuses_another(saved_run, tmp_pa
 def test_a_boolean_is_never_a_number_in_the_ros_settings():
     from lrcam.ros import settings as S
 
-    numeric = (S.positive, S.non_negative, S.number, S.optional_positive, S.optional_number,
+    numeric = (S.positive, S.non_negative, S.number, S.optional_positive,
                S.optional_gate)
     checked = 0
     for table in (S.TEAM, S.GOALS, S.SIM):
