@@ -34,7 +34,6 @@ from tqdm.auto import tqdm
 from lrcam.config import SimConfig
 from lrcam.controllers import WANDERER
 from lrcam.evaluation import (
-    MAX_AGENTS,
     METRICS,
     Batch,
     BatchHook,
@@ -44,6 +43,7 @@ from lrcam.evaluation import (
     run_policy,
     text_table,
 )
+from lrcam.limits import MAX_AGENTS
 from lrcam.metrics import Summary, Tally, tally
 from lrcam.policies import Policy
 from lrcam.scenarios import custom
