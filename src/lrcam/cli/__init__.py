@@ -129,8 +129,9 @@ def _interrupt() -> None:
 
 def _on_sigint(signum: int, frame: Any) -> None:
     """The Python-level handler. Without the watcher (it could not be started) it also counts
-    the interrupts itself. KeyboardInterrupt raised inside a JAX garbage-collection callback is
-    printed as "ignored" and swallowed; the watchdog ends such a run all the same."""
+    the interrupts itself. A KeyboardInterrupt raised inside a JAX garbage-collection callback
+    is swallowed there (:func:`_quiet_interrupts` keeps it quiet); the watchdog ends such a run
+    all the same."""
     if not _WATCHING.is_set():
         _interrupt()
     raise KeyboardInterrupt
@@ -165,6 +166,16 @@ def _start_watcher() -> None:
     _WATCHING.set()
 
 
+def _quiet_interrupts(unraisable: Any) -> None:
+    """``sys.unraisablehook``: a KeyboardInterrupt that landed in a callback Python cannot
+    raise from (JAX's garbage-collection callback) is dropped silently, not printed as an
+    "Exception ignored" traceback; the interrupt itself was already said and the watchdog ends
+    the run. Everything else goes to the default hook."""
+    if isinstance(unraisable.exc_value, KeyboardInterrupt):
+        return
+    sys.__unraisablehook__(unraisable)
+
+
 def _one_line_warning(message: Warning | str, category: type[Warning], filename: str,
                       lineno: int, file: Any = None, line: str | None = None) -> None:
     text = str(message).splitlines()[0] if str(message) else category.__name__
@@ -175,6 +186,7 @@ def console_main(argv: Sequence[str] | None = None) -> None:
     """The `lrcam` console script (and ``python -m lrcam``)."""
     signal.signal(signal.SIGINT, _on_sigint)
     _start_watcher()
+    sys.unraisablehook = _quiet_interrupts
     warnings.showwarning = _one_line_warning
     code = main(argv)
     if code == 130:
