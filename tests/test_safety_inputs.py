@@ -121,9 +121,8 @@ def test_a_diverging_run_stops_on_its_first_step_and_saves_nothing_of_it(tmp_pat
     assert not (run / "policy.msgpack").exists()
     metrics = run / "metrics.jsonl"
     assert not metrics.exists() or metrics.read_text() == ""
-    # A healthy run of the same config trains and keeps its checkpoint.
-    done = train(dataclasses.replace(cfg, iterations=1), tmp_path / "ok", progress=False)
-    assert done["iteration"] == 1 and (tmp_path / "ok" / "checkpoint.msgpack").exists()
+    # (That a healthy run of a config trains and keeps its checkpoints is
+    # tests/test_training.py::test_an_interrupted_run_resumes_to_the_same_parameters.)
 
 
 # ----------------------------------------------------------------------------------------------
