@@ -36,7 +36,10 @@ def _pad_batch(b, num_agents, slots):
     return type(b)(**{k: jnp.asarray(v) for k, v in fields.items()})
 
 
-@pytest.mark.parametrize("meta", ["fomaml", "multitask"])
+# The grouping is the same code for every meta mode; first-order MAML's own step (inner update,
+# outer gradient) is tests/test_lrcam.py::test_maml_inner_step_changes_parameters_and_the_outer_
+# gradient_matches_finite_differences, so its ~3x costlier compilation here runs with -m slow.
+@pytest.mark.parametrize("meta", [pytest.param("fomaml", marks=pytest.mark.slow), "multitask"])
 def test_team_size_groups_give_the_loss_and_gradient_of_the_padded_layout(meta):
     cfg = dataclasses.replace(TINY, agents=(2, 3), scenarios=("difficult", "moderate"),
                               steps=12, meta=meta)
