@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
+import threading
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -54,3 +57,18 @@ def plain_mode(folder: Path) -> int:
     mode = plain.stat().st_mode & 0o777
     plain.unlink()
     return mode
+
+
+def start_lrcam(argv: list[str]) -> subprocess.Popen:
+    """``python -m lrcam ARGV`` as a child process, unbuffered, stdout and stderr piped."""
+    environ = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen([sys.executable, "-m", "lrcam", *argv], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, env=environ)
+
+
+def read_until(stream, needle: bytes, seen: bytearray, found: threading.Event) -> None:
+    """Read ``stream`` into ``seen`` until it ends, setting ``found`` once ``needle`` is in it."""
+    while chunk := stream.read1(256):
+        seen.extend(chunk)
+        if needle in seen:
+            found.set()

@@ -3,15 +3,13 @@ library call, one-line errors with exit code 2, and no half-written JSON after C
 
 import json
 import math
-import os
 import signal
-import subprocess
-import sys
 import threading
 import time
 
 import pytest
 
+from helpers import read_until, start_lrcam
 from lrcam import scenarios
 from lrcam.cli import main
 from lrcam.config import SimConfig
@@ -170,15 +168,6 @@ def test_bad_input_is_one_line_with_exit_code_2(argv, message, tmp_path, capsys)
     assert list(tmp_path.iterdir()) == []  # nothing written, no folder created
 
 
-def _read_until(stream, needle: bytes, seen: bytearray, found: threading.Event) -> None:
-    while True:
-        chunk = stream.read1(256) if hasattr(stream, "read1") else stream.read(1)
-        if not chunk:
-            return
-        seen.extend(chunk)
-        if needle in seen:
-            found.set()
-
 
 def test_ctrl_c_during_evaluate_leaves_no_json(tmp_path):
     """SIGINT while the trials run: exit code 130, "interrupted" once on stderr, and neither
@@ -186,15 +175,11 @@ def test_ctrl_c_during_evaluate_leaves_no_json(tmp_path):
     watchdog ends the run if JAX swallows the KeyboardInterrupt; see lrcam.cli._on_sigint.)
     """
     out = tmp_path / "r.json"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "lrcam", "evaluate", "--policy", "orca", "--agents", "6",
-         "--trials", "5000", "--repeats", "5", "--json", str(out)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
-    )
+    proc = start_lrcam(["evaluate", "--policy", "orca", "--agents", "6", "--trials", "5000",
+                        "--repeats", "5", "--json", str(out)])
     seen, started = bytearray(), threading.Event()
     # The progress bar ("orca difficult N=6") appears once the first repeat has started.
-    reader = threading.Thread(target=_read_until, args=(proc.stderr, b"N=6", seen, started),
+    reader = threading.Thread(target=read_until, args=(proc.stderr, b"N=6", seen, started),
                               daemon=True)
     reader.start()
     try:

@@ -3,7 +3,6 @@ within seconds even inside a long compiled call (lrcam.limits, lrcam.cli)."""
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -13,7 +12,7 @@ import time
 import jax
 import pytest
 
-from helpers import make_spec
+from helpers import make_spec, read_until, start_lrcam
 from lrcam import env, scenarios
 from lrcam.cli import WATCHDOG_S, main
 from lrcam.config import SimConfig
@@ -88,11 +87,6 @@ def test_a_recording_beyond_memory_is_refused_with_the_figure():
     env.check_recording(spec, MAX_EPISODE_STEPS)  # 6.8 MB
 
 
-def _lrcam(argv: list[str]) -> subprocess.Popen:
-    environ = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen([sys.executable, "-m", "lrcam", *argv], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, env=environ)
-
 
 def test_running_out_of_memory_is_one_line_with_exit_code_2():
     """A billion trials under a 6 GiB address-space limit: numpy's MemoryError or XLA's
@@ -111,12 +105,6 @@ def test_running_out_of_memory_is_one_line_with_exit_code_2():
     assert len(text.strip().splitlines()) == 1, text
 
 
-def _wait_for(stream, needle: bytes, seen: bytearray, found: threading.Event) -> None:
-    while chunk := stream.read1(256):
-        seen.extend(chunk)
-        if needle in seen:
-            found.set()
-
 
 @pytest.mark.parametrize("presses", [1, 2])
 def test_ctrl_c_inside_a_long_compiled_chunk_exits_within_seconds(tmp_path, presses):
@@ -125,10 +113,10 @@ def test_ctrl_c_inside_a_long_compiled_chunk_exits_within_seconds(tmp_path, pres
     run ends with code 130 and one "interrupted" line within the 3 s watchdog (before: after the
     whole queue of chunks, minutes), and a second Ctrl-C ends it at once."""
     out = tmp_path / "r.json"
-    proc = _lrcam(["evaluate", "--agents", "64", "--radius", "7", "--trials", "2000",
+    proc = start_lrcam(["evaluate", "--agents", "64", "--radius", "7", "--trials", "2000",
                    "--repeats", "1", "--json", str(out)])
     seen, started = bytearray(), threading.Event()
-    reader = threading.Thread(target=_wait_for, args=(proc.stderr, b"N=64", seen, started),
+    reader = threading.Thread(target=read_until, args=(proc.stderr, b"N=64", seen, started),
                               daemon=True)
     reader.start()
     try:
