@@ -39,18 +39,18 @@ def metric_of(cell: dict[str, Any] | None, metric: str, group: str = "filtered"
               ) -> float | None:
     """The cell's mean of ``metric``: over its filtered robots when the row has groups (a mixed
     team), else over all robots; None when not run or undefined."""
+    mean = _stat_of(cell, metric, group).get("mean")
+    return None if mean is None else float(mean)
+
+
+def _stat_of(cell: dict[str, Any] | None, metric: str, group: str = "filtered"
+             ) -> dict[str, Any]:
+    """The cell's {mean, std} of ``metric`` for ``group`` (or all robots without groups); {}
+    when the cell did not run."""
     if cell is None or "result" not in cell:
-        return None
+        return {}
     result = cell["result"]
-    source = result.get("groups", {}).get(group, result)
-    stat = source.get(metric)
-    return None if stat is None or stat.get("mean") is None else float(stat["mean"])
-
-
-def _std_of(cell: dict[str, Any], metric: str) -> float | None:
-    result = cell["result"]
-    stat = result.get("groups", {}).get("filtered", result).get(metric) or {}
-    return stat.get("std")
+    return result.get("groups", {}).get(group, result).get(metric) or {}
 
 
 def _at_least(value: float | None, bound: float) -> bool:
@@ -82,7 +82,7 @@ def _text(cell: dict[str, Any] | None, metric: str, group: str = "filtered") -> 
     v = metric_of(cell, metric, group)
     if v is None:
         return "-"
-    std = _std_of(cell, metric) if group == "filtered" else None
+    std = _stat_of(cell, metric).get("std") if group == "filtered" else None
     return f"{v:.3f}" + (f" ± {std:.3f}" if std else "")
 
 
