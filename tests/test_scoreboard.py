@@ -65,6 +65,9 @@ def test_tables_show_the_json_figures_with_the_best_in_bold(board):
     assert all("**" not in ln.split("|")[2] for ln in section.splitlines()
                if ln.startswith("| difficult"))
     assert (board / "success_heatmap.png").read_bytes()[:4] == b"\x89PNG"
+    # The cells' own time adds up across resumed runs: the header gives their sum.
+    total = sum(c["wall_s"] for c in data["cells"]) / 60
+    assert f"Evaluation time of the 4 timed cells: {total:.1f} min in all" in text
 
 
 def test_a_rerun_reuses_the_saved_cells_and_other_settings_run_again(board, tmp_path):

@@ -115,6 +115,7 @@ def markdown(rows: list[Row], policies: list[str], cells: list[dict[str, Any]],
                  "(`…` = not run yet); run the same command again to finish it."]
     elif wall_s is not None:
         head += ["", f"Wall time of this run: {wall_s / 60:.1f} min."]
+    head += cells_time(cells)
     parts = ["\n".join(head) + "\n"]
     for metric, title, higher in TABLES:
         parts.append(f"## {title}\n\n" + table(rows, policies, grid, metric, higher))
@@ -123,6 +124,18 @@ def markdown(rows: list[Row], policies: list[str], cells: list[dict[str, Any]],
         parts.append("## Mixed teams: success of the robots that do not run the safety layer\n\n"
                      + table(mixed, policies, grid, "success_rate", True, group="unfiltered"))
     return "\n".join(parts)
+
+
+def cells_time(cells: list[dict[str, Any]]) -> list[str]:
+    """A line on the cells' own evaluation time (their sum: what a resumed run took in all)."""
+    timed = [c for c in cells if "wall_s" in c]
+    if not timed:
+        return []
+    loads = [c["load_1min"] for c in timed]
+    return ["", f"Evaluation time of the {len(timed)} timed cells: "
+            f"{sum(c['wall_s'] for c in timed) / 60:.1f} min in all (the sum of each cell's "
+            f"wall time; 1-minute load average at a cell's end {min(loads):.1f} to "
+            f"{max(loads):.1f} on this machine)."]
 
 
 def results_json(rows: list[Row], policies: list[str], cells: list[dict[str, Any]],

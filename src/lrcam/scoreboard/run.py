@@ -10,6 +10,8 @@ with that line.
 from __future__ import annotations
 
 import json
+import os
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -58,9 +60,11 @@ def read_cell(path: Path, settings: Settings) -> dict[str, Any] | None:
 def run_cell(row: Row, name: str, policy: Policy, sim: SimConfig, settings: Settings
              ) -> dict[str, Any]:
     """Evaluate ``policy`` (shown as ``name``) on ``row``: the cell record (``result`` as
-    ``lrcam evaluate --json`` writes it, or ``not_run`` with the policy's one-line refusal)."""
+    ``lrcam evaluate --json`` writes it, or ``not_run`` with the policy's one-line refusal),
+    with its wall time and the 1-minute load average at its end (what the timing ran beside)."""
     record: dict[str, Any] = {"row": row.name, "family": row.family, "policy": name,
                               "settings": asdict(settings)}
+    start = time.perf_counter()
     try:
         cfg = scenarios.make_config(row.scenario, **row.scenario_options())
         result = evaluate(policy, row.scenario, cfg, sim, trials=settings.trials,
@@ -69,6 +73,8 @@ def run_cell(row: Row, name: str, policy: Policy, sim: SimConfig, settings: Sett
         record["not_run"] = str(err)
         return record
     record["result"] = result.as_dict()
+    record["wall_s"] = round(time.perf_counter() - start, 1)
+    record["load_1min"] = round(os.getloadavg()[0], 2)
     return record
 
 
