@@ -24,8 +24,9 @@ from lrcam import env
 from lrcam import reachability as hj
 from lrcam.config import SimConfig
 from lrcam.env import TRAVELLING, PolicyInput
-from lrcam.learned.agent import DEFAULT_GATE, Agent, Memory, act_step, init_memory
+from lrcam.learned.agent import DEFAULT_GATE, Agent
 from lrcam.learned.checkpoint import load_policy_checkpoint
+from lrcam.learned.gated import GatedMemory, act_gated, init_gated_memory
 from lrcam.learned.model import Params
 from lrcam.learned.observation import frame
 from lrcam.policies import Policy
@@ -40,26 +41,24 @@ class AgentParams(NamedTuple):
     gate: Array  # overrides only while min_j V_ij < gate (inf: never gated)
 
 
-def _init(agent: Agent, params: AgentParams, sim: SimConfig, spec: EpisodeSpec) -> Memory:
-    return init_memory(agent, params.net, spec.num_envs, spec.num_agents)
+def _init(agent: Agent, params: AgentParams, sim: SimConfig, spec: EpisodeSpec) -> GatedMemory:
+    return init_gated_memory(agent, params.net, spec.num_envs, spec.num_agents,
+                             agent.obs.slots(spec.num_agents))
 
 
-def _act(agent: Agent, shield: bool, params: AgentParams, inp: PolicyInput, memory: Memory,
-         key: Array) -> tuple[Array, Array, Memory]:
+def _act(agent: Agent, shield: bool, params: AgentParams, inp: PolicyInput,
+         memory: GatedMemory, key: Array) -> tuple[Array, Array, GatedMemory]:
     sim, spec, state, default = inp
     slots = agent.obs.slots(spec.num_agents)
     fr = frame(agent.obs, sim, spec, state, params.table, slots)
-    action, memory, _ = act_step(agent, params.net, fr, memory, key, greedy=True)
-    action = jnp.where(fr.min_value < params.gate, action, env.FOLLOW)
-    # The history holds what the robot did, so a gated step reads as "followed".
-    memory = memory._replace(actions=memory.actions.at[..., 0].set(action))
-    # Mixed teams: only the filtered robots use LR-CAM; the others follow their default (the
-    # simulator enforces it for every policy, env.team_commands; here it also keeps their
-    # action history honest).
-    uses = spec.filtered
-    action = jnp.where(uses, action, env.FOLLOW)
     travelling = state.status == TRAVELLING
-    action = jnp.where(travelling, action, env.FOLLOW)
+    # The network acts only behind an open gate, for the robots that run LR-CAM (mixed teams:
+    # the others follow their default; the simulator enforces it for every policy,
+    # env.team_commands) and only while travelling. Elsewhere the action, and the history,
+    # read "followed".
+    uses = spec.filtered
+    open_ = (fr.min_value < params.gate) & uses & travelling
+    action, memory = act_gated(agent, params.net, fr, memory, open_)
     command, overriding = env.commands_from_actions(sim, default, action)
     if shield:
         x, v = pair_states(sim, spec, state, params.table)

@@ -1,0 +1,81 @@
+"""Deployed LR-CAM encodes only the frames whose latent can reach an action
+(lrcam.learned.gated): its decisions equal those of encoding every frame of every robot, on
+random, circle, mixed-team and frozen scenes; the compaction it uses equals the plain map."""
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from lrcam import env, scenarios
+from lrcam.config import SimConfig
+from lrcam.evaluation import run_policy
+from lrcam.learned.agent import act_step, init_memory
+from lrcam.learned.checkpoint import load_policy_checkpoint
+from lrcam.learned.gated import capacities, compacted
+from lrcam.learned.observation import frame
+from lrcam.policies import Policy
+from lrcam.policies.lrcam import make_policy, shipped_checkpoint
+
+SIM = SimConfig()
+
+
+def _reference_act(agent, params, inp, memory, key):
+    """Every frame of every robot encoded (lrcam.learned.agent.act_step), then the gate."""
+    sim, spec, state, default = inp
+    fr = frame(agent.obs, sim, spec, state, params.table, agent.obs.slots(spec.num_agents))
+    action, memory, _ = act_step(agent, params.net, fr, memory, key, greedy=True)
+    open_ = (fr.min_value < params.gate) & spec.filtered & (state.status == env.TRAVELLING)
+    action = jnp.where(open_, action, env.FOLLOW)
+    memory = memory._replace(actions=memory.actions.at[..., 0].set(action))
+    command, overriding = env.commands_from_actions(sim, default, action)
+    return command, overriding, memory
+
+
+@pytest.fixture(scope="module")
+def policies():
+    agent, net, _ = load_policy_checkpoint(shipped_checkpoint())
+    gated = make_policy(agent, net, SIM)
+
+    def init(params, sim, spec):
+        return init_memory(agent, params.net, spec.num_envs, spec.num_agents)
+
+    reference = Policy("reference", partial(_reference_act, agent), gated.params, init=init)
+    return gated, reference
+
+
+@pytest.mark.parametrize("scenario, options", [
+    # A crowd with a frozen robot and a mixed team (robots drawn at random), and the circle.
+    ("random", {"num_agents": 12, "preset": "dense", "num_frozen": 1, "num_filtered": 8,
+                "filtered_random": True}),
+    ("difficult", {"num_agents": 6}),
+])
+def test_gated_decisions_equal_encoding_every_frame(policies, scenario, options):
+    gated, reference = policies
+    cfg = scenarios.make_config(scenario, **options)
+    spec = scenarios.sample(jax.random.key(3), cfg, SIM, 8)
+    _, a = run_policy(gated, SIM, spec, jax.random.key(4), record=True)
+    _, b = run_policy(reference, SIM, spec, jax.random.key(4), record=True)
+    over_a, over_b = np.asarray(a.overriding), np.asarray(b.overriding)
+    assert over_a.any()  # the network did act, so the comparison means something
+    np.testing.assert_array_equal(over_a, over_b)
+    np.testing.assert_allclose(np.asarray(a.pose), np.asarray(b.pose), atol=1e-4)
+
+
+@pytest.mark.parametrize("count", [0, 1, 3, 17, 40, 64])
+def test_compacted_equals_the_plain_map_at_every_capacity(count):
+    rows = 64
+    assert capacities(rows) == (1, 4, 16, 64)
+    x = jax.random.normal(jax.random.key(count), (rows, 3))
+    need = jnp.zeros(rows, bool).at[jax.random.permutation(jax.random.key(9), rows)[:count]].set(
+        True)
+    fill = jnp.full((rows, 2), -7.0)
+
+    def fn(r):
+        return jnp.stack([r.sum(-1), (r ** 2).sum(-1)], axis=-1)
+
+    got = jax.jit(compacted, static_argnums=0)(fn, x, need, fill)
+    want = jnp.where(need[:, None], fn(x), fill)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-6)
