@@ -77,6 +77,16 @@ def compose(origin: tuple[float, float, float], pose: tuple[float, float, float]
     return ox + c * x - s * y, oy + s * x + c * y, wrap_angle(oth + th)
 
 
+def relative(origin: tuple[float, float, float], pose: tuple[float, float, float]
+             ) -> tuple[float, float, float]:
+    """The inverse of :func:`compose`: a world ``pose`` in the frame whose pose is ``origin``."""
+    ox, oy, oth = origin
+    x, y, th = pose
+    c, s = math.cos(oth), math.sin(oth)
+    dx, dy = x - ox, y - oy
+    return c * dx + s * dy, c * dy - s * dx, wrap_angle(th - oth)
+
+
 def goal_command(pose: tuple[float, float, float], goal: tuple[float, float], v_max: float,
                  w_max: float, gain: float, tolerance: float) -> tuple[float, float, bool]:
     """The goal-reaching default controller of the simulator, for one robot: drive at v_max and

@@ -26,7 +26,7 @@ from std_msgs.msg import Bool, Float32, String
 
 from lrcam.ros import settings, topic
 from lrcam.ros.loop import exit_code_on_shutdown, spin_at
-from lrcam.ros.team import TeamFilter, Throttle
+from lrcam.ros.team import TeamFilter, Throttle, build_team, rate_warning, warm_up
 
 STATS_PERIOD_S = 60.0
 
@@ -197,31 +197,7 @@ class TeamNode:
 
 
 def resolve(flags: dict[str, Any]) -> dict[str, Any]:
-    cfg = settings.resolve(settings.TEAM, flags, get_private_param)
-    if cfg["robots"] is None:
-        raise ValueError("no robots: give --robots tb3_0,tb3_1,... (or the ~robots parameter)")
-    settings.check_per_robot(cfg["origins"], cfg["robots"], "origins")
-    return cfg
-
-
-def build_team(cfg: dict[str, Any]) -> TeamFilter:
-    from lrcam.config import SimConfig, load_profile
-
-    sim = SimConfig(profile=load_profile(cfg["profile"], cfg["v_max"], cfg["w_max"]))
-    options = {"checkpoint": cfg["checkpoint"], "tau": cfg["tau"], "gate": cfg["gate"]}
-    return TeamFilter(sim, cfg["robots"], cfg["policy"], odom_timeout=cfg["odom_timeout"],
-                      default_timeout=cfg["default_timeout"], extrapolate=cfg["extrapolate"],
-                      latency=cfg["latency"], warn_period=cfg["warn_period"],
-                      origins=cfg["origins"], policy_options=options)
-
-
-def warm_up(team: TeamFilter) -> float:
-    """Compile the policy before the first tick (JAX compiles on the first call)."""
-    t0 = time.perf_counter()
-    n = team.n
-    poses = np.stack([np.arange(n) * 10.0, np.zeros(n), np.zeros(n)], axis=1)
-    team.control(poses, np.zeros((n, 2)), np.ones(n, bool))
-    return time.perf_counter() - t0
+    return settings.finish_team(settings.resolve(settings.TEAM, flags, get_private_param))
 
 
 def run(flags: dict[str, Any], ros_args: list[str], name: str = "lrcam") -> int:
@@ -231,9 +207,9 @@ def run(flags: dict[str, Any], ros_args: list[str], name: str = "lrcam") -> int:
     cfg = resolve(flags)
     team = build_team(cfg)
     compile_s = warm_up(team)
-    if cfg["rate"] < 1.0 / team.sim.dt - 1e-9:
-        rospy.logwarn(f"rate {cfg['rate']:g} Hz is below {1.0 / team.sim.dt:g} Hz: the policies' "
-                      f"one-step safety margins assume a control period of {team.sim.dt:g} s")
+    slow = rate_warning(team, cfg["rate"])
+    if slow:
+        rospy.logwarn(slow)
     node = TeamNode(team, cfg)
     rospy.on_shutdown(node.shutdown)
     robots = ", ".join(team.robots)

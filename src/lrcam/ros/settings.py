@@ -267,3 +267,37 @@ def check_per_robot(values: dict[str, Any], robots: Sequence[str], what: str) ->
     if unknown:
         raise ValueError(f"{what} names {unknown[0]!r}, which is not one of the robots "
                          f"({', '.join(robots)})")
+
+
+def finish_team(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The team node's resolved settings, checked across settings."""
+    if cfg["robots"] is None:
+        raise ValueError("no robots: give --robots tb3_0,tb3_1,... (or the robots parameter)")
+    check_per_robot(cfg["origins"], cfg["robots"], "origins")
+    return cfg
+
+
+def finish_goals(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The goal node's resolved settings: robots default to those with goals; every robot has a
+    goal."""
+    if not cfg["goals"]:
+        raise ValueError("no goals: give --goals tb3_0=X,Y;tb3_1=X,Y (or the goals parameter)")
+    if cfg["robots"] is None:
+        cfg["robots"] = tuple(cfg["goals"])
+    missing = [ns for ns in cfg["robots"] if ns not in cfg["goals"]]
+    if missing:
+        raise ValueError(f"robot {missing[0]!r} has no goal")
+    check_per_robot(cfg["goals"], cfg["robots"], "goals")
+    check_per_robot(cfg["origins"], cfg["robots"], "origins")
+    return cfg
+
+
+def finish_sim(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The simulator's resolved settings: robots default to those with poses."""
+    if cfg["robots"] is None:
+        cfg["robots"] = tuple(cfg["poses"]) or None
+    if not cfg["robots"]:
+        raise ValueError("no robots: give --robots tb3_0,tb3_1,... (or --poses)")
+    check_per_robot(cfg["poses"], cfg["robots"], "poses")
+    check_per_robot(cfg.get("origins", {}), cfg["robots"], "origins")
+    return cfg

@@ -9,65 +9,37 @@ No collisions: robots pass through each other, so a test can measure how close t
 
 from __future__ import annotations
 
-import math
-import threading
 from typing import Any
 
-import numpy as np
 import rospy
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 
 from lrcam.ros import settings, topic
-from lrcam.ros.kinematics import arc_step, quaternion_from_yaw
+from lrcam.ros.kinematics import quaternion_from_yaw
 from lrcam.ros.loop import exit_code_on_shutdown, spin_at
+from lrcam.ros.robots import SimulatedRobots
 
 
 class SimNode:
     def __init__(self, cfg: dict[str, Any], v_max: float, w_max: float) -> None:
         self.robots: list[str] = list(cfg["robots"])
-        n = len(self.robots)
         self.cfg = cfg
-        self.v_max, self.w_max = v_max, w_max
-        self.pose = np.array([cfg["poses"].get(ns, (0.0, float(i), 0.0))
-                              for i, ns in enumerate(self.robots)], np.float64)
-        self.cmd = np.zeros((n, 2))
-        now = rospy.get_time()
-        self.t = np.full(n, now)  # time up to which each robot's pose is integrated
-        self.cmd_time = np.full(n, now)
-        self.lock = threading.Lock()
+        self.plant = SimulatedRobots(self.robots, cfg["poses"], v_max, w_max, rospy.get_time(),
+                                     cfg["cmd_timeout"])
         self.pubs = [rospy.Publisher(topic(ns, cfg["odom_topic"]), Odometry, queue_size=10)
                      for ns in self.robots]
         self.subs = [rospy.Subscriber(topic(ns, cfg["cmd_topic"]), Twist, self._on_cmd,
                                       callback_args=i, queue_size=10)
                      for i, ns in enumerate(self.robots)]
 
-    def _advance(self, i: int, now: float) -> None:
-        dt = max(now - self.t[i], 0.0)
-        self.pose[i] = arc_step(self.pose[i], self.cmd[i, 0], self.cmd[i, 1], dt)
-        self.t[i] = max(now, self.t[i])
-
     def _on_cmd(self, msg: Any, i: int) -> None:
-        v, w = float(msg.linear.x), float(msg.angular.z)
-        if not (math.isfinite(v) and math.isfinite(w)):
+        if not self.plant.command(i, msg.linear.x, msg.angular.z, rospy.get_time()):
             rospy.logwarn_throttle(2.0, f"{self.robots[i]}: ignoring non-finite command")
-            return
-        with self.lock:
-            now = rospy.get_time()
-            self._advance(i, now)
-            self.cmd[i] = (min(max(v, -self.v_max), self.v_max),
-                           min(max(w, -self.w_max), self.w_max))
-            self.cmd_time[i] = now
 
     def tick(self) -> None:
-        timeout = self.cfg["cmd_timeout"]
-        with self.lock:
-            now = rospy.get_time()
-            for i in range(len(self.robots)):
-                self._advance(i, now)
-                if timeout > 0 and now - self.cmd_time[i] > timeout:
-                    self.cmd[i] = 0.0
-            poses, cmds = self.pose.copy(), self.cmd.copy()
+        now = rospy.get_time()
+        poses, cmds = self.plant.step(now)
         stamp = rospy.Time.from_sec(now)
         for i, ns in enumerate(self.robots):
             msg = Odometry()
@@ -86,13 +58,8 @@ def run(flags: dict[str, Any], ros_args: list[str], name: str = "lrcam_sim") -> 
 
     rospy.init_node(name, argv=[name, *ros_args])
     exit_code = exit_code_on_shutdown()
-    cfg = settings.resolve(settings.SIM, flags,
-                           lambda n: rospy.get_param("~" + n, settings.MISSING))
-    if cfg["robots"] is None:
-        cfg["robots"] = tuple(cfg["poses"]) or None
-    if not cfg["robots"]:
-        raise ValueError("no robots: give --robots tb3_0,tb3_1,... (or --poses)")
-    settings.check_per_robot(cfg["poses"], cfg["robots"], "poses")
+    cfg = settings.finish_sim(settings.resolve(
+        settings.SIM, flags, lambda n: rospy.get_param("~" + n, settings.MISSING)))
     profile = load_profile(cfg["profile"], cfg["v_max"], cfg["w_max"])
     node = SimNode(cfg, profile.v_max, profile.w_max)
     rospy.loginfo(f"lrcam_sim: {len(node.robots)} robots ({profile.name}) at {cfg['rate']:g} Hz")

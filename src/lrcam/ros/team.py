@@ -279,3 +279,32 @@ class TeamFilter:
         p99 = t[min(len(t) - 1, int(0.99 * len(t)))]
         return (f"tick compute over {len(t)} ticks: median {1e3 * statistics.median(t):.2f} ms, "
                 f"p99 {1e3 * p99:.2f} ms, max {1e3 * t[-1]:.2f} ms")
+
+
+def build_team(cfg: dict[str, Any]) -> TeamFilter:
+    """The team filter for resolved team-node settings (:data:`lrcam.ros.settings.TEAM`)."""
+    from lrcam.config import load_profile
+
+    sim = SimConfig(profile=load_profile(cfg["profile"], cfg["v_max"], cfg["w_max"]))
+    options = {"checkpoint": cfg["checkpoint"], "tau": cfg["tau"], "gate": cfg["gate"]}
+    return TeamFilter(sim, cfg["robots"], cfg["policy"], odom_timeout=cfg["odom_timeout"],
+                      default_timeout=cfg["default_timeout"], extrapolate=cfg["extrapolate"],
+                      latency=cfg["latency"], warn_period=cfg["warn_period"],
+                      origins=cfg["origins"], policy_options=options)
+
+
+def warm_up(team: TeamFilter) -> float:
+    """Compile the policy before the first tick (JAX compiles on the first call); seconds."""
+    t0 = time.perf_counter()
+    n = team.n
+    poses = np.stack([np.arange(n) * 10.0, np.zeros(n), np.zeros(n)], axis=1)
+    team.control(poses, np.zeros((n, 2)), np.ones(n, bool))
+    return time.perf_counter() - t0
+
+
+def rate_warning(team: TeamFilter, rate: float) -> str | None:
+    """A warning when the control rate is below the policies' design rate (1 / dt)."""
+    if rate < 1.0 / team.sim.dt - 1e-9:
+        return (f"rate {rate:g} Hz is below {1.0 / team.sim.dt:g} Hz: the policies' one-step "
+                f"safety margins assume a control period of {team.sim.dt:g} s")
+    return None
