@@ -323,10 +323,12 @@ def bench_policy(agents: int = 8, checkpoint: str | None = None,
 
 
 def bench_ticks(sim: SimConfig, policy: str, robots: int, ticks: int = 300,
-                radius: float = 1.7, **policy_options: Any) -> dict[str, Any]:
+                radius: float = 1.7, publish: Callable[[TickResult, float], None] | None = None,
+                **policy_options: Any) -> dict[str, Any]:
     """Compute per tick of :class:`~lrcam.ros.team.TeamFilter` (input checks, extrapolation, the
     policy, output packing) as the node runs it: robots on a circle that drive into each other,
-    moved along the commands between ticks (untimed) so that the filter keeps overriding."""
+    moved along the commands between ticks (untimed) so that the filter keeps overriding.
+    ``publish(result, now)``, if given, is timed as part of each tick (a node's sending)."""
     names = [f"tb3_{i}" for i in range(robots)]
     team = TeamFilter(sim, names, policy, policy_options=policy_options)
     ang = 2 * np.pi * np.arange(robots) / robots
@@ -343,6 +345,8 @@ def bench_ticks(sim: SimConfig, policy: str, robots: int, ticks: int = 300,
 
     def tick() -> None:
         results.append(team.tick(t + 0.01))
+        if publish is not None:
+            publish(results[-1], t + 0.01)
 
     def drive() -> None:  # untimed, before each tick after the first: along the last commands
         nonlocal pose, t

@@ -25,7 +25,7 @@ import warnings  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 from typing import Any  # noqa: E402
 
-from lrcam.cli import bench, hj, reproduce, ros, scoreboard, sim, train  # noqa: E402
+from lrcam.cli import bench, hj, reproduce, ros, ros2, scoreboard, sim, train  # noqa: E402
 from lrcam.cli.common import CliError, Parser  # noqa: E402
 
 __all__ = ["CliError", "build_parser", "console_main", "main"]
@@ -42,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     hj.register(sub)
     train.register(sub)  # train, adapt, plot
     ros.register(sub)  # ros, ros-goals, ros-sim
+    ros2.register(sub)  # ros2, ros2-goals, ros2-sim
     reproduce.register(sub)
     scoreboard.register(sub)
     bench.register(sub)

@@ -1,0 +1,112 @@
+"""``lrcam ros2`` (the team node on ROS 2), ``lrcam ros2-goals`` and ``lrcam ros2-sim``, over DDS
+with Cyclone DDS (no rclpy). cyclonedds is imported only when a node starts; without it these
+fail with one line naming the fix. ``lrcam ros2 --bench`` times a tick with its DDS writes."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+from typing import Any
+
+from lrcam.cli.common import positive_int
+from lrcam.ros import settings
+from lrcam.ros2 import params
+
+ROS_ARGS_HELP = ("ROS 2 arguments: --ros-args -p NAME:=VALUE --params-file FILE -r __node:=NAME "
+                 "(what ros2 launch passes); must come last")
+
+
+def _parser(sub: Any, name: str, options: list[settings.Option], node: str, text: str,
+            description: str) -> argparse.ArgumentParser:
+    p = sub.add_parser(name, help=text, description=description + " Every flag is also a ROS 2 "
+                       "parameter of the same name (--odom-timeout = -p odom_timeout:=...). See "
+                       "docs/ros.md.")
+    settings.add_arguments(p, options)
+    p.add_argument("--ros-args", nargs=argparse.REMAINDER, default=[], metavar="ARG",
+                   help=ROS_ARGS_HELP)
+    p.set_defaults(options=options, node=node)
+    return p
+
+
+def register(sub: Any) -> None:
+    p = _parser(sub, "ros2", params.TEAM, "lrcam",
+                "the ROS 2 team node (DDS): filter every robot's cmd_vel",
+                "One node for a team: reads /<ns>/odom and /<ns>/cmd_vel_default, publishes "
+                "/<ns>/cmd_vel and /<ns>/lrcam/*, on ROS 2's DDS wire.")
+    g = p.add_argument_group("benchmark")
+    g.add_argument("--bench", action="store_true",
+                   help="time one control tick with its DDS writes and exit (robots: --robots, "
+                   "default 8; the loopback DDS configuration unless CYCLONEDDS_URI is set)")
+    g.add_argument("--bench-ticks", type=positive_int, default=300, help="ticks to time (300)")
+    g.add_argument("--json", action="store_true", help="--bench: print one JSON object")
+    p.set_defaults(func=cmd_team)
+    p = _parser(sub, "ros2-goals", params.GOALS, "lrcam_goals",
+                "ROS 2 goal-reaching default controllers (to try lrcam)",
+                "Publishes /<ns>/cmd_vel_default for each robot: drive to its goals in turn.")
+    p.set_defaults(func=cmd_goals)
+    p = _parser(sub, "ros2-sim", params.SIM, "lrcam_sim",
+                "ROS 2 simulated robots (unicycles at 10 Hz, for tests)",
+                "Integrates each robot's /<ns>/cmd_vel and publishes /<ns>/odom.")
+    p.set_defaults(func=cmd_sim)
+
+
+def _resolve(args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
+    flags = {opt.name: getattr(args, opt.name, None) for opt in args.options}
+    return params.resolve(args.options, flags, args.ros_args, args.node)
+
+
+def _start(module: str) -> Any:
+    from lrcam.ros2 import require_cyclonedds
+
+    require_cyclonedds()
+    return importlib.import_module(f"lrcam.ros2.{module}")
+
+
+def cmd_team(args: argparse.Namespace) -> int:
+    name, cfg = _resolve(args)
+    if args.bench:
+        return _bench(args, cfg)
+    return int(_start("node").run(settings.finish_team(cfg), name))
+
+
+def cmd_goals(args: argparse.Namespace) -> int:
+    name, cfg = _resolve(args)
+    return int(_start("goals").run(settings.finish_goals(cfg), name))
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    name, cfg = _resolve(args)
+    return int(_start("sim").run(settings.finish_sim(cfg), name))
+
+
+def _bench(args: argparse.Namespace, cfg: dict[str, Any]) -> int:
+    from lrcam.ros2 import LOOPBACK_CONFIG
+
+    node = _start("node")
+    from lrcam.bench import bench_ticks, machine_info
+    from lrcam.config import SimConfig, load_profile
+    from lrcam.ros2.wire import Wire
+
+    os.environ.setdefault("CYCLONEDDS_URI", LOOPBACK_CONFIG.as_uri())
+    robots = len(cfg["robots"]) if cfg["robots"] else 8
+    sim = SimConfig(profile=load_profile(cfg["profile"], cfg["v_max"], cfg["w_max"]))
+    options = {k: cfg[k] for k in ("checkpoint", "tau", "gate") if cfg[k] is not None}
+    out = node.Outputs(Wire(cfg["domain_id"]), [f"tb3_{i}" for i in range(robots)], cfg)
+
+    def publish(res: Any, now: float) -> None:
+        out.publish(res.commands, res.overriding, res.safety, res.status, now)
+
+    result = bench_ticks(sim, cfg["policy"], robots, args.bench_ticks, publish=publish,
+                         **options)
+    result["transport"] = "ROS 2 (Cyclone DDS): tick + 4 DDS writes per robot"
+    result["machine"] = machine_info()
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    print(f"{result['policy']}, {robots} robots, {result['ticks']} ticks with DDS writes: "
+          f"median {result['median_ms']:.2f} ms, p99 {result['p99_ms']:.2f} ms, max "
+          f"{result['max_ms']:.2f} ms per tick (first tick {result['first_tick_s']:.1f} s, "
+          f"overriding {100 * result['override_fraction']:.0f}% of robot-ticks)")
+    return 0
