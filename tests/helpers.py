@@ -72,3 +72,49 @@ def read_until(stream, needle: bytes, seen: bytearray, found: threading.Event) -
         seen.extend(chunk)
         if needle in seen:
             found.set()
+
+
+CLONE_NEWNET = 0x40000000
+
+
+def _setns(fd: int) -> None:
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.setns(fd, CLONE_NEWNET) != 0:
+        raise OSError(ctypes.get_errno(), "setns(CLONE_NEWNET) failed")
+
+
+@contextmanager
+def loopback_netns(seconds: int = 600):
+    """This thread (and every process and thread it starts) inside a fresh network namespace in
+    which only loopback is up, so nothing can leave the machine. The namespace is held by
+    ``unshare -n sh -c 'ip link set lo up && exec sleep ...'`` (needs root; stopped by PID);
+    the thread returns to its own namespace afterwards. Raises OSError when it cannot."""
+    import time
+
+    holder = subprocess.Popen(["unshare", "-n", "sh", "-c",
+                               f"ip link set lo up && exec sleep {int(seconds)}"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    own = os.open("/proc/self/ns/net", os.O_RDONLY)
+    try:
+        end = time.monotonic() + 10
+        while Path(f"/proc/{holder.pid}/comm").read_text().strip() != "sleep":
+            if holder.poll() is not None or time.monotonic() > end:
+                err = holder.stderr.read().decode(errors="replace").strip() if holder.stderr \
+                    else ""
+                raise OSError(f"unshare -n failed ({err or holder.returncode})")
+            time.sleep(0.01)
+        fd = os.open(f"/proc/{holder.pid}/ns/net", os.O_RDONLY)
+        try:
+            _setns(fd)
+        finally:
+            os.close(fd)
+        try:
+            yield
+        finally:
+            _setns(own)
+    finally:
+        os.close(own)
+        holder.kill()
+        holder.wait(5)
