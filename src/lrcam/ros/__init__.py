@@ -2,8 +2,8 @@
 
 Only the modules that talk to ROS (:mod:`lrcam.ros.node`, :mod:`lrcam.ros.goals`,
 :mod:`lrcam.ros.sim`) import rospy; :mod:`lrcam.ros.team` (the fault rules and the control tick),
-:mod:`lrcam.ros.kinematics` and :mod:`lrcam.ros.settings` are plain Python, shared with a future
-ROS 2 node. See docs/ros.md.
+:mod:`lrcam.ros.kinematics`, :mod:`lrcam.ros.robots` and :mod:`lrcam.ros.settings` are plain
+Python, shared with the ROS 2 nodes (:mod:`lrcam.ros2`). See docs/ros.md.
 """
 
 from __future__ import annotations
