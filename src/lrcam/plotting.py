@@ -319,6 +319,32 @@ def plot_training(metrics_jsonl: str | Path, path: str | Path) -> None:
     plt.close(fig)
 
 
+def plot_sweep(runs: dict[str, list[dict]], path: str | Path) -> None:
+    """The validation success of every run of a sweep (one line per run) against agent-steps,
+    one panel per validation cell (team size, or a named scene)."""
+    keys = sorted({k for rows in runs.values() for r in rows for k in r
+                   if k.startswith("val_success_")},
+                  key=lambda k: (0, int(k[12:]), "") if k[12:].isdigit() else (1, 0, k))
+    fig, axes = plt.subplots(1, max(len(keys), 1), figsize=(4 * max(len(keys), 1), 3.6),
+                             dpi=110, squeeze=False)
+    for ax, k in zip(axes[0], keys, strict=False):
+        for name, rows in runs.items():
+            pts = [(r["agent_steps"] / 1e6, r[k]) for r in rows if k in r]
+            if pts:
+                ax.plot(*zip(*pts, strict=True), marker="o", ms=2, lw=1, label=name)
+        tail = k[12:]
+        ax.set_title(f"validation N = {tail}" if tail.isdigit() else f"validation {tail}")
+        ax.set_ylim(0, 1.02)
+        ax.set_xlabel("agent-steps [millions]")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("success rate")
+    if runs and keys:
+        axes[0][0].legend(fontsize=6)
+    fig.tight_layout()
+    atomic_write(path, lambda p: fig.savefig(p, format="png"))
+    plt.close(fig)
+
+
 def _validation_curves(ax: plt.Axes, steps: np.ndarray, rows: list, prefix: str) -> None:
     """One line per validation cell ``prefix + N`` (team size) or ``prefix + name`` (a named
     scene, e.g. the two-robot crossing) of a training run."""

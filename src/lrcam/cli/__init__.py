@@ -25,7 +25,7 @@ import warnings  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 from typing import Any  # noqa: E402
 
-from lrcam.cli import bench, hj, reproduce, ros, scoreboard, sim, train  # noqa: E402
+from lrcam.cli import bench, hj, reproduce, ros, scoreboard, sim, sweep, train  # noqa: E402
 from lrcam.cli.common import CliError, Parser  # noqa: E402
 
 __all__ = ["CliError", "build_parser", "console_main", "main"]
@@ -44,6 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     ros.register(sub)  # ros, ros-goals, ros-sim
     reproduce.register(sub)
     scoreboard.register(sub)
+    sweep.register(sub)
     bench.register(sub)
     return parser
 

@@ -11,7 +11,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -213,6 +214,33 @@ def suite_paths(args: argparse.Namespace) -> list[str] | None:
     if len(files) > 1 or (len(files) == 1 and Path(files[0]).is_dir()):
         return files
     return None
+
+
+def add_cluster_args(p: argparse.ArgumentParser, what: str = "cells") -> None:
+    """``--workers`` and ``--address``: run the command's independent {what} on Ray."""
+    g = p.add_argument_group("Ray (pip install 'lrcam[cluster]'; docs/cluster.md)")
+    g.add_argument("--workers", type=positive_int, help=f"run the {what} as Ray tasks on a "
+                   "local Ray of N worker processes, bound to 127.0.0.1")
+    g.add_argument("--address", help=f"run the {what} on the Ray cluster at ADDR (e.g. "
+                   "ray://head:10001 or head:6379)")
+
+
+@contextmanager
+def cluster_jobs(args: argparse.Namespace) -> Iterator[Any]:
+    """The :data:`lrcam.cluster.jobs.JobMap` the options ask for: this process alone (neither
+    option), or Ray tasks in a session started (and stopped) around the block."""
+    from lrcam.cluster.jobs import serial
+
+    if args.workers is None and args.address is None:
+        yield serial
+        return
+    if args.workers is not None and args.address is not None:
+        raise CliError("--workers starts a local Ray; --address joins a cluster: give one")
+    from lrcam.cluster.session import ray_session
+    from lrcam.cluster.tasks import ray_map
+
+    with ray_session(args.address, args.workers) as ray:
+        yield ray_map(ray)
 
 
 # ----------------------------------------------------------------------------------------------

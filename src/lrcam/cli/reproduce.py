@@ -8,11 +8,12 @@ input.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
 from lrcam import checks
-from lrcam.cli.common import check_output, positive_int, seed_value
+from lrcam.cli.common import add_cluster_args, check_output, cluster_jobs, positive_int, seed_value
 
 
 def register(sub: Any) -> None:
@@ -32,6 +33,7 @@ def register(sub: Any) -> None:
     p.add_argument("--training-logs", help="folder with the training runs' metrics.jsonl "
                    "(default: docs/results/training of the source checkout)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_cluster_args(p, "parts")
     p.set_defaults(func=cmd_reproduce)
 
 
@@ -48,8 +50,17 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         if getattr(args, name) is not None:
             settings[name] = getattr(args, name)
     plan = reproduce.Plan(seed=args.seed, parts=parts, **settings)
-    report = reproduce.run(out, plan, progress=not args.quiet, training_logs=args.training_logs,
-                           command=_command(args))
+    from lrcam.reproduce.runner import PartsFailed
+
+    try:
+        with cluster_jobs(args) as map_jobs:
+            report = reproduce.run(out, plan, progress=not args.quiet,
+                                   training_logs=args.training_logs, command=_command(args),
+                                   map_jobs=map_jobs)
+    except PartsFailed as err:
+        print(f"lrcam: error: {err}; the report of the others is {out / 'report.md'}",
+              file=sys.stderr)
+        return 1
     print(f"wrote {report}, {out / 'results.json'} and the figures in {out}")
     return 0
 

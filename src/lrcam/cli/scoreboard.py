@@ -8,8 +8,10 @@ from typing import Any
 
 from lrcam.cli.common import (
     CliError,
+    add_cluster_args,
     add_profile_args,
     check_output,
+    cluster_jobs,
     positive_int,
     seed_value,
     sim_config,
@@ -37,6 +39,7 @@ def register(sub: Any) -> None:
                    "comma-separated texts (e.g. 'random,mixed')")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_profile_args(p)
+    add_cluster_args(p)
     p.set_defaults(func=cmd_scoreboard)
 
 
@@ -81,8 +84,10 @@ def cmd_scoreboard(args: argparse.Namespace) -> int:
         if not options:
             raise CliError("--checkpoint applies to lrcam or lrcam-shield, neither is in "
                            "--policies")
-    complete = run_scoreboard(out, matrix, policies, settings, sim_config(args),
-                              progress=not args.quiet, policy_options=options)
-    state = "" if complete else " (partial)"
+    with cluster_jobs(args) as map_jobs:
+        complete = run_scoreboard(out, matrix, policies, settings, sim_config(args),
+                                  progress=not args.quiet, policy_options=options,
+                                  map_jobs=map_jobs)
+    state = "" if complete else " (partial: cells failed, see above; a rerun retries them)"
     print(f"wrote {out}/results.json, scoreboard.md, success_heatmap.png{state}")
-    return 0
+    return 0 if complete else 1

@@ -9,18 +9,19 @@ the measured cost.
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from tqdm.auto import tqdm
 
+from lrcam.cluster.jobs import JobMap, serial, tally
 from lrcam.config import SimConfig
 from lrcam.io import atomic_write_text
-from lrcam.policies import make_policy
 from lrcam.scoreboard import report
 from lrcam.scoreboard.matrix import Row
-from lrcam.scoreboard.run import Settings, run_all, saved_cells
+from lrcam.scoreboard.run import Settings, built_policy, run_all, saved_cells
 
 OUTPUTS = ("results.json", "scoreboard.md", "success_heatmap.png")
 
@@ -41,24 +42,41 @@ def write_reports(out: Path, rows: list[Row], policies: list[str], cells: list[d
 
 def run_scoreboard(out: Path, rows: list[Row], policies: list[str], settings: Settings,
                    sim: SimConfig, progress: bool = True,
-                   policy_options: dict[str, dict[str, Any]] | None = None) -> bool:
+                   policy_options: dict[str, dict[str, Any]] | None = None,
+                   map_jobs: JobMap = serial) -> bool:
     """Run the matrix into ``out`` and write the reports; True when every cell is done.
-    ``policy_options``: options per policy name (e.g. a checkpoint for lrcam)."""
-    built = {name: make_policy(name, sim, **(policy_options or {}).get(name, {}))
-             for name in policies}
+    ``policy_options``: options per policy name (e.g. a checkpoint for lrcam). ``map_jobs``
+    runs the cells not saved yet (:mod:`lrcam.cluster.jobs`; default: here, in order)."""
+    options = {name: (policy_options or {}).get(name, {}) for name in policies}
+    for name in policies:  # a bad option is refused before any cell runs
+        built_policy(name, options[name], sim)
     t0 = time.perf_counter()
     total = len(rows) * len(policies)
     cells: list[dict[str, Any]] = []
+    counts = {"done": 0, "failed": 0}
+    parallel = map_jobs is not serial
     with tqdm(total=total, desc="scoreboard", disable=not progress, unit="cell") as bar:
-        def done(cell: dict[str, Any], reused: bool) -> None:
-            bar.set_postfix_str(f"{cell['row']} / {cell['policy']}"
-                                + (" (saved)" if reused else ""))
+        def show(text: str, running: int) -> None:
+            if parallel:
+                text = f"{tally(running, counts['done'], counts['failed'])}; {text}"
+            bar.set_postfix_str(text)
             bar.update(1)
 
+        def done(cell: dict[str, Any], reused: bool, running: int) -> None:
+            counts["done"] += 1
+            show(f"{cell['row']} / {cell['policy']}" + (" (saved)" if reused else ""), running)
+
+        def failed(label: str, error: str, running: int) -> None:
+            counts["failed"] += 1
+            tqdm.write(f"lrcam: cell {label} failed: {error}", file=sys.stderr)
+            show(f"{label} failed", running)
+
         try:
-            cells = run_all(out, rows, built, sim, settings, done)
+            cells = run_all(out, rows, options, sim, settings, done, map_jobs, failed)
         finally:
-            if len(cells) < total:  # interrupted: report what is saved, marked partial
+            if len(cells) < total:  # interrupted or failed: report what is saved, as partial
                 write_reports(out, rows, policies, saved_cells(out, rows, policies, settings),
                               settings, None)
+    if len(cells) < total:
+        return False
     return write_reports(out, rows, policies, cells, settings, time.perf_counter() - t0)

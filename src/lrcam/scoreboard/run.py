@@ -4,7 +4,9 @@ A cell's result is written atomically to ``OUT/cells/<row>__<policy>.json`` with
 ran under (trials, repeats, seed); a second run on the same folder with the same settings skips
 the cells already there, so an interrupted scoreboard resumes where it stopped. A cell whose
 policy refuses the scene (one line: e.g. more robots than it supports) is recorded as not run,
-with that line.
+with that line. The cells that are not saved yet are dispatched through a
+:data:`lrcam.cluster.jobs.JobMap` (default: one after another in this process; ``--workers`` or
+``--address``: as Ray tasks, docs/cluster.md), each saved as its result comes back.
 """
 
 from __future__ import annotations
@@ -16,10 +18,11 @@ from pathlib import Path
 from typing import Any
 
 from lrcam import scenarios
+from lrcam.cluster.jobs import Job, JobMap, serial
 from lrcam.config import SimConfig
 from lrcam.evaluation import evaluate
 from lrcam.io import atomic_write_text
-from lrcam.policies import Policy
+from lrcam.policies import Policy, make_policy
 from lrcam.scoreboard.matrix import Row
 
 
@@ -79,24 +82,60 @@ def cells(rows: list[Row], policies: list[str]) -> Iterator[tuple[Row, str]]:
             yield row, name
 
 
-def run_all(out: Path, rows: list[Row], policies: dict[str, Policy], sim: SimConfig,
-            settings: Settings, done: Callable[[dict[str, Any], bool], None] | None = None,
-            ) -> list[dict[str, Any]]:
-    """Run (or reuse) every cell in order; ``done(cell, reused)`` after each. Returns the cells
-    finished so far (all of them unless interrupted, in which case the exception propagates
-    after the finished ones were saved)."""
-    finished: list[dict[str, Any]] = []
-    for row, name in cells(rows, list(policies)):
-        path = cell_path(out, row, name)
-        cell = read_cell(path, settings)
-        reused = cell is not None
+_BUILT: dict[tuple[Any, ...], Policy] = {}
+
+
+def built_policy(name: str, options: dict[str, Any], sim: SimConfig) -> Policy:
+    """The policy ``name`` with ``options``, built once per process (a worker that runs several
+    cells of one policy builds and compiles it once)."""
+    key = (name, tuple(sorted(options.items())), sim)
+    if key not in _BUILT:
+        _BUILT[key] = make_policy(name, sim, **options)
+    return _BUILT[key]
+
+
+def cell_job(row: Row, name: str, options: dict[str, Any], sim: SimConfig,
+             settings: Settings) -> dict[str, Any]:
+    """One cell, wherever it runs: :func:`run_cell` with the policy built from its name and
+    options (what a Ray task receives instead of the policy itself)."""
+    return run_cell(row, name, built_policy(name, options, sim), sim, settings)
+
+
+def run_all(out: Path, rows: list[Row], policies: dict[str, dict[str, Any]], sim: SimConfig,
+            settings: Settings, done: Callable[[dict[str, Any], bool, int], None] | None = None,
+            map_jobs: JobMap = serial,
+            failed: Callable[[str, str, int], None] | None = None) -> list[dict[str, Any]]:
+    """Run (or reuse) every cell; ``policies`` maps each name to its options. Saved cells are
+    reported first, then each new one as it is saved: ``done(cell, reused, running)``; a cell
+    that failed (only a parallel ``map_jobs`` reports one, the others go on) is
+    ``failed(label, error, running)`` and is not saved. Returns the cells finished, in matrix
+    order (all of them unless one failed or the run was interrupted; an interrupt propagates
+    after the finished cells were saved)."""
+    order = list(cells(rows, list(policies)))
+    finished: dict[int, dict[str, Any]] = {}
+    todo: list[int] = []
+    for k, (row, name) in enumerate(order):
+        cell = read_cell(cell_path(out, row, name), settings)
         if cell is None:
-            cell = run_cell(row, name, policies[name], sim, settings)
-            atomic_write_text(path, json.dumps(cell, indent=1) + "\n")
-        finished.append(cell)
+            todo.append(k)
+            continue
+        finished[k] = cell
         if done is not None:
-            done(cell, reused)
-    return finished
+            done(cell, True, 0)
+    jobs = [Job(f"{order[k][0].name} / {order[k][1]}",
+                (order[k][0], order[k][1], policies[order[k][1]], sim, settings)) for k in todo]
+    for result in map_jobs(cell_job, jobs):
+        k = todo[result.index]
+        if result.error is not None:
+            if failed is not None:
+                failed(jobs[result.index].label, result.error, result.running)
+            continue
+        row, name = order[k]
+        atomic_write_text(cell_path(out, row, name), json.dumps(result.value, indent=1) + "\n")
+        finished[k] = result.value
+        if done is not None:
+            done(result.value, False, result.running)
+    return [finished[k] for k in sorted(finished)]
 
 
 def saved_cells(out: Path, rows: list[Row], policies: list[str], settings: Settings

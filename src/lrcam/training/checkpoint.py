@@ -68,6 +68,13 @@ def read_config(path: str | Path) -> TrainConfig:
     return _train_state(Path(path))[1]
 
 
+def read_progress(path: str | Path) -> dict[str, Any]:
+    """The progress a train checkpoint was saved at (iteration, agent_steps, wall_s, ...)."""
+    p = Path(path)
+    _train_state(p)  # a policy checkpoint or a broken one is refused as load_train refuses it
+    return dict(json_field(read_state(p), "progress", p))
+
+
 def load_train(path: str | Path, opt_template_fn: Any) -> dict[str, Any]:
     """A train checkpoint: config, params, opt_state, key, progress, profile."""
     p = Path(path)
