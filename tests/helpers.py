@@ -72,3 +72,24 @@ def read_until(stream, needle: bytes, seen: bytearray, found: threading.Event) -
         seen.extend(chunk)
         if needle in seen:
             found.set()
+
+
+ROOT = Path(__file__).resolve().parents[1]
+# Every test that starts Ray runs its Ray part through this script: a loopback-only network
+# namespace (and a PID namespace, so killing it ends every Ray process); see docs/cluster.md.
+LOOPBACK_NS = ROOT / "scripts" / "loopback-ns"
+
+
+def loopback_env(**extra: str) -> dict[str, str]:
+    """The environment for a child lrcam: this one, with PYTHONPATH made absolute (Ray's
+    workers start in other folders) and ``extra``."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1", **extra)
+    if env.get("PYTHONPATH"):
+        env["PYTHONPATH"] = os.pathsep.join(str(Path(p).resolve())
+                                            for p in env["PYTHONPATH"].split(os.pathsep) if p)
+    return env
+
+
+def in_loopback(argv: list[str]) -> list[str]:
+    """``lrcam ARGV`` run inside :data:`LOOPBACK_NS`."""
+    return [str(LOOPBACK_NS), sys.executable, "-m", "lrcam", *argv]

@@ -8,6 +8,7 @@ results, experiment state) go to ``DIR/tune``. Population-based training is not 
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import sys
@@ -20,11 +21,18 @@ from tqdm.auto import tqdm
 from lrcam.cluster.jobs import one_line, tally
 from lrcam.cluster.sweep import RunSpec, run_folder, train_run
 
+ERROR_KEY = "lrcam_error"
+
 
 def _trial(config: dict[str, Any], specs: list[RunSpec], out: str) -> None:
-    """One Tune trial: the run ``specs[config["run"]]``, reported to Tune when it ends."""
+    """One Tune trial: the run ``specs[config["run"]]``, reported to Tune when it ends. A run
+    that raises reports its error as one line (:data:`ERROR_KEY`) before the trial fails."""
     spec = specs[config["run"]]
-    last = train_run(str(run_folder(Path(out), spec)), spec.config)
+    try:
+        last = train_run(str(run_folder(Path(out), spec)), spec.config)
+    except Exception as err:
+        tune.report({ERROR_KEY: one_line(err)})
+        raise
     tune.report({k: v for k, v in last.items() if isinstance(v, int | float)
                  and not isinstance(v, bool) and math.isfinite(v)})
 
@@ -52,25 +60,18 @@ class _Progress(tune.Callback):
         self.bar.update(1)
         self._show()
 
+    def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict,
+                        **info: Any) -> None:
+        if ERROR_KEY in result:
+            self.errors[self._name(trial)] = str(result[ERROR_KEY])
+
     def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
         self.running -= 1
-        error = _error_line(trial)
-        self.errors[self._name(trial)] = error
-        tqdm.write(f"lrcam: run {self._name(trial)} failed: {error}", file=sys.stderr)
+        name = self._name(trial)
+        error = self.errors.setdefault(name, "its worker failed (the trace is in DIR/tune)")
+        tqdm.write(f"lrcam: run {name} failed: {error}", file=sys.stderr)
         self.bar.update(1)
         self._show()
-
-
-def _error_line(trial: Any) -> str:
-    """The one-line cause of a failed trial (the exception its run raised)."""
-    return _cause(trial.get_pickled_error()) or "failed (its traceback is in DIR/tune)"
-
-
-def _cause(err: BaseException | None) -> str | None:
-    if err is None:
-        return None
-    cause = getattr(err, "cause", None)
-    return one_line(cause if isinstance(cause, BaseException) else err)
 
 
 def run_sweep(specs: list[RunSpec], todo: list[RunSpec], out: Path, progress: bool = True
@@ -82,6 +83,8 @@ def run_sweep(specs: list[RunSpec], todo: list[RunSpec], out: Path, progress: bo
         return errors
     names = [s.name for s in todo]
     os.environ["RAY_AIR_NEW_OUTPUT"] = "0"  # Tune's tables off: the bar below is the progress
+    for logger in ("ray.tune", "ray.air", "ray.train"):  # a failure is one line, said below
+        logging.getLogger(logger).setLevel(logging.CRITICAL)
     trainable = tune.with_resources(
         tune.with_parameters(_trial, specs=todo, out=str(out.resolve())), {"cpu": 1})
     with tqdm(total=len(specs), initial=len(specs) - len(todo), desc="sweep", unit="run",
@@ -102,5 +105,6 @@ def run_sweep(specs: list[RunSpec], todo: list[RunSpec], out: Path, progress: bo
         result = grid[i]
         name = names[(result.config or {})["run"]]
         if result.error is not None and name not in errors:
-            errors[name] = _cause(result.error) or "failed"
+            cause = getattr(result.error, "cause", None)
+            errors[name] = one_line(cause if isinstance(cause, BaseException) else result.error)
     return errors
