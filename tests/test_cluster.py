@@ -7,9 +7,11 @@ cache (so only the first one compiles)."""
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 
 import pytest
@@ -162,6 +164,8 @@ def _cells(folder):
     for f in sorted((folder / "cells").glob("*.json")):
         cell = json.loads(f.read_text())
         cell["result"].pop("wall_time_s")
+        for timing in ("wall_s", "load_1min"):  # the cell's own timing, not its result
+            cell.pop(timing, None)
         out[f.name] = cell
     return out
 
@@ -180,12 +184,17 @@ def test_cells_on_a_joined_cluster_equal_the_single_process_ones(tmp_path):
     rep = ["reproduce", "--out", str(tmp_path / "rep-ray"), "--only", "training", "--quiet",
            "--address", "127.0.0.1:6379"]
     lrcam = [sys.executable, "-m", "lrcam"]
+    # Ray's socket paths under --temp-dir must stay within AF_UNIX's 107 bytes: a short folder.
+    temp = tempfile.mkdtemp(prefix="lrcam-ray-", dir="/tmp")
     script = (f"{ray} start --head --port 6379 --num-cpus 2 --node-ip-address 127.0.0.1 "
-              f"--include-dashboard false --disable-usage-stats --temp-dir {tmp_path / 't'} "
+              f"--include-dashboard false --disable-usage-stats --temp-dir {temp} "
               f">/dev/null && {' '.join(map(repr, lrcam + board))} && "
               f"{' '.join(map(repr, lrcam + rep))}; code=$?; {ray} stop >/dev/null; exit $code")
-    done = subprocess.run(in_loopback([])[:1] + ["sh", "-c", script], capture_output=True,
-                          text=True, env=loopback_env(), timeout=600)
+    try:
+        done = subprocess.run(in_loopback([])[:1] + ["sh", "-c", script], capture_output=True,
+                              text=True, env=loopback_env(), timeout=600)
+    finally:
+        shutil.rmtree(temp, ignore_errors=True)
     assert done.returncode == 0, done.stderr
     assert done.stderr.count("joined the Ray cluster at 127.0.0.1:6379 (2 CPUs)") == 2
     ours = _cells(tmp_path / "ray")
@@ -198,7 +207,8 @@ def test_cells_on_a_joined_cluster_equal_the_single_process_ones(tmp_path):
 def _no_times(text):
     import re
 
-    return re.sub(r"\d+(\.\d+)? ?(s|min)\b|wall[^\n]*", "", text)
+    text = re.sub(r"## Wall time.*?(?=\n## |\Z)", "", text, flags=re.S)  # the parts' times
+    return re.sub(r"Made by[^\n]*|\d+(\.\d+)? ?(s|min)\b|wall[^\n]*", "", text)
 
 
 @pytest.mark.parametrize("argv", [
