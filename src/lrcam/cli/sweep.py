@@ -21,6 +21,9 @@ def register(sub: Any) -> None:
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config setting (TOML value, e.g. lr_actor=1e-4, "
                    "'agents=[3,4]', model.hidden=64); give a key several times to sweep it")
+    p.add_argument("--init", help="every new run starts from this policy's weights (e.g. the "
+                   "shipped one) instead of a fresh initialisation; on a cluster the path must "
+                   "exist on every machine")
     p.add_argument("--out", required=True, help="sweep folder: runs/NAME (as lrcam train writes "
                    "them), summary.md, summary.json, validation_curves.png (a rerun resumes)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -41,12 +44,12 @@ def seed_list(text: str) -> list[int]:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from lrcam.cluster.session import import_ray, ray_session
     from lrcam.cluster.summary import write_summary
-    from lrcam.cluster.sweep import plan_runs, run_folder, run_state
+    from lrcam.cluster.sweep import check_init, plan_runs, run_folder, run_state
 
     check_output(args.out, "--out", folder=True)
     if args.workers is not None and args.address is not None:
         raise CliError("--workers starts a local Ray; --address joins a cluster: give one")
-    specs = plan_runs(args.config, seed_list(args.seeds), args.sets)
+    specs = plan_runs(args.config, seed_list(args.seeds), args.sets, args.init)
     import_ray("lrcam sweep")
     out = Path(args.out)
     todo = [s for s in specs if run_state(run_folder(out, s), s.config) != "finished"]
@@ -58,6 +61,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         from lrcam.cluster.tune import run_sweep
 
         with ray_session(args.address, args.workers):
+            check_init([s for s in todo if run_state(run_folder(out, s), s.config) == "new"])
             errors = run_sweep(specs, todo, out, progress=not args.quiet)
     write_summary(out, specs, errors, _command(args))
     print(f"wrote {out}/summary.md, summary.json, validation_curves.png and runs/ "
@@ -68,4 +72,5 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 def _command(args: argparse.Namespace) -> str:
     words = ["lrcam sweep"] + ([f"--config {args.config}"] if args.config else [])
     words += [f"--seeds {args.seeds}"] + [f"--set {s}" for s in args.sets]
+    words += [f"--init {args.init}"] if args.init else []
     return " ".join(words + [f"--out {args.out}"])

@@ -61,14 +61,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         cfg = dataclasses.replace(cfg, iterations=args.iterations)
     init = None
     if args.init:
-        from lrcam.learned.checkpoint import load_policy_checkpoint
+        from lrcam.training.train import init_params_from
 
         if args.resume:
             raise ValueError("--init starts a new run; it cannot be combined with --resume")
-        agent, init, _ = load_policy_checkpoint(args.init)
-        if agent.nets.cfg != cfg.model or agent.obs != cfg.observation:
-            raise ValueError(f"--init {args.init!r}: its model/observation settings differ "
-                             "from the config's")
+        init = init_params_from(args.init, cfg)
     result = train(cfg, out, resume=args.resume, progress=not args.quiet, init_params=init)
     keys = [k for k in result if k.startswith(("val_success", "train_success", "iteration",
                                               "agent_steps", "wall_s", "best"))]

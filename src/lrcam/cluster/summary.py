@@ -61,9 +61,9 @@ def markdown(runs: list[dict[str, Any]], across: dict[str, dict[str, float]], co
     heads = [f"N = {c}" if c.isdigit() else c for c in cells]
     lines = ["# Sweep summary", "", f"`{command}`", "",
              "Validation success at each run's best iteration (difficult scene per team size N, "
-             "the two-robot crossing where trained).", "",
-             "| run | state | best it | " + " | ".join(heads)
-             + " | agent-steps | wall [min] |",
+             "the two-robot crossing, random squares and mixed teams where trained).", "",
+             "| " + " | ".join(["run", "state", "best it", *heads, "agent-steps", "wall [min]"])
+             + " |",
              "|---|---|---|" + "---|" * len(cells) + "---|---|"]
     for r in runs:
         state = r["state"] if not r["error"] else f"failed: {r['error']}"
@@ -71,8 +71,9 @@ def markdown(runs: list[dict[str, Any]], across: dict[str, dict[str, float]], co
             state += f" ({r['iteration']}/{r['iterations']})"
         vals = [f"{r['best_val_success'][c]:.3f}" if c in r["best_val_success"] else "-"
                 for c in cells]
-        lines.append(f"| {r['name']} | {state} | {r['best_iteration'] or '-'} | "
-                     + " | ".join(vals) + f" | {r['agent_steps']:,} | {r['wall_s'] / 60:.1f} |")
+        lines.append("| " + " | ".join([r["name"], state, str(r["best_iteration"] or "-"), *vals,
+                                        f"{r['agent_steps']:,}", f"{r['wall_s'] / 60:.1f}"])
+                     + " |")
     if across:
         lines += ["", "Across the finished runs (min .. max, mean ± std):", ""]
         for c, s in across.items():

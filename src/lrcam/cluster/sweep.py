@@ -22,12 +22,14 @@ from lrcam.training.config import TrainConfig, config_from_dict
 @dataclass(frozen=True)
 class RunSpec:
     """One run of a sweep: its folder name, seed, the ``--set`` values that vary across the
-    sweep (key, value), and the full training config."""
+    sweep (key, value), the full training config, and the policy it starts from (``--init``;
+    None: a fresh initialisation)."""
 
     name: str
     seed: int
     varied: tuple[tuple[str, Any], ...]
     config: TrainConfig
+    init: str | None = None
 
 
 def parse_set(text: str) -> tuple[str, Any]:
@@ -60,10 +62,15 @@ def _label(value: Any) -> str:
                   str(value).lower())
 
 
-def plan_runs(config: str | None, seeds: list[int], sets: list[str]) -> list[RunSpec]:
+def plan_runs(config: str | None, seeds: list[int], sets: list[str], init: str | None = None
+              ) -> list[RunSpec]:
     """Every run of the sweep, combinations of the ``--set`` values in the order given, seeds
     innermost. A key given once applies to every run; a key given several times is swept (and
-    named in the runs' folder names). Each config is checked here (one-line ValueError)."""
+    named in the runs' folder names). Each config is checked here (one-line ValueError);
+    ``init`` (the policy every new run starts from) is made absolute, since the trials run in
+    other folders, and checked by :func:`check_init`."""
+    if init is not None:
+        init = str(Path(init).resolve())
     base = read_toml(config, "config file") if config else {}
     where = Path(config).name if config else "config"
     values: dict[str, list[Any]] = {}
@@ -82,10 +89,21 @@ def plan_runs(config: str | None, seeds: list[int], sets: list[str]) -> list[Run
             shown = ", ".join(f"{k}={v!r}" for k, v in zip(keys, combo, strict=True))
             cfg = config_from_dict(data, f"{where} with {shown}" if shown else where)
             name = "__".join([f"{k}={_label(v)}" for k, v in varied] + [f"seed-{seed}"])
-            runs.append(RunSpec(name, seed, varied, cfg))
+            runs.append(RunSpec(name, seed, varied, cfg, init))
     if len({r.name for r in runs}) < len(runs):
         raise ValueError("--set gives one value twice; every run needs its own settings")
     return runs
+
+
+def check_init(specs: list[RunSpec]) -> None:
+    """Each run's ``init`` policy fits its config (one-line ValueError, CheckpointError for a
+    broken file). It imports JAX: call it once Ray has started its processes (a fork after JAX
+    has started its threads may deadlock)."""
+    from lrcam.training.train import init_params_from
+
+    for spec in specs:
+        if spec.init is not None:
+            init_params_from(spec.init, spec.config)
 
 
 def run_folder(out: Path, spec: RunSpec) -> Path:
@@ -111,14 +129,18 @@ def run_state(folder: Path, cfg: TrainConfig) -> str:
     return "finished" if done and (folder / "policy.msgpack").exists() else "unfinished"
 
 
-def train_run(folder: str, cfg: TrainConfig) -> dict[str, Any]:
-    """Train the run in ``folder``, or continue it from its checkpoint (its own config, which
-    the sweep's may only extend: ``iterations``, ``time_budget_min``); the last progress
-    record. What each sweep trial runs, on whichever machine."""
-    from lrcam.training.train import resume_config, train
+def train_run(folder: str, cfg: TrainConfig, init: str | None = None) -> dict[str, Any]:
+    """Train the run in ``folder`` (from the policy ``init`` if given), or continue it from its
+    checkpoint (its own config, which the sweep's may only extend: ``iterations``,
+    ``time_budget_min``); the last progress record. What each sweep trial runs, on whichever
+    machine."""
+    from lrcam.training.train import init_params_from, resume_config, train
 
     path = Path(folder)
     resume = (path / "checkpoint.msgpack").exists()
+    params = None
     if resume:
         cfg = resume_config(path, cfg, "the sweep's config")
-    return train(cfg, path, resume=resume, progress=False)
+    elif init is not None:
+        params = init_params_from(init, cfg)
+    return train(cfg, path, resume=resume, progress=False, init_params=params)

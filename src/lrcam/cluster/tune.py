@@ -29,7 +29,7 @@ def _trial(config: dict[str, Any], specs: list[RunSpec], out: str) -> None:
     that raises reports its error as one line (:data:`ERROR_KEY`) before the trial fails."""
     spec = specs[config["run"]]
     try:
-        last = train_run(str(run_folder(Path(out), spec)), spec.config)
+        last = train_run(str(run_folder(Path(out), spec)), spec.config, spec.init)
     except Exception as err:
         tune.report({ERROR_KEY: one_line(err)})
         raise

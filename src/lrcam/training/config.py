@@ -20,7 +20,8 @@ from lrcam.learned.observation import ObservationConfig
 from lrcam.rewards import DEFAULT_DANGER_GAIN, REWARD_KINDS
 
 META_MODES = ("fomaml", "maml", "multitask")
-TRAIN_SCENARIOS = ("difficult", "moderate", "crossing")
+TRAIN_SCENARIOS = ("difficult", "moderate", "crossing", "random")
+RANDOM_CONTROLLERS = ("goal", "path", "wanderer")
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,14 @@ class TrainConfig:
             (180 = head-on), so the pair meets at every angle, not only at one.
         radius_range: difficult-scenario radius drawn per episode [m] (paper: 1.5 to 1.7).
         max_frozen: up to this many frozen robots per episode (drawn 0..max_frozen).
+        density_range: ``random`` scene: robots per m^2, drawn log-uniformly per task and
+            iteration (default: the scoreboard's sparse to dense presets, 0.056 to 0.22).
+        controllers: ``random`` scene: default controllers drawn per robot and episode from
+            goal, path, wanderer (lrcam.scenarios.random).
+        max_unfiltered: mixed teams: per task and iteration up to this many moving robots
+            (drawn 0..max, at least one robot left filtered; which ones at random per episode)
+            do not run the layer: they follow their default controller, do not cooperate and
+            take no part in the loss.
         stop_and_stay_prob: share of episodes with stop-and-stay (the rest: finished robots leave).
         envs_per_task: episodes running side by side per task.
         steps: rollout chunk per iteration [steps]; episodes run on across chunks (a finished
@@ -83,6 +92,9 @@ class TrainConfig:
     crossing_angle_range: tuple[float, float] = (30.0, 180.0)
     radius_range: tuple[float, float] = (1.5, 1.7)
     max_frozen: int = 1
+    density_range: tuple[float, float] = (0.056, 0.22)
+    controllers: tuple[str, ...] = ("goal",)
+    max_unfiltered: int = 0
     stop_and_stay_prob: float = 0.8
     envs_per_task: int = 16
     steps: int = 64
@@ -164,6 +176,17 @@ class TrainConfig:
         if self.meta not in META_MODES:
             raise ValueError(f"meta must be one of {META_MODES}, got {self.meta!r}")
         int_in(self.max_frozen, "max_frozen", 0)
+        int_in(self.max_unfiltered, "max_unfiltered", 0)
+        pair = self.density_range
+        if (not isinstance(pair, tuple) or len(pair) != 2
+                or number_in(pair[0], "density_range", 0.0, 1.0, lo_open=True)
+                > number_in(pair[1], "density_range", 0.0, 1.0, lo_open=True)):
+            raise ValueError(f"density_range must be two densities 0 < lo <= hi <= 1 "
+                             f"[robots/m^2], got {pair!r}")
+        if (not isinstance(self.controllers, tuple) or not self.controllers
+                or any(c not in RANDOM_CONTROLLERS for c in self.controllers)):
+            raise ValueError(f"controllers must be a list of {'/'.join(RANDOM_CONTROLLERS)}, "
+                             f"got {self.controllers!r}")
         number_in(self.stop_and_stay_prob, "stop_and_stay_prob", 0.0, 1.0)
 
     def _check_numbers(self) -> None:

@@ -26,7 +26,7 @@ from lrcam.learned.agent import Agent
 from lrcam.learned.checkpoint import CheckpointError
 from lrcam.policies.hj_common import load_hj
 from lrcam.rewards import RewardConfig
-from lrcam.scenarios.base import EpisodeSpec
+from lrcam.scenarios.base import EpisodeSpec, pad_waypoints
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import TrainConfig, differences
 from lrcam.training.ppo import TrainState, make_optimizer, update
@@ -59,21 +59,35 @@ def sample_tasks(cfg: TrainConfig, sim: SimConfig, tasks: list[Task], rng: np.ra
     (:func:`team_groups`), the group's tasks contiguous."""
     specs = []
     for k, task in enumerate(tasks):
+        frozen = int(rng.integers(0, min(cfg.max_frozen, task.agents - 1) + 1))
         options: dict[str, Any] = {
             "num_agents": task.agents,
-            "num_frozen": int(rng.integers(0, min(cfg.max_frozen, task.agents - 1) + 1)),
+            "num_frozen": frozen,
             "stop_and_stay": bool(rng.random() < cfg.stop_and_stay_prob),
         }
+        moving = task.agents - frozen
+        unfiltered = int(rng.integers(0, min(cfg.max_unfiltered, moving - 1) + 1))
+        if unfiltered:
+            options["num_filtered"] = moving - unfiltered
+            options["filtered_random"] = True
         if task.scenario == "difficult":
             options["radius"] = float(rng.uniform(*cfg.radius_range))
+        elif task.scenario == "random":
+            lo, hi = cfg.density_range
+            options["density"] = float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+            options["controllers"] = cfg.controllers
         elif task.scenario == "crossing":
             lo, hi = cfg.crossing_angle_range
             options["angle_deg"] = (lo + hi) / 2
             options["angle_jitter_deg"] = (hi - lo) / 2
         sc = scenarios.make_config(task.scenario, **options)
         specs.append(scenarios.sample(jax.random.fold_in(key, k), sc, sim, cfg.envs_per_task))
-    return tuple(jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *[specs[k] for k in g])
-                 for g in team_groups(tasks))
+    groups = []
+    for g in team_groups(tasks):  # paths padded to the group's longest (fixed by the config)
+        w = max(specs[k].waypoints.shape[2] for k in g)
+        padded = [pad_waypoints(specs[k], w) for k in g]
+        groups.append(jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *padded))
+    return tuple(groups)
 
 
 def batch_stats(batches: tuple[Batch, ...], max_agents: int) -> dict[str, float]:

@@ -137,7 +137,8 @@ def collect(
     def body(c: Carry, k: Array) -> tuple[Carry, Transition]:
         k_act, k_reset = jax.random.split(k)
         st, spec, fr, mem = c.state, c.spec, c.frame, c.memory
-        alive = st.status == TRAVELLING
+        # Mixed teams: a robot outside spec.filtered follows its default and is not trained.
+        alive = (st.status == TRAVELLING) & spec.filtered
         action, new_mem, extras = act_step(agent, params, fr, mem, k_act, greedy)
         action = jnp.where(alive, action, env.FOLLOW)
         logp_all = jax.nn.log_softmax(extras["logits"])

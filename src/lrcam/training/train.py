@@ -39,14 +39,26 @@ from lrcam.training.loop import Run, batch_stats, carry_state, new_run, resume_r
 VALIDATION_SEED = 10_007  # validation episodes; `lrcam evaluate` defaults to seed 0
 
 
-def validation_cells(counts: tuple[int, ...]) -> list[tuple[str, str, Any]]:
+def validation_cells(counts: tuple[int, ...], cfg: TrainConfig | None = None
+                     ) -> list[tuple[str, str, Any]]:
     """(metric suffix, scenario, config) of each validation cell: difficult r = 1.7 for every
-    team size, and the two-robot 90-degree crossing when pairs are trained."""
+    team size, and the two-robot 90-degree crossing when pairs are trained. A run that trains
+    on the random scene also validates on it (16 robots, the scoreboard's sparse and dense
+    presets, its default controllers, one frozen robot in the sparse one), and one with mixed
+    teams on the circle of 6 with 3 robots filtered (drawn per episode)."""
     cells: list[tuple[str, str, Any]] = [
         (str(n), "difficult", scenarios.make_config("difficult", num_agents=n, radius=1.7))
         for n in counts]
     if 2 in counts:
         cells.append(("crossing", "crossing", scenarios.make_config("crossing", num_agents=2)))
+    if cfg is not None and "random" in cfg.scenarios:
+        for preset, frozen in (("sparse", 1), ("dense", 0)):
+            cells.append((f"random_{preset}", "random", scenarios.make_config(
+                "random", num_agents=16, preset=preset, num_frozen=frozen,
+                controllers=cfg.controllers)))
+    if cfg is not None and cfg.max_unfiltered:
+        cells.append(("mixed", "difficult", scenarios.make_config(
+            "difficult", num_agents=6, radius=1.7, num_filtered=3, filtered_random=True)))
     return cells
 
 
@@ -56,7 +68,7 @@ def validate(agent: Agent, params: Any, sim: SimConfig, cfg: TrainConfig,
     policy = make_policy(agent, params, sim, gate=cfg.validation_gate)
     out: dict[str, float] = {}
     succ, restr = [], []
-    for name, kind, sc in validation_cells(counts):
+    for name, kind, sc in validation_cells(counts, cfg):
         r = evaluate(policy, kind, sc, sim, trials=cfg.eval_trials, repeats=1,
                      seed=VALIDATION_SEED, progress=False)
         s = r.stat("success_rate")["mean"] or 0.0
@@ -97,6 +109,21 @@ def config_toml(cfg: TrainConfig) -> str:
         else:
             top.append(f"{f.name} = {val(v)}")
     return "\n".join(top) + "\n\n" + "\n".join(tables)
+
+
+def init_params_from(path: str | Path, cfg: TrainConfig) -> Any:
+    """The network parameters of the policy at ``path``, to start a run of ``cfg`` from
+    (fine-tuning). Its model and observation settings must be the config's, except the
+    neighbour count ``top_k``: the encoder reads any number of slots with the same weights.
+    One-line ValueError otherwise (a broken file: CheckpointError)."""
+    from lrcam.learned.checkpoint import load_policy_checkpoint
+
+    agent, params, _ = load_policy_checkpoint(path)
+    obs = dataclasses.replace(agent.obs, top_k=cfg.observation.top_k)
+    if agent.nets.cfg != cfg.model or obs != cfg.observation:
+        raise ValueError(f"--init {str(path)!r}: its model/observation settings differ from "
+                         "the config's")
+    return params
 
 
 def train(cfg: TrainConfig, run_dir: str | Path, sim: SimConfig | None = None,

@@ -1,0 +1,105 @@
+"""Training on the scene families beyond the circle: random squares (density drawn per task
+and iteration, mixed default controllers), mixed teams (robots that do not run the layer and
+take no part in the loss), validation on those families, fine-tuning from a policy with another
+neighbour count; a run on them resumes to the same parameters as a straight one."""
+
+import dataclasses
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from lrcam import env
+from lrcam.config import SimConfig
+from lrcam.learned import checkpoint as policy_ckpt
+from lrcam.learned.observation import ObservationConfig
+from lrcam.policies.lrcam import shipped_checkpoint
+from lrcam.training.config import TrainConfig
+from lrcam.training.loop import sample_tasks, tasks_of
+from lrcam.training.train import init_params_from, train, validation_cells
+
+SCENES = TrainConfig(
+    agents=(6,), scenarios=("random", "difficult"), controllers=("goal", "path", "wanderer"),
+    max_unfiltered=2, max_frozen=1, envs_per_task=4, minibatches=2, steps=16, epochs=1,
+    iterations=2, eval_every=100, eval_trials=4, checkpoint_every=1, heatup_iterations=0,
+    observation=ObservationConfig(top_k=3),
+)
+
+
+def test_random_tasks_draw_densities_controllers_and_mixed_teams_in_range():
+    cfg = dataclasses.replace(SCENES, envs_per_task=8, density_range=(0.05, 0.4))
+    tasks = tasks_of(cfg)
+    sides, unfiltered, controllers = [], set(), set()
+    for i in range(40):
+        (spec,) = sample_tasks(cfg, SimConfig(), tasks, np.random.default_rng(i),
+                               jax.random.key(i))
+        xy = np.concatenate([np.asarray(spec.start[:8, :, :2]), np.asarray(spec.goal[:8])],
+                            axis=1)  # the random task's episodes come first in the group
+        sides.append(float(np.ptp(xy, axis=1).max()))
+        moving = ~np.asarray(spec.frozen)
+        filt = np.asarray(spec.filtered)
+        assert not (filt & ~moving).any()  # frozen robots never count as filtered
+        counts = (moving & ~filt).sum(axis=1)
+        assert len(set(counts[:8])) == 1  # one draw per task and iteration
+        assert (filt.sum(axis=1) >= 1).all()
+        unfiltered.add(int(counts[0]))
+        controllers |= set(np.asarray(spec.controller[:8]).ravel().tolist())
+    # L = sqrt(6 / density): from 3.9 m (0.4 robots/m^2) to 11 m (0.05).
+    assert max(sides) <= np.sqrt(6 / 0.05)
+    assert max(sides) > 7.0 and min(sides) < 5.0
+    assert unfiltered == {0, 1, 2}
+    assert len(controllers) == 3
+    with pytest.raises(ValueError, match="density_range"):
+        TrainConfig(density_range=(0.3, 0.1))
+    with pytest.raises(ValueError, match="controllers must be a list of goal/path/wanderer"):
+        TrainConfig(controllers=("goal", "teleport"))
+
+
+def test_validation_covers_the_trained_families():
+    names = [c[0] for c in validation_cells((6,), SCENES)]
+    assert names == ["6", "random_sparse", "random_dense", "mixed"]
+    assert [c[0] for c in validation_cells((2, 3))] == ["2", "3", "crossing"]
+
+
+def test_a_run_on_random_scenes_and_mixed_teams_resumes_to_the_same_parameters(tmp_path):
+    init = init_params_from(shipped_checkpoint(), SCENES)  # other top_k than the shipped one
+    straight = train(SCENES, tmp_path / "a", progress=False, init_params=init)
+    train(dataclasses.replace(SCENES, iterations=1), tmp_path / "b", progress=False,
+          init_params=init)
+    resumed = train(SCENES, tmp_path / "b", progress=False, resume=True)
+    assert resumed["agent_steps"] == straight["agent_steps"] > 0
+    _, pa, _ = policy_ckpt.load_policy_checkpoint(tmp_path / "a" / "policy.msgpack")
+    _, pb, _ = policy_ckpt.load_policy_checkpoint(tmp_path / "b" / "policy.msgpack")
+    for x, y in zip(jax.tree_util.tree_leaves(pa), jax.tree_util.tree_leaves(pb), strict=True):
+        assert np.allclose(np.asarray(x), np.asarray(y), atol=1e-6)
+    lines = (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(x)["iteration"] for x in lines] == [1, 2]
+    with pytest.raises(ValueError, match="model/observation settings differ"):
+        init_params_from(shipped_checkpoint(), dataclasses.replace(
+            SCENES, observation=ObservationConfig(history=2)))
+
+
+def test_robots_outside_the_filtered_set_follow_their_default_and_are_not_trained():
+    from lrcam import reachability as hj
+    from lrcam.learned.agent import Agent
+    from lrcam.rewards import RewardConfig
+    from lrcam.training.rollout import collect, start
+
+    sim = SimConfig()
+    cfg = dataclasses.replace(SCENES, max_unfiltered=3, envs_per_task=8)
+    agent, params, _ = policy_ckpt.load_policy_checkpoint(shipped_checkpoint())
+    agent = Agent(agent.nets, cfg.observation)
+    table = hj.load_table(sim.profile, sim.danger_radius)
+    tasks = tasks_of(cfg)
+    (spec,) = sample_tasks(cfg, sim, tasks, np.random.default_rng(3), jax.random.key(3))
+    carry = start(agent, params, table, sim, spec, jax.random.key(1))
+    batch, _ = collect(agent, params, table, sim, RewardConfig(), carry, spec,
+                       jax.random.key(2), 32)
+    outside = ~np.asarray(spec.filtered)  # fixed for the first episodes of the chunk
+    assert outside.any()
+    alive, actions = np.asarray(batch.alive), np.asarray(batch.actions)
+    assert not alive[:, outside].any()
+    assert (actions[:, outside] == env.FOLLOW).all()
+    assert np.asarray(batch.rewards)[:, outside].sum() == 0
+    assert alive.any()
