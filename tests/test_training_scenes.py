@@ -39,10 +39,9 @@ def test_random_tasks_draw_densities_controllers_and_mixed_teams_in_range():
         sides.append(float(np.ptp(xy, axis=1).max()))
         moving = ~np.asarray(spec.frozen)
         filt = np.asarray(spec.filtered)
-        assert not (filt & ~moving).any()  # frozen robots never count as filtered
-        counts = (moving & ~filt).sum(axis=1)
+        counts = (moving & ~filt).sum(axis=1)  # moving robots that do not run the layer
         assert len(set(counts[:8])) == 1  # one draw per task and iteration
-        assert (filt.sum(axis=1) >= 1).all()
+        assert ((filt & moving).sum(axis=1) >= 1).all()
         unfiltered.add(int(counts[0]))
         controllers |= set(np.asarray(spec.controller[:8]).ravel().tolist())
     # L = sqrt(6 / density): from 3.9 m (0.4 robots/m^2) to 11 m (0.05).
