@@ -102,3 +102,12 @@ def test_robots_outside_the_filtered_set_follow_their_default_and_are_not_traine
     assert (actions[:, outside] == env.FOLLOW).all()
     assert np.asarray(batch.rewards)[:, outside].sum() == 0
     assert alive.any()
+
+
+def test_large_teams_train_on_the_random_scene_only():
+    cfg = TrainConfig(agents=(3,), scenarios=("difficult", "random"), random_agents=(3, 12))
+    assert [(t.scenario, t.agents) for t in tasks_of(cfg)] == [
+        ("difficult", 3), ("random", 3), ("random", 12)]
+    assert cfg.max_agents == 12
+    with pytest.raises(ValueError, match='add "random" to scenarios'):
+        TrainConfig(random_agents=(12,))

@@ -34,6 +34,8 @@ class TrainConfig:
             on a one-slot sequence (the first shipped policies ignored a head-on pair).
         scenarios: scenario kinds of the tasks; ``crossing`` (two robots whose paths cross)
             makes a task for the 2-robot team only.
+        random_agents: more team sizes, for the ``random`` scene only (the circle and the
+            annulus cannot hold large teams at their radii; the square grows with N).
         crossing_angle_range: the crossing angle is drawn per episode in this range [deg]
             (180 = head-on), so the pair meets at every angle, not only at one.
         radius_range: difficult-scenario radius drawn per episode [m] (paper: 1.5 to 1.7).
@@ -88,6 +90,7 @@ class TrainConfig:
     """
 
     agents: tuple[int, ...] = (2, 3, 4, 5, 6)
+    random_agents: tuple[int, ...] = ()
     scenarios: tuple[str, ...] = ("difficult", "moderate", "crossing")
     crossing_angle_range: tuple[float, float] = (30.0, 180.0)
     radius_range: tuple[float, float] = (1.5, 1.7)
@@ -156,6 +159,14 @@ class TrainConfig:
                 or any(isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= 64
                        for n in self.agents)):
             raise ValueError(f"agents must be team sizes in [2, 64], got {self.agents!r}")
+        if (not isinstance(self.random_agents, tuple)
+                or any(isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= 64
+                       for n in self.random_agents)):
+            raise ValueError(f"random_agents must be team sizes in [2, 64], got "
+                             f"{self.random_agents!r}")
+        if self.random_agents and "random" not in self.scenarios:
+            raise ValueError("random_agents are team sizes of the random scene: add \"random\" "
+                             "to scenarios")
         if not isinstance(self.scenarios, tuple) or not self.scenarios:
             raise ValueError(f"scenarios must be a list of scenario names, got {self.scenarios!r}")
         for s in self.scenarios:
@@ -216,7 +227,7 @@ class TrainConfig:
 
     @property
     def max_agents(self) -> int:
-        return max(self.agents)
+        return max(self.agents + self.random_agents)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

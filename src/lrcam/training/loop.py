@@ -40,9 +40,11 @@ class Task:
 
 
 def tasks_of(cfg: TrainConfig) -> list[Task]:
-    """One task per scenario and team size (crossing: the 2-robot team only)."""
+    """One task per scenario and team size (crossing: the 2-robot team only), then the random
+    scene's own larger teams (``random_agents``)."""
     return [Task(s, n) for s in cfg.scenarios for n in cfg.agents
-            if s != "crossing" or n == 2]
+            if s != "crossing" or n == 2] + [
+        Task("random", n) for n in cfg.random_agents if n not in cfg.agents]
 
 
 def team_groups(tasks: list[Task]) -> list[list[int]]:
