@@ -108,3 +108,25 @@ def test_bad_scoreboard_input_is_one_line_with_exit_code_2(tmp_path, capsys, arg
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_report_only_writes_the_reports_from_the_saved_cells_and_runs_none(board, tmp_path,
+                                                                          capsys):
+    import shutil
+
+    out = tmp_path / "b"
+    shutil.copytree(board / "cells", out / "cells")
+    argv = ["scoreboard", "--out", str(out), "--rows", "difficult N=2,difficult N=3",
+            "--policies", "none,hj-pairwise,hj-rule", "--trials", "3", "--repeats", "2",
+            "--seed", "5", "--quiet", "--report-only"]
+    assert main(argv) == 0
+    assert "from 4 of 6 saved cells" in capsys.readouterr().out
+    assert "**Partial: 4 of 6 cells**" in (out / "scoreboard.md").read_text()
+    data = json.loads((out / "results.json").read_text())
+    ours = json.loads((board / "results.json").read_text())
+    assert not data["complete"] and len(data["cells"]) == 4
+    assert [c["result"] for c in data["cells"]] == [c["result"] for c in ours["cells"]]
+    assert not cell_path(out, SMALL[0], "hj-rule").exists()
+    assert (out / "success_heatmap.png").stat().st_size > 0
+    assert main(["scoreboard", "--out", str(tmp_path / "empty"), "--report-only"]) == 2
+    assert "holds no saved cells" in capsys.readouterr().err

@@ -37,6 +37,8 @@ def register(sub: Any) -> None:
     p.add_argument("--seed", type=seed_value, default=0, help="evaluation seed (0)")
     p.add_argument("--rows", help="only the rows whose name contains one of these "
                    "comma-separated texts (e.g. 'random,mixed')")
+    p.add_argument("--report-only", action="store_true", help="run nothing: write the reports "
+                   "from the cells saved in --out (a partial board says which are missing)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_profile_args(p)
     add_cluster_args(p)
@@ -84,6 +86,17 @@ def cmd_scoreboard(args: argparse.Namespace) -> int:
         if not options:
             raise CliError("--checkpoint applies to lrcam or lrcam-shield, neither is in "
                            "--policies")
+    if args.report_only:
+        from lrcam.scoreboard.board import write_reports
+        from lrcam.scoreboard.run import saved_cells
+
+        if not (out / "cells").is_dir():
+            raise CliError(f"--report-only: {args.out!r} holds no saved cells (no cells/ folder)")
+        cells = saved_cells(out, matrix, policies, settings)
+        write_reports(out, matrix, policies, cells, settings, None)
+        print(f"wrote {out}/results.json, scoreboard.md, success_heatmap.png from "
+              f"{len(cells)} of {len(matrix) * len(policies)} saved cells")
+        return 0
     with cluster_jobs(args) as map_jobs:
         complete = run_scoreboard(out, matrix, policies, settings, sim_config(args),
                                   progress=not args.quiet, policy_options=options,
