@@ -28,6 +28,12 @@ def _trial(config: dict[str, Any], specs: list[RunSpec], out: str) -> None:
     """One Tune trial: the run ``specs[config["run"]]``, reported to Tune when it ends. A run
     that raises reports its error as one line (:data:`ERROR_KEY`) before the trial fails."""
     spec = specs[config["run"]]
+    if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        # One persistent compilation cache per sweep: a continued run, and every run after the
+        # first of the same shapes, loads its programs instead of compiling them again.
+        import jax
+
+        jax.config.update("jax_compilation_cache_dir", str(Path(out) / "jax-cache"))
     try:
         last = train_run(str(run_folder(Path(out), spec)), spec.config, spec.init)
     except Exception as err:
