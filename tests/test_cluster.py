@@ -85,6 +85,9 @@ def sweep(argv, cache):
                           timeout=600)
 
 
+# About 9 and 3 minutes of a worker in the suite (three trainings, Ray's start): run with
+# `pytest -m slow tests/test_cluster.py`. The default run keeps Ray's cells test below.
+@pytest.mark.slow
 @needs_ray
 def test_a_failing_run_is_reported_and_the_others_equal_lrcam_train(tmp_path, config, cache,
                                                                      reference):
@@ -117,6 +120,9 @@ def test_a_failing_run_is_reported_and_the_others_equal_lrcam_train(tmp_path, co
     assert (tmp_path / "validation_curves.png").stat().st_size > 0
 
 
+# About 9 and 3 minutes of a worker in the suite (three trainings, Ray's start): run with
+# `pytest -m slow tests/test_cluster.py`. The default run keeps Ray's cells test below.
+@pytest.mark.slow
 @needs_ray
 def test_a_killed_sweep_skips_finished_runs_and_continues_the_others(tmp_path, config, cache,
                                                                      reference):

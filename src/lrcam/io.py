@@ -136,11 +136,17 @@ def read_jsonl(path: str | Path, what: str, numbers: tuple[str, ...] = ()) -> li
     return rows
 
 
-def data_path(*parts: str) -> Path:
-    """A file or folder shipped in ``lrcam/data`` (``data_path()`` is the folder itself,
-    ``data_path("training", "paper_metrics.jsonl")`` a file in it), found with
-    ``importlib.resources`` so it works from a source checkout and an installed wheel alike."""
-    where = importlib.resources.files("lrcam") / "data"
+def package_path(*parts: str) -> Path:
+    """A file or folder shipped in the ``lrcam`` package (``package_path("ros2",
+    "cyclonedds-loopback.xml")``), found with ``importlib.resources`` so it works from a source
+    checkout and an installed wheel alike."""
+    where = importlib.resources.files("lrcam")
     for part in parts:
         where = where / part
     return Path(str(where))
+
+
+def data_path(*parts: str) -> Path:
+    """A file or folder shipped in ``lrcam/data`` (``data_path()`` is the folder itself,
+    ``data_path("training", "paper_metrics.jsonl")`` a file in it)."""
+    return package_path("data", *parts)

@@ -7,13 +7,13 @@ rules, kinematics and settings are those of :mod:`lrcam.ros`. See docs/ros.md.
 
 from __future__ import annotations
 
-from pathlib import Path
+from lrcam.io import package_path
 
 INSTALL_HINT = "pip install 'lrcam[ros2]' (the cyclonedds wheel, Cyclone DDS inside)"
 # ROS 2's topic names on DDS: "rt/" + the fully qualified name without its leading '/'.
 TOPIC_PREFIX = "rt/"
 # A Cyclone DDS configuration that keeps discovery on this machine (loopback, no multicast).
-LOOPBACK_CONFIG = Path(__file__).with_name("cyclonedds-loopback.xml")
+LOOPBACK_CONFIG = package_path("ros2", "cyclonedds-loopback.xml")
 
 
 class Ros2Unavailable(ValueError):
