@@ -52,7 +52,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     specs = plan_runs(args.config, seed_list(args.seeds), args.sets, args.init)
     import_ray("lrcam sweep")
     out = Path(args.out)
-    todo = [s for s in specs if run_state(run_folder(out, s), s.config) != "finished"]
+    states = {s.name: run_state(run_folder(out, s), s.config) for s in specs}
+    todo = [s for s in specs if states[s.name] != "finished"]
     if len(todo) < len(specs):
         print(f"lrcam: {len(specs) - len(todo)} of {len(specs)} runs finished already "
               "(skipped)", file=sys.stderr)
@@ -61,7 +62,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         from lrcam.cluster.tune import run_sweep
 
         with ray_session(args.address, args.workers):
-            check_init([s for s in todo if run_state(run_folder(out, s), s.config) == "new"])
+            check_init([s for s in todo if states[s.name] == "new"])
             errors = run_sweep(specs, todo, out, progress=not args.quiet)
     write_summary(out, specs, errors, _command(args))
     print(f"wrote {out}/summary.md, summary.json, validation_curves.png and runs/ "
