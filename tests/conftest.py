@@ -1,8 +1,29 @@
-"""Test settings: JAX on the CPU with one XLA thread (as the CLI uses), set before JAX loads."""
+"""Test settings: JAX on the CPU with one XLA thread (as the CLI uses), set before JAX loads,
+and one persistent JAX compilation cache for the whole run.
+
+The cache is a fresh temporary folder made by the process that starts the run (pytest's
+controller under xdist, whose workers and every ``lrcam`` subprocess inherit the variable) and
+removed when that process ends: a program compiled once (the same shapes in several files, a
+CLI run in a subprocess) is loaded, not compiled again, and no run sees an earlier run's cache.
+A ``JAX_COMPILATION_CACHE_DIR`` set by the caller is used as it is and kept."""
 
 import os
+import shutil
+import tempfile
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault(
     "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 )
+_CACHE: str | None = None
+if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+    _CACHE = tempfile.mkdtemp(prefix="lrcam-tests-jax-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+    # Most of the suite's programs compile in well under JAX's default threshold of 1 s.
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
+
+
+def pytest_unconfigure(config):
+    """The process that made the run's compilation cache removes it."""
+    if _CACHE is not None:
+        shutil.rmtree(_CACHE, ignore_errors=True)

@@ -7,6 +7,7 @@ then they fail, so that CI cannot pass by skipping them.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import shutil
@@ -24,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from lrcam.cli import main
 from lrcam.config import SimConfig
 from lrcam.ros import kinematics, settings
 from lrcam.ros.team import TeamFilter
@@ -216,6 +218,19 @@ def test_tick_benchmark_runs():
 
     r = bench_ticks(SIM, "hj-pairwise", robots=3, ticks=5)
     assert r["ticks"] == 5 and r["median_ms"] > 0
+
+
+def test_bench_command_times_the_named_team(capsys):
+    """`lrcam ros --bench` (no ROS needed): the robots given, as a line or as JSON."""
+    argv = ["ros", "--bench", "--bench-ticks", "4", "--policy", "hj-pairwise", "--robots",
+            "a,b,c"]
+    assert main(argv) == 0
+    line = capsys.readouterr().out
+    assert line.startswith("hj-pairwise, 3 robots, 4 ticks: median ") and "p99" in line
+    assert main([*argv, "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert (r["robots"], r["ticks"], r["policy"]) == (3, 4, "hj-pairwise")
+    assert 0 < r["median_ms"] <= r["max_ms"] and r["machine"]["cpu_count"] >= 1
 
 
 # ----------------------------------------------------------------------------------------------

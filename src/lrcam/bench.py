@@ -370,3 +370,31 @@ def bench_ticks(sim: SimConfig, policy: str, robots: int, ticks: int = 300,
         "first_tick_s": first.times[0],
         "override_fraction": overrides / (ticks * robots),
     }
+
+
+def bench_team(cfg: dict[str, Any], ticks: int,
+               publish: Callable[[TickResult, float], None] | None = None) -> dict[str, Any]:
+    """``lrcam ros --bench`` and ``lrcam ros2 --bench``: :func:`bench_ticks` on a resolved
+    team-node configuration (its policy, profile and policy options; its robots' count, or 8),
+    with the machine it ran on."""
+    from lrcam.config import load_profile
+
+    sim = SimConfig(profile=load_profile(cfg["profile"], cfg["v_max"], cfg["w_max"]))
+    options = {k: cfg[k] for k in ("checkpoint", "tau", "gate") if cfg[k] is not None}
+    result = bench_ticks(sim, cfg["policy"], team_bench_size(cfg), ticks, publish=publish,
+                         **options)
+    result["machine"] = machine_info()
+    return result
+
+
+def team_bench_size(cfg: dict[str, Any]) -> int:
+    """How many robots a team-node benchmark times: the configuration's, or 8."""
+    return len(cfg["robots"]) if cfg["robots"] else 8
+
+
+def tick_line(result: dict[str, Any], ticks: str = "ticks") -> str:
+    """One line of a :func:`bench_team` result (``ticks`` names what was timed)."""
+    return (f"{result['policy']}, {result['robots']} robots, {result['ticks']} {ticks}: median "
+            f"{result['median_ms']:.2f} ms, p99 {result['p99_ms']:.2f} ms, max "
+            f"{result['max_ms']:.2f} ms per tick (first tick {result['first_tick_s']:.1f} s, "
+            f"overriding {100 * result['override_fraction']:.0f}% of robot-ticks)")

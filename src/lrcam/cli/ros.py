@@ -85,20 +85,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from lrcam.bench import bench_ticks, machine_info
-    from lrcam.config import SimConfig, load_profile
+    from lrcam.bench import bench_team, tick_line
 
-    cfg = settings.resolve(settings.TEAM, _flags(args, settings.TEAM))
-    robots = len(cfg["robots"]) if cfg["robots"] else 8
-    sim = SimConfig(profile=load_profile(cfg["profile"], cfg["v_max"], cfg["w_max"]))
-    options = {k: cfg[k] for k in ("checkpoint", "tau", "gate") if cfg[k] is not None}
-    result = bench_ticks(sim, cfg["policy"], robots, args.bench_ticks, **options)
-    result["machine"] = machine_info()
-    if args.json:
-        print(json.dumps(result))
-        return 0
-    print(f"{result['policy']}, {robots} robots, {result['ticks']} ticks: median "
-          f"{result['median_ms']:.2f} ms, p99 {result['p99_ms']:.2f} ms, max "
-          f"{result['max_ms']:.2f} ms per tick (first tick {result['first_tick_s']:.1f} s, "
-          f"overriding {100 * result['override_fraction']:.0f}% of robot-ticks)")
+    result = bench_team(settings.resolve(settings.TEAM, _flags(args, settings.TEAM)),
+                        args.bench_ticks)
+    print(json.dumps(result) if args.json else tick_line(result))
     return 0

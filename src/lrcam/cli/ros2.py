@@ -85,28 +85,17 @@ def _bench(args: argparse.Namespace, cfg: dict[str, Any]) -> int:
     from lrcam.ros2 import LOOPBACK_CONFIG
 
     node = _start("node")
-    from lrcam.bench import bench_ticks, machine_info
-    from lrcam.config import SimConfig, load_profile
+    from lrcam.bench import bench_team, team_bench_size, tick_line
     from lrcam.ros2.wire import Wire
 
     os.environ.setdefault("CYCLONEDDS_URI", LOOPBACK_CONFIG.as_uri())
-    robots = len(cfg["robots"]) if cfg["robots"] else 8
-    sim = SimConfig(profile=load_profile(cfg["profile"], cfg["v_max"], cfg["w_max"]))
-    options = {k: cfg[k] for k in ("checkpoint", "tau", "gate") if cfg[k] is not None}
-    out = node.Outputs(Wire(cfg["domain_id"]), [f"tb3_{i}" for i in range(robots)], cfg)
+    names = [f"tb3_{i}" for i in range(team_bench_size(cfg))]
+    out = node.Outputs(Wire(cfg["domain_id"]), names, cfg)
 
     def publish(res: Any, now: float) -> None:
         out.publish(res.commands, res.overriding, res.safety, res.status, now)
 
-    result = bench_ticks(sim, cfg["policy"], robots, args.bench_ticks, publish=publish,
-                         **options)
+    result = bench_team(cfg, args.bench_ticks, publish)
     result["transport"] = "ROS 2 (Cyclone DDS): tick + 4 DDS writes per robot"
-    result["machine"] = machine_info()
-    if args.json:
-        print(json.dumps(result))
-        return 0
-    print(f"{result['policy']}, {robots} robots, {result['ticks']} ticks with DDS writes: "
-          f"median {result['median_ms']:.2f} ms, p99 {result['p99_ms']:.2f} ms, max "
-          f"{result['max_ms']:.2f} ms per tick (first tick {result['first_tick_s']:.1f} s, "
-          f"overriding {100 * result['override_fraction']:.0f}% of robot-ticks)")
+    print(json.dumps(result) if args.json else tick_line(result, "ticks with DDS writes"))
     return 0

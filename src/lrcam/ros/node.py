@@ -112,20 +112,11 @@ class TeamNode:
             rospy.logwarn(text + (f" ({held} more since the last warning)" if held else ""))
 
     def _on_odom(self, msg: Any, i: int) -> None:
-        try:
-            now = rospy.get_time()
-            t = now
-            if self.stamp_from_header:
-                stamp = msg.header.stamp.to_sec()
-                if stamp > 0:  # an unset stamp (0) falls back to the arrival time
-                    t = stamp
-            p = msg.pose.pose
-            q = p.orientation
-            self.team.set_odometry(i, p.position.x, p.position.y, (q.x, q.y, q.z, q.w), t)
-        except Exception as err:
-            self.team.set_odometry_fault(i, f"{type(err).__name__}: {err}")
+        stamp = (lambda m: m.header.stamp.to_sec()) if self.stamp_from_header else None
+        reason = self.team.take_odometry(i, msg, rospy.get_time(), stamp)
+        if reason is not None:
             self._complain(("odom", i), f"{self.team.robots[i]}: malformed odometry message "
-                           f"ignored: {type(err).__name__}: {err}")
+                           f"ignored: {reason}")
 
     def _on_default(self, msg: Any, i: int) -> None:
         try:

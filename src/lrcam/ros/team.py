@@ -21,7 +21,7 @@ import statistics
 import threading
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -141,6 +141,27 @@ class TeamFilter:
             else:
                 r.odom_fault = fault
         return fault
+
+    def take_odometry(self, robot: int, msg: Any, now: float,
+                      stamp_of: Callable[[Any], float] | None = None) -> str | None:
+        """A nav_msgs/Odometry message (ROS 1 or ROS 2: anything with ``pose.pose``), or the
+        exception its decoding raised, received at ``now``; ``stamp_of(msg)`` its stamp in
+        seconds (None, or an unset stamp of 0: the arrival time is used). Returns why it could
+        not be read at all (the robot then counts as having unusable odometry), or None; an
+        unusable reading (NaN, say) is kept as :meth:`set_odometry` keeps it."""
+        try:
+            if isinstance(msg, Exception):
+                raise msg
+            t = stamp_of(msg) if stamp_of is not None else 0.0
+            p = msg.pose.pose
+            q = p.orientation
+            reading = (p.position.x, p.position.y, (q.x, q.y, q.z, q.w), t if t > 0 else now)
+        except Exception as err:
+            reason = f"{type(err).__name__}: {err}"
+            self.set_odometry_fault(robot, reason)
+            return reason
+        self.set_odometry(robot, *reading)
+        return None
 
     def set_odometry_fault(self, robot: str | int, reason: str) -> None:
         """The latest odometry message could not be read at all."""

@@ -71,21 +71,11 @@ class TeamNode:
                                            if held else ""))
 
     def _on_odom(self, i: int, msg: Any, now: float) -> None:
-        try:
-            if isinstance(msg, Exception):
-                raise msg
-            t = now
-            if self.stamp_from_header:
-                stamp = msgs.seconds(msg.header.stamp)
-                if stamp > 0:  # an unset stamp (0) falls back to the arrival time
-                    t = stamp
-            p = msg.pose.pose
-            q = p.orientation
-            self.team.set_odometry(i, p.position.x, p.position.y, (q.x, q.y, q.z, q.w), t)
-        except Exception as err:
-            self.team.set_odometry_fault(i, f"{type(err).__name__}: {err}")
+        stamp = (lambda m: msgs.seconds(m.header.stamp)) if self.stamp_from_header else None
+        reason = self.team.take_odometry(i, msg, now, stamp)
+        if reason is not None:
             self._complain(("odom", i), f"{self.team.robots[i]}: malformed odometry ignored: "
-                           f"{type(err).__name__}: {err}")
+                           f"{reason}")
 
     def _on_default(self, i: int, msg: Any, now: float) -> None:
         try:
