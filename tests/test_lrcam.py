@@ -48,6 +48,31 @@ def test_top_k_keeps_the_most_critical_and_empty_slots_come_first():
     assert np.all(np.asarray(five.features[:2]) == 0)
 
 
+def test_horizon_hides_far_neighbours_from_the_frame_but_not_from_the_gate():
+    x = jnp.array([[0.0, 0, 0], [1.0, 0, 0], [6.0, 0, 0], [3.0, 0, 0], [9.0, 2, 0]])
+    v = jnp.array([jnp.inf, 0.7, 3.5, 0.3, 1.25])
+    near = frame_from_pairs(dataclasses.replace(OBS, horizon=1.0), x, v, slots=4)
+    # Beyond the horizon (3.5 and 1.25): empty slots first; the frame is that of the near two.
+    assert np.asarray(near.mask).tolist() == [False, False, True, True]
+    keep = jnp.array([0, 1, 3])
+    seen = frame_from_pairs(OBS, x[keep], v[keep], slots=4)
+    assert np.array_equal(np.asarray(near.features), np.asarray(seen.features))
+    assert float(near.min_value) == pytest.approx(0.3)
+    assert float(near.min_distance) == pytest.approx(1.0)
+    # One neighbour within the horizon is listed twice, as a lone neighbour always is.
+    one = frame_from_pairs(dataclasses.replace(OBS, horizon=0.5), x, v, slots=4)
+    assert np.asarray(one.mask).tolist() == [False, False, True, True]
+    assert np.allclose(np.asarray(one.features[2:, 0]), [3.0, 3.0])
+    # Everyone beyond it: an empty frame, while the gate still sees the nearest value.
+    none = frame_from_pairs(dataclasses.replace(OBS, horizon=0.1), x, v, slots=4)
+    assert not np.asarray(none.mask).any() and float(none.min_value) == pytest.approx(0.3)
+    # Off (0) by default: every neighbour, as before.
+    assert np.asarray(frame_from_pairs(OBS, x, v, slots=4).mask).all()
+    for bad in (-1.0, math.inf, "far"):
+        with pytest.raises(ValueError, match="horizon must be"):
+            ObservationConfig(horizon=bad)
+
+
 def test_a_single_neighbour_in_view_is_listed_twice_and_only_then():
     x = jnp.array([[0.0, 0, 0], [1.0, 0.5, 0.2], [2.0, 0, 0], [3.0, 0, 0]])
     v = jnp.array([jnp.inf, 0.4, jnp.inf, jnp.inf])  # robots 2 and 3 left the arena

@@ -121,8 +121,11 @@ def test_the_gate_lets_lrcam_override_only_near_the_tube():
     (["--policy", "lrcam", "--gate", "0"], "--gate: must be a positive number or inf, got 0"),
     (["--policy", "lrcam", "--gate", "soon"], "--gate: expected a number or inf, got 'soon'"),
     (["--policy", "hj-rule", "--gate", "0.3"], "--gate applies to --policy lrcam"),
+    (["--policy", "lrcam", "--horizon", "-1"], "--horizon: must be >= 0, got -1"),
+    (["--policy", "lrcam", "--horizon", "inf"], "--horizon: must be a finite number, got inf"),
+    (["--policy", "orca", "--horizon", "1"], "--horizon applies to --policy lrcam"),
 ])
-def test_bad_gate_is_a_one_line_error(args, message, capsys):
+def test_bad_gate_or_horizon_is_a_one_line_error(args, message, capsys):
     assert main(["evaluate", *args, "--trials", "2", "--repeats", "1", "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) <= 2

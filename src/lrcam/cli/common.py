@@ -60,6 +60,10 @@ def positive_float(text: str) -> float:
     return _argument(lambda t: checks.positive_float(checks.read_number(t)), text)
 
 
+def non_negative_float(text: str) -> float:
+    return _argument(lambda t: checks.non_negative_float(checks.read_number(t)), text)
+
+
 def gate_value(text: str) -> float:
     """A positive number or inf (the LR-CAM gate: inf turns it off)."""
     return _argument(

@@ -20,6 +20,7 @@ from lrcam.cli.common import (
     check_output,
     check_team,
     gate_value,
+    non_negative_float,
     positive_float,
     positive_int,
     scenario_config,
@@ -74,6 +75,9 @@ def add_policy_args(p: argparse.ArgumentParser) -> None:
                    "one shipped in the package)")
     g.add_argument("--top-k", type=int, default=None,
                    help="lrcam: observe only the K most critical neighbours")
+    g.add_argument("--horizon", type=non_negative_float, default=None,
+                   help="lrcam: observe only neighbours whose safety value is at most this "
+                   "(0 = every neighbour; default: the checkpoint's)")
     g.add_argument("--gate", type=gate_value, default=None,
                    help="lrcam: override only while the smallest safety value is below this "
                    "(0.3; inf = the bare network)")
@@ -86,11 +90,11 @@ def _policy(name: str, sim: Any, args: argparse.Namespace) -> Any:
     from lrcam.policies import make_policy
 
     options: dict[str, Any] = {}
-    for opt in ("checkpoint", "top_k", "gate", "tau"):
+    for opt in ("checkpoint", "top_k", "horizon", "gate", "tau"):
         value = getattr(args, opt, None)
         if value is not None:
             options[opt] = value
-    lrcam_only = {"checkpoint", "top_k", "gate"}
+    lrcam_only = {"checkpoint", "top_k", "horizon", "gate"}
     if name not in ("lrcam", "lrcam-shield") and lrcam_only & set(options):
         bad = sorted(lrcam_only & set(options))[0].replace("_", "-")
         raise CliError(f"--{bad} applies to --policy lrcam or lrcam-shield, not {name!r}")

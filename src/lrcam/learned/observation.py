@@ -27,7 +27,7 @@ from jax import Array
 
 from lrcam import env
 from lrcam import reachability as hj
-from lrcam.checks import int_in, positive_float
+from lrcam.checks import int_in, non_negative_float, positive_float
 from lrcam.config import SimConfig
 from lrcam.env import EnvState
 from lrcam.scenarios.base import EpisodeSpec
@@ -42,18 +42,23 @@ class ObservationConfig:
     """Attributes:
     top_k: keep only the K most critical neighbours (0 = all; the paper's Table I uses 6).
     value_clip: safety values above this are clipped (far is far) [m of value].
+    horizon: neighbours whose safety value exceeds this are not observed at all (their slots
+        are empty), so a robot in a crowd sees the few neighbours that can matter, as on the
+        small circles it trained on, not a wall of far ones (0 = every neighbour is observed).
     history: frames in the observation (4 in the paper; 1 = the single-step ablation).
     action_history: past actions in the observation (3 in the paper; 0 with ``history = 1``).
     """
 
     top_k: int = 0
     value_clip: float = 2.0
+    horizon: float = 0.0
     history: int = 4
     action_history: int = 3
 
     def __post_init__(self) -> None:
         int_in(self.top_k, "top_k", 0, MAX_SLOTS_DECLARED)
         positive_float(self.value_clip, "value_clip")
+        non_negative_float(self.horizon, "horizon")
         int_in(self.history, "history", 1, 64)
         int_in(self.action_history, "action_history", 0, 64)
 
@@ -85,6 +90,9 @@ def frame(
 
 def frame_from_pairs(cfg: ObservationConfig, x: Array, v: Array, slots: int) -> Frame:
     """Build frames from relative states x [..., N, 3] and values v [..., N] (+inf = no robot)."""
+    v_all = v
+    if cfg.horizon:  # beyond the horizon: not observed (the gate and metrics still see it)
+        v = jnp.where(v > cfg.horizon, jnp.inf, v)
     short = slots - v.shape[-1]
     if short > 0:  # fewer robots than slots (a lone robot): pad with "no robot"
         v = jnp.concatenate([v, jnp.full((*v.shape[:-1], short), jnp.inf, v.dtype)], axis=-1)
@@ -113,6 +121,7 @@ def frame_from_pairs(cfg: ObservationConfig, x: Array, v: Array, slots: int) -> 
     lim = 2.0 * cfg.value_clip
     feats = feats.at[..., :2].set(jnp.clip(feats[..., :2], -lim, lim))
     feats = jnp.where(mask[..., None], feats, 0.0)
-    dist = jnp.where(jnp.isfinite(v), jnp.linalg.norm(x[..., :2], axis=-1), jnp.inf)
-    return Frame(features=feats, mask=mask, min_value=jnp.min(v, axis=-1),
+    x_all = x[..., :v_all.shape[-1], :]
+    dist = jnp.where(jnp.isfinite(v_all), jnp.linalg.norm(x_all[..., :2], axis=-1), jnp.inf)
+    return Frame(features=feats, mask=mask, min_value=jnp.min(v_all, axis=-1),
                  min_distance=jnp.min(dist, axis=-1))

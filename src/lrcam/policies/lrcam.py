@@ -116,19 +116,23 @@ def make(
     shield: bool = False,
     top_k: int | None = None,
     gate: float = DEFAULT_GATE,
+    horizon: float | None = None,
     **options: Any,
 ) -> Policy:
     """Options: ``checkpoint`` (default: the policy shipped in the package), ``top_k``
     (override the checkpoint's neighbour count, e.g. 6 for the paper's Table I), ``gate`` (see
-    :data:`DEFAULT_GATE`; ``math.inf`` turns it off). Partial adoption, once the option
-    ``lrcam_agents``, is the scenario's ``num_filtered`` (``--filtered K``) for every policy."""
+    :data:`DEFAULT_GATE`; ``math.inf`` turns it off), ``horizon`` (override the checkpoint's
+    observation horizon, see ``ObservationConfig``; 0 = every neighbour). Partial adoption,
+    once the option ``lrcam_agents``, is the scenario's ``num_filtered`` (``--filtered K``) for
+    every policy."""
     if "lrcam_agents" in options:
         raise ValueError("lrcam_agents is now the scenario option num_filtered "
                          "(--filtered K), for every policy")
     path = Path(checkpoint) if checkpoint else shipped_checkpoint()
     agent, net_params, meta = load_policy_checkpoint(path)
-    if top_k is not None:
-        agent = Agent(agent.nets, agent.obs.__class__(**{**agent.obs.__dict__, "top_k": top_k}))
+    changed = {k: v for k, v in (("top_k", top_k), ("horizon", horizon)) if v is not None}
+    if changed:
+        agent = Agent(agent.nets, agent.obs.__class__(**{**agent.obs.__dict__, **changed}))
     profile = meta.get("profile")
     if profile and (
         not np.isclose(profile["v_max"], sim.profile.v_max)

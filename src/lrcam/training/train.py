@@ -17,6 +17,7 @@ import dataclasses
 import json
 import math
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -71,8 +72,12 @@ def validate(agent: Agent, params: Any, sim: SimConfig, cfg: TrainConfig,
     for name, kind, sc in validation_cells(counts, cfg):
         r = evaluate(policy, kind, sc, sim, trials=cfg.eval_trials, repeats=1,
                      seed=VALIDATION_SEED, progress=False)
-        s = r.stat("success_rate")["mean"] or 0.0
-        q = r.stat("restrictiveness")["mean"] or 0.0
+        # Mixed teams: the robots that run the layer (the others do not cooperate, and their
+        # collisions with each other are no policy's to prevent), as the scoreboard counts.
+        stat = (partial(r.group_stat, "filtered") if sc.num_filtered is not None
+                else r.stat)
+        s = stat("success_rate")["mean"] or 0.0
+        q = stat("restrictiveness")["mean"] or 0.0
         out[f"val_success_{name}"] = s
         out[f"val_restrictiveness_{name}"] = q
         succ.append(s)
@@ -114,12 +119,13 @@ def config_toml(cfg: TrainConfig) -> str:
 def init_params_from(path: str | Path, cfg: TrainConfig) -> Any:
     """The network parameters of the policy at ``path``, to start a run of ``cfg`` from
     (fine-tuning). Its model and observation settings must be the config's, except the
-    neighbour count ``top_k``: the encoder reads any number of slots with the same weights.
-    One-line ValueError otherwise (a broken file: CheckpointError)."""
+    neighbour count ``top_k`` and the ``horizon``: the encoder reads any number of slots with
+    the same weights. One-line ValueError otherwise (a broken file: CheckpointError)."""
     from lrcam.learned.checkpoint import load_policy_checkpoint
 
     agent, params, _ = load_policy_checkpoint(path)
-    obs = dataclasses.replace(agent.obs, top_k=cfg.observation.top_k)
+    obs = dataclasses.replace(agent.obs, top_k=cfg.observation.top_k,
+                              horizon=cfg.observation.horizon)
     if agent.nets.cfg != cfg.model or obs != cfg.observation:
         raise ValueError(f"--init {str(path)!r}: its model/observation settings differ from "
                          "the config's")
