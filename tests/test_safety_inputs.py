@@ -18,6 +18,7 @@ from lrcam.learned.model import ModelConfig
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import TrainConfig, config_from_dict
 from lrcam.training.train import TrainingDiverged, train
+from test_training import TINY
 
 
 @pytest.mark.parametrize(("setting", "value", "message"), [
@@ -107,10 +108,9 @@ def test_a_broken_policy_checkpoint_is_refused_naming_the_file(tmp_path, change,
 
 
 def test_a_diverging_run_stops_on_its_first_step_and_saves_nothing_of_it(tmp_path):
-    cfg = TrainConfig(agents=(3,), scenarios=("difficult",), envs_per_task=4, minibatches=2,
-                      steps=8, epochs=1, iterations=3, eval_every=100, eval_trials=2,
-                      checkpoint_every=1, heatup_iterations=0, model=ModelConfig(hidden=16,
-                      latent=4, mlp=(16,)))
+    # test_training's tiny run (the same compiled programs: the suite's shared compilation
+    # cache loads them when that file ran first), from its first iteration on.
+    cfg = dataclasses.replace(TINY, iterations=3, checkpoint_every=1, heatup_iterations=0)
     agent = ckpt.make_agent(cfg)
     params = agent.nets.init(jax.random.key(0))
     poisoned = {**params, "actor": jax.tree_util.tree_map(lambda x: x * np.nan, params["actor"])}
