@@ -139,3 +139,67 @@ def loopback_env(**extra: str) -> dict[str, str]:
 def in_loopback(argv: list[str]) -> list[str]:
     """``lrcam ARGV`` run inside :data:`LOOPBACK_NS`."""
     return [str(LOOPBACK_NS), sys.executable, "-m", "lrcam", *argv]
+
+
+def wait_for(cond, timeout: float, what: str, proc: subprocess.Popen | None = None) -> None:
+    """Poll ``cond()`` every 50 ms for ``timeout`` s; fail naming ``what``, or at once if the
+    node ``proc`` exited meanwhile."""
+    import time
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"{what}: the node exited with code {proc.returncode}")
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+class FaultRig:
+    """The fault tests' robots f0, f1 and f2, played by the test process over ROS 1 or ROS 2.
+
+    Per robot an odometry source in ``odom`` (a pose (x, y, yaw), None = silent, or a factory
+    of ready messages) and a default command in ``default`` (None = silent), all sent by
+    :meth:`send_all` each step through the subclass's ``odometry_message``, ``send_odometry``
+    and ``send_default``; ``bus`` reads the node's outputs (``value``, ``last_cmd``)."""
+
+    def __init__(self, bus) -> None:
+        self.bus = bus
+        self.odom: dict[str, object] = {}
+        self.default: dict[str, tuple[float, float] | None] = {}
+
+    def odometry_message(self, x, y, q):
+        raise NotImplementedError
+
+    def send_odometry(self, ns: str, msg) -> None:
+        raise NotImplementedError
+
+    def send_default(self, ns: str, cmd: tuple[float, float]) -> None:
+        raise NotImplementedError
+
+    def send_all(self) -> None:
+        from lrcam.ros.kinematics import quaternion_from_yaw
+
+        for ns, what in list(self.odom.items()):
+            if what is not None:
+                msg = what() if callable(what) else self.odometry_message(
+                    what[0], what[1], quaternion_from_yaw(what[2]))
+                self.send_odometry(ns, msg)
+        for ns, cmd in list(self.default.items()):
+            if cmd is not None:
+                self.send_default(ns, cmd)
+
+    def status(self, ns: str) -> str:
+        return self.bus.value(ns, "status") or ""
+
+    def normal(self, proc) -> None:
+        """f0 and f1 far apart and fine, f2 with odometry but no default command."""
+        import pytest
+
+        self.odom.update(f0=(0.0, 0.0, 0.0), f1=(5.0, 0.0, 0.0), f2=(10.0, 0.0, 0.0))
+        self.default.update(f0=(0.1, 0.5), f1=(0.1, 0.5))
+        wait_for(lambda: self.status("f0") == "ok" and self.status("f1") == "ok", 60,
+                 "f0 and f1 ok", proc)
+        wait_for(lambda: self.bus.last_cmd("f0") == pytest.approx((0.1, 0.5)), 5,
+                 "f0 following its default", proc)

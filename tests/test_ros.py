@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import FaultRig, wait_for
 from lrcam.cli import main
 from lrcam.config import SimConfig
 from lrcam.ros import kinematics, settings
@@ -351,18 +352,6 @@ class Ros:
         return self.pubs[key]
 
 
-def wait_for(cond, timeout: float, what: str, proc: subprocess.Popen | None = None) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return
-        if proc is not None and proc.poll() is not None:
-            raise AssertionError(f"{what}: the node exited with code {proc.returncode}")
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-
-
-
 @pytest.fixture(scope="module")
 def ros(tmp_path_factory):
     _require_ros()
@@ -548,14 +537,13 @@ def test_node_sends_zero_commands_on_shutdown(trials, nodes, ros):
 # Fault handling: this process plays robots f0, f1, f2 (their odometry and default commands).
 
 
-class Rig:
+class Rig(FaultRig):
     def __init__(self, ros: Ros) -> None:
+        super().__init__(ros)
         self.ros = ros
-        self.odom: dict[str, object] = {}  # ns -> pose, None (silent) or a message factory
-        self.default: dict[str, tuple[float, float] | None] = {}
         self.odom_pubs = {ns: ros.pub(f"/{ns}/odom", Odometry) for ns in ("f0", "f1", "f2")}
         self.default_pubs = {ns: ros.pub(f"/{ns}/cmd_vel_default", Twist) for ns in ("f0", "f1")}
-        self.timer = rospy.Timer(rospy.Duration(STEP_S), self._publish)
+        self.timer = rospy.Timer(rospy.Duration(STEP_S), lambda _event: self.send_all())
 
     @staticmethod
     def odometry(x, y, q) -> Odometry:
@@ -566,30 +554,16 @@ class Rig:
         p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = q
         return msg
 
-    def _publish(self, _event) -> None:
-        for ns, what in list(self.odom.items()):
-            if what is None:
-                continue
-            msg = what() if callable(what) else self.odometry(
-                what[0], what[1], kinematics.quaternion_from_yaw(what[2]))
-            self.odom_pubs[ns].publish(msg)
-        for ns, cmd in list(self.default.items()):
-            if cmd is not None:
-                t = Twist()
-                t.linear.x, t.angular.z = cmd
-                self.default_pubs[ns].publish(t)
+    def odometry_message(self, x, y, q) -> Odometry:
+        return self.odometry(x, y, q)
 
-    def status(self, ns):
-        return self.ros.value(ns, "status") or ""
+    def send_odometry(self, ns, msg) -> None:
+        self.odom_pubs[ns].publish(msg)
 
-    def normal(self, proc) -> None:
-        """f0 and f1 far apart and fine, f2 with odometry but no default command."""
-        self.odom.update(f0=(0.0, 0.0, 0.0), f1=(5.0, 0.0, 0.0), f2=(10.0, 0.0, 0.0))
-        self.default.update(f0=(0.1, 0.5), f1=(0.1, 0.5))
-        wait_for(lambda: self.status("f0") == "ok" and self.status("f1") == "ok", 60,
-                 "f0 and f1 ok", proc)
-        wait_for(lambda: self.ros.last_cmd("f0") == pytest.approx((0.1, 0.5)), 5,
-                 "f0 following its default", proc)
+    def send_default(self, ns, cmd) -> None:
+        t = Twist()
+        t.linear.x, t.angular.z = cmd
+        self.default_pubs[ns].publish(t)
 
 
 @pytest.fixture(scope="module")

@@ -31,7 +31,7 @@ if not os.environ.get("CI"):  # the dev extra installs both; CI must not skip
     pytest.importorskip("rosbags")
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
-from helpers import loopback_netns  # noqa: E402
+from helpers import FaultRig, loopback_netns, wait_for  # noqa: E402
 from lrcam.ros2 import msgs  # noqa: E402
 
 SIM = SimConfig()
@@ -203,17 +203,6 @@ def _stop(procs, timeout=5.0):
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5)
-
-
-def wait_for(cond, timeout, what, proc=None):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return
-        if proc is not None and proc.poll() is not None:
-            raise AssertionError(f"{what}: the node exited with code {proc.returncode}")
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
 class Dds:
@@ -481,11 +470,10 @@ def _rosbags_odometry(x, y, q):
                                                       "nav_msgs/msg/Odometry")))
 
 
-class Rig:
+class Rig(FaultRig):
     def __init__(self, dds: Dds) -> None:
+        super().__init__(dds)
         self.dds = dds
-        self.odom: dict[str, object] = {}  # ns -> pose, None (silent) or a sample factory
-        self.default: dict[str, tuple[float, float] | None] = {}
         self.odom_w = {ns: dds.writer(ns, "odom", msgs.Odometry, reliable=False)
                        for ns in ("f0", "f1", "f2")}
         self.default_w = {ns: dds.writer(ns, "cmd_vel_default", msgs.Twist) for ns in ("f0", "f1")}
@@ -495,27 +483,17 @@ class Rig:
 
     def _run(self) -> None:
         while not self.stop.is_set():
-            for ns, what in list(self.odom.items()):
-                if what is not None:
-                    sample = what() if callable(what) else _rosbags_odometry(
-                        what[0], what[1], kinematics.quaternion_from_yaw(what[2]))
-                    self.odom_w[ns].write(sample)
-            for ns, cmd in list(self.default.items()):
-                if cmd is not None:
-                    self.default_w[ns].write(msgs.twist(*cmd))
+            self.send_all()
             time.sleep(STEP_S)
 
-    def status(self, ns):
-        return self.dds.value(ns, "status") or ""
+    def odometry_message(self, x, y, q):
+        return _rosbags_odometry(x, y, q)
 
-    def normal(self, proc) -> None:
-        """f0 and f1 far apart and fine, f2 with odometry but no default command."""
-        self.odom.update(f0=(0.0, 0.0, 0.0), f1=(5.0, 0.0, 0.0), f2=(10.0, 0.0, 0.0))
-        self.default.update(f0=(0.1, 0.5), f1=(0.1, 0.5))
-        wait_for(lambda: self.status("f0") == "ok" and self.status("f1") == "ok", 60,
-                 "f0 and f1 ok", proc)
-        wait_for(lambda: self.dds.last_cmd("f0") == pytest.approx((0.1, 0.5)), 5,
-                 "f0 following its default", proc)
+    def send_odometry(self, ns, msg) -> None:
+        self.odom_w[ns].write(msg)
+
+    def send_default(self, ns, cmd) -> None:
+        self.default_w[ns].write(msgs.twist(*cmd))
 
 
 @pytest.fixture(scope="module")
