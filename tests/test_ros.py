@@ -540,7 +540,6 @@ def test_node_sends_zero_commands_on_shutdown(trials, nodes, ros):
 class Rig(FaultRig):
     def __init__(self, ros: Ros) -> None:
         super().__init__(ros)
-        self.ros = ros
         self.odom_pubs = {ns: ros.pub(f"/{ns}/odom", Odometry) for ns in ("f0", "f1", "f2")}
         self.default_pubs = {ns: ros.pub(f"/{ns}/cmd_vel_default", Twist) for ns in ("f0", "f1")}
         self.timer = rospy.Timer(rospy.Duration(STEP_S), lambda _event: self.send_all())
@@ -580,8 +579,8 @@ def rig(ros, nodes):
 def test_no_default_command_yet_gives_zero(rig, nodes):
     rig.normal(nodes["faults"])
     wait_for(lambda: rig.status("f2") == "no default command yet", 3, "f2's status")
-    assert rig.ros.last_cmd("f2") == (0.0, 0.0)
-    assert rig.ros.last_cmd("f1") == pytest.approx((0.1, 0.5))
+    assert rig.bus.last_cmd("f2") == (0.0, 0.0)
+    assert rig.bus.last_cmd("f1") == pytest.approx((0.1, 0.5))
 
 
 def _warnings(ros, text):
@@ -589,7 +588,7 @@ def _warnings(ros, text):
 
 
 def test_stale_odometry_stops_the_robot_and_keeps_it_as_an_obstacle(rig, nodes):
-    proc, ros = nodes["faults"], rig.ros
+    proc, ros = nodes["faults"], rig.bus
     rig.normal(proc)
     rig.odom["f1"] = (0.6, 0.0, math.pi)  # f1 drives at f0
     wait_for(lambda: ros.value("f1", "overriding") is True, 3, "f1 avoiding f0")
@@ -613,7 +612,7 @@ def test_stale_odometry_stops_the_robot_and_keeps_it_as_an_obstacle(rig, nodes):
 
 
 def test_nan_odometry_stops_the_robot_and_keeps_its_last_pose(rig, nodes):
-    proc, ros = nodes["faults"], rig.ros
+    proc, ros = nodes["faults"], rig.bus
     rig.normal(proc)
     rig.odom["f1"] = (0.6, 0.0, math.pi)
     wait_for(lambda: ros.value("f1", "overriding") is True, 3, "f1 avoiding f0")
@@ -629,7 +628,7 @@ def test_nan_odometry_stops_the_robot_and_keeps_its_last_pose(rig, nodes):
 
 
 def test_malformed_messages_do_not_kill_the_node(rig, nodes):
-    proc, ros = nodes["faults"], rig.ros
+    proc, ros = nodes["faults"], rig.bus
     rig.normal(proc)
 
     class Garbage(genpy.Message):  # claims to be an Odometry, is three bytes

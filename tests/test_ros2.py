@@ -473,7 +473,6 @@ def _rosbags_odometry(x, y, q):
 class Rig(FaultRig):
     def __init__(self, dds: Dds) -> None:
         super().__init__(dds)
-        self.dds = dds
         self.odom_w = {ns: dds.writer(ns, "odom", msgs.Odometry, reliable=False)
                        for ns in ("f0", "f1", "f2")}
         self.default_w = {ns: dds.writer(ns, "cmd_vel_default", msgs.Twist) for ns in ("f0", "f1")}
@@ -509,8 +508,8 @@ def rig(dds, nodes):
 def test_no_default_command_yet_gives_zero_and_best_effort_odometry_connects(rig, nodes):
     rig.normal(nodes["faults"])  # f0's odometry: best-effort, encoded by rosbags
     wait_for(lambda: rig.status("f2") == "no default command yet", 3, "f2's status")
-    assert rig.dds.last_cmd("f2") == (0.0, 0.0)
-    assert rig.dds.last_cmd("f1") == pytest.approx((0.1, 0.5))  # a TwistStamped, decoded
+    assert rig.bus.last_cmd("f2") == (0.0, 0.0)
+    assert rig.bus.last_cmd("f1") == pytest.approx((0.1, 0.5))  # a TwistStamped, decoded
 
 
 def _warnings(dds, text):
@@ -518,7 +517,7 @@ def _warnings(dds, text):
 
 
 def test_stale_odometry_stops_the_robot_and_keeps_it_as_an_obstacle(rig, nodes):
-    proc, dds = nodes["faults"], rig.dds
+    proc, dds = nodes["faults"], rig.bus
     rig.normal(proc)
     rig.odom["f1"] = (0.6, 0.0, math.pi)  # f1 drives at f0 (where rosbags' bytes put it)
     wait_for(lambda: dds.value("f1", "overriding") is True, 3, "f1 avoiding f0")
@@ -539,7 +538,7 @@ def test_stale_odometry_stops_the_robot_and_keeps_it_as_an_obstacle(rig, nodes):
 
 
 def test_nan_odometry_stops_the_robot_and_keeps_its_last_pose(rig, nodes):
-    proc, dds = nodes["faults"], rig.dds
+    proc, dds = nodes["faults"], rig.bus
     rig.normal(proc)
     rig.odom["f1"] = (0.6, 0.0, math.pi)
     wait_for(lambda: dds.value("f1", "overriding") is True, 3, "f1 avoiding f0")
@@ -556,7 +555,7 @@ def test_nan_odometry_stops_the_robot_and_keeps_its_last_pose(rig, nodes):
 def test_malformed_messages_do_not_kill_the_node(rig, nodes):
     """Bytes that do not decode cannot be sent: the binding's writer refuses them (Cyclone
     DDS checks a sample against its type), so the cases are unusable values."""
-    proc, dds = nodes["faults"], rig.dds
+    proc, dds = nodes["faults"], rig.bus
     rig.normal(proc)
     bad = {
         "zero quaternion": lambda: _rosbags_odometry(0.0, 0.0, (0, 0, 0, 0)),

@@ -13,7 +13,7 @@ from lrcam.config import SimConfig
 from lrcam.controllers import controller_id
 from lrcam.dynamics import unicycle_step
 from lrcam.env import TRAVELLING
-from lrcam.evaluation import run_policy
+from lrcam.evaluation import evaluate, run_policy
 from lrcam.policies import make_policy
 
 SIM = SimConfig()
@@ -183,3 +183,18 @@ def test_unfiltered_robots_follow_their_default_controller_at_every_step(name, m
     gap = replay - pose[1:]
     gap[..., 2] = np.remainder(gap[..., 2] + math.pi, 2 * math.pi) - math.pi
     assert np.abs(gap[moving]).max() < 1e-5
+
+
+def test_a_mixed_team_is_scored_on_its_filtered_robots_and_a_whole_team_on_all():
+    """EvalResult.layer_stat (what training validation ranks on): the robots that ran the
+    layer. In the circle the three ORCA robots keep clear of everyone, the three that drive
+    straight through collide among themselves, so the filtered and the whole team differ."""
+    pol = make_policy("orca", SIM)
+    mixed = evaluate(pol, "difficult", scenarios.make_config(
+        "difficult", num_agents=6, num_filtered=3), SIM, trials=4, repeats=2, progress=False)
+    for m in ("success_rate", "collision_rate", "restrictiveness"):
+        assert mixed.layer_stat(m) == mixed.group_stat("filtered", m)
+    assert mixed.layer_stat("success_rate")["mean"] > mixed.stat("success_rate")["mean"] + 0.2
+    whole = evaluate(pol, "difficult", scenarios.make_config("difficult", num_agents=6), SIM,
+                     trials=4, repeats=2, progress=False)
+    assert not whole.groups and whole.layer_stat("success_rate") == whole.stat("success_rate")

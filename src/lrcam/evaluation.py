@@ -152,6 +152,11 @@ class EvalResult:
     def stat(self, metric: str) -> dict[str, float | None]:
         return _stat([getattr(s, metric) for s in self.per_repeat])
 
+    def layer_stat(self, metric: str) -> dict[str, float | None]:
+        """``metric`` over the robots that ran the safety layer: a mixed team's filtered
+        group, else every robot (as the scoreboard counts a cell)."""
+        return self.group_stat("filtered", metric) if self.groups else self.stat(metric)
+
     def as_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {
             "policy": self.policy,

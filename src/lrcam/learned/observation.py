@@ -90,8 +90,11 @@ def frame(
 
 def frame_from_pairs(cfg: ObservationConfig, x: Array, v: Array, slots: int) -> Frame:
     """Build frames from relative states x [..., N, 3] and values v [..., N] (+inf = no robot)."""
-    v_all = v
-    if cfg.horizon:  # beyond the horizon: not observed (the gate and metrics still see it)
+    # Every neighbour counts for the gate and the metrics, whatever the frame shows.
+    dist = jnp.where(jnp.isfinite(v), jnp.linalg.norm(x[..., :2], axis=-1), jnp.inf)
+    min_value = jnp.min(v, axis=-1, initial=jnp.inf)
+    min_distance = jnp.min(dist, axis=-1, initial=jnp.inf)
+    if cfg.horizon:  # beyond the horizon: not observed
         v = jnp.where(v > cfg.horizon, jnp.inf, v)
     short = slots - v.shape[-1]
     if short > 0:  # fewer robots than slots (a lone robot): pad with "no robot"
@@ -121,7 +124,4 @@ def frame_from_pairs(cfg: ObservationConfig, x: Array, v: Array, slots: int) -> 
     lim = 2.0 * cfg.value_clip
     feats = feats.at[..., :2].set(jnp.clip(feats[..., :2], -lim, lim))
     feats = jnp.where(mask[..., None], feats, 0.0)
-    x_all = x[..., :v_all.shape[-1], :]
-    dist = jnp.where(jnp.isfinite(v_all), jnp.linalg.norm(x_all[..., :2], axis=-1), jnp.inf)
-    return Frame(features=feats, mask=mask, min_value=jnp.min(v_all, axis=-1),
-                 min_distance=jnp.min(dist, axis=-1))
+    return Frame(features=feats, mask=mask, min_value=min_value, min_distance=min_distance)

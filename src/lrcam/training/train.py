@@ -17,7 +17,6 @@ import dataclasses
 import json
 import math
 import time
-from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -73,11 +72,9 @@ def validate(agent: Agent, params: Any, sim: SimConfig, cfg: TrainConfig,
         r = evaluate(policy, kind, sc, sim, trials=cfg.eval_trials, repeats=1,
                      seed=VALIDATION_SEED, progress=False)
         # Mixed teams: the robots that run the layer (the others do not cooperate, and their
-        # collisions with each other are no policy's to prevent), as the scoreboard counts.
-        stat = (partial(r.group_stat, "filtered") if sc.num_filtered is not None
-                else r.stat)
-        s = stat("success_rate")["mean"] or 0.0
-        q = stat("restrictiveness")["mean"] or 0.0
+        # collisions with each other are no policy's to prevent).
+        s = r.layer_stat("success_rate")["mean"] or 0.0
+        q = r.layer_stat("restrictiveness")["mean"] or 0.0
         out[f"val_success_{name}"] = s
         out[f"val_restrictiveness_{name}"] = q
         succ.append(s)
