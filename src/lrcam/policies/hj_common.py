@@ -70,3 +70,15 @@ def avoid_command(sim: SimConfig, table: hj.ValueTable, x_j: Array, bang_bang: b
     else:
         w = hj.avoid_turn(table, x_j, p, sim.dt)
     return jnp.stack([jnp.full_like(w, p.v_max), w], axis=-1)
+
+
+def shield(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: hj.ValueTable,
+           eps: Array | float, command: Array, active: Array) -> tuple[Array, Array]:
+    """The HJ shield behind a learned layer: ``(command [B, N, 2], guard [B, N])``, the
+    avoidance command against the most critical neighbour wherever ``active`` and min_j V_ij
+    <= eps, else ``command`` unchanged. One home for ``lrcam-shield`` and shielded training
+    (docs/lrcam.md, "Training behind the shield")."""
+    x, v = pair_states(sim, spec, state, table)
+    _, v_min, x_j = most_critical(x, v)
+    guard = (v_min <= eps) & active
+    return jnp.where(guard[..., None], avoid_command(sim, table, x_j), command), guard

@@ -30,7 +30,7 @@ from lrcam.learned.gated import GatedMemory, act_gated, init_gated_memory
 from lrcam.learned.model import Params
 from lrcam.learned.observation import frame
 from lrcam.policies import Policy
-from lrcam.policies.hj_common import avoid_command, most_critical, pair_states
+from lrcam.policies.hj_common import shield as hj_shield
 from lrcam.scenarios.base import EpisodeSpec
 
 
@@ -61,10 +61,8 @@ def _act(agent: Agent, shield: bool, params: AgentParams, inp: PolicyInput,
     action, memory = act_gated(agent, params.net, fr, memory, open_)
     command, overriding = env.commands_from_actions(sim, default, action)
     if shield:
-        x, v = pair_states(sim, spec, state, params.table)
-        _, v_min, x_j = most_critical(x, v)
-        guard = (v_min <= params.eps) & travelling & uses
-        command = jnp.where(guard[..., None], avoid_command(sim, params.table, x_j), command)
+        command, guard = hj_shield(sim, spec, state, params.table, params.eps, command,
+                                   travelling & uses)
         overriding = overriding | guard
     return command, overriding, memory
 

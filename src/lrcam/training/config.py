@@ -59,6 +59,12 @@ class TrainConfig:
             as much per step as the -5 for an unneeded override.
         reward_scale: all rewards are multiplied by this (0.01 keeps +-300 from swamping the
             critic's gradients in the shared encoder).
+        shield: train behind the HJ shield, as ``lrcam-shield`` deploys it (the shield's
+            command wherever min_j V_ij <= eps, recorded as the turn it drove; validation runs
+            lrcam-shield). Off in the paper's protocol.
+        shield_penalty: reward of a step that ends inside the shield's region (min_j V_ij <=
+            eps), so the network learns to act before the shield must. -3 is what the danger
+            term charges for a tube entry of V = -0.3 (k V), the depth a late turn reaches.
     PPO
         gamma: discount (0.99: a horizon of ~10 s, the span of an avoidance manoeuvre).
         gae_lambda, clip, kl_beta (the paper's KL penalty), entropy, epochs, minibatches.
@@ -105,6 +111,8 @@ class TrainConfig:
     reward: str = "hj"
     danger_weight: float = DEFAULT_DANGER_GAIN
     reward_scale: float = 0.01
+    shield: bool = False
+    shield_penalty: float = -3.0
 
     gamma: float = 0.99
     gae_lambda: float = 0.95
@@ -217,6 +225,13 @@ class TrainConfig:
         for name in ("danger_weight", "kl_beta", "entropy", "elbo_weight", "vae_kl_weight",
                      "inner_lr", "time_budget_min"):
             non_negative_float(getattr(self, name), name)
+        if not isinstance(self.shield, bool):
+            raise ValueError(f"shield must be true or false, got {self.shield!r}")
+        if (isinstance(self.shield_penalty, bool)
+                or not isinstance(self.shield_penalty, int | float)
+                or not -1e3 <= self.shield_penalty <= 0):
+            raise ValueError(f"shield_penalty must be a number in [-1000, 0], got "
+                             f"{self.shield_penalty!r}")
         if not isinstance(self.rl_through_encoder, bool):
             raise ValueError(f"rl_through_encoder must be true or false, got "
                              f"{self.rl_through_encoder!r}")

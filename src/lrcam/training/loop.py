@@ -30,7 +30,7 @@ from lrcam.scenarios.base import EpisodeSpec, pad_waypoints
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import TrainConfig, differences
 from lrcam.training.ppo import TrainState, make_optimizer, update
-from lrcam.training.rollout import Batch, Carry, collect_groups, start_groups
+from lrcam.training.rollout import Batch, Carry, Shield, collect_groups, start_groups
 
 
 @dataclass(frozen=True)
@@ -113,6 +113,7 @@ def batch_stats(batches: tuple[Batch, ...], max_agents: int) -> dict[str, float]
         "train_reward_per_step": sum(float(np.asarray(b.rewards).sum()) for b in batches)
         / max(alive, 1),
         "train_alive_share": alive / slots,
+        "train_shield_share": total("shielded") / max(alive, 1),
     }
 
 
@@ -137,6 +138,14 @@ class Run:
     def reward_cfg(self) -> RewardConfig:
         c = self.cfg
         return RewardConfig(c.reward, c.danger_weight, c.reward_scale)
+
+    @property
+    def shield(self) -> Shield | None:
+        """The shield the rollouts run behind (None: the paper's protocol)."""
+        if not self.cfg.shield:
+            return None
+        eps = hj.filter_eps(self.table, self.sim.profile, self.sim.dt)
+        return Shield(float(eps), float(self.cfg.shield_penalty))
 
     @property
     def update_cfg(self) -> TrainConfig:
@@ -186,7 +195,7 @@ def run_iteration(run: Run) -> tuple[tuple[Batch, ...], dict[str, Any]]:
         run.carry = start_groups(agent, run.ts.params, run.table, sim, first, k_start)
     spec = sample_tasks(cfg, sim, run.tasks, rng, k_spec)
     batches, run.carry = collect_groups(agent, run.ts.params, run.table, sim, run.reward_cfg,
-                                        run.carry, spec, k_roll, cfg.steps)
+                                        run.carry, spec, k_roll, cfg.steps, run.shield)
     rl_on = jnp.float32(it >= cfg.heatup_iterations)
     run.ts, stats = update(agent, run.update_cfg, run.num_tasks,
                            TrainState(run.ts.params, run.ts.opt_state, key), batches, rl_on)

@@ -11,6 +11,12 @@ Per step the chunk records what the update needs to recompute the policy exactly
 actions, the episode age (a 4-frame window never reaches back into the previous episode), the
 action, its log-probability and logits, the target critic's value, the reward and alive masks.
 The last H - 1 frames of a chunk travel in the carry, so windows continue across chunks.
+
+Behind the shield (:class:`Shield`, ``shield = true`` in the config) the HJ avoidance command
+replaces the network's wherever min_j V_ij <= eps, as ``lrcam-shield`` deploys it; the step then
+records the action the shield drove (its turn direction) so the update learns what was done,
+and the step *into* the shield's region pays ``penalty`` (the action that caused it pays, as for
+the danger term). Reasons and measurements: docs/lrcam.md, "Training behind the shield".
 """
 
 from __future__ import annotations
@@ -29,8 +35,16 @@ from lrcam.env import TRAVELLING, EnvState
 from lrcam.learned.agent import Agent, Memory, act_step, empty_latent, init_memory
 from lrcam.learned.model import Params
 from lrcam.learned.observation import Frame, frame
+from lrcam.policies.hj_common import shield as hj_shield
 from lrcam.rewards import RewardConfig, lrcam_reward
 from lrcam.scenarios.base import EpisodeSpec
+
+
+class Shield(NamedTuple):
+    """Training behind the HJ shield (static: one compiled program per setting)."""
+
+    eps: float  # the filter margin (lrcam.reachability.filter_eps)
+    penalty: float  # reward (before scaling) of a step that ends inside the shield's region
 
 
 class Carry(NamedTuple):
@@ -64,6 +78,7 @@ class Transition(NamedTuple):
     reached: Array  # [B, N]
     collided: Array  # [B, N]
     timed_out: Array  # [B, N]
+    shielded: Array  # [B, N] the shield drove this step
 
 
 class Batch(NamedTuple):
@@ -84,6 +99,7 @@ class Batch(NamedTuple):
     reached: Array  # [T, B, N]
     collided: Array  # [T, B, N]
     timed_out: Array  # [T, B, N]
+    shielded: Array  # [T, B, N] the shield drove step t (all False without a shield)
 
 
 def _where_env(mask: Array, new: Any, old: Any) -> Any:
@@ -116,7 +132,19 @@ def start(agent: Agent, params: Params, table: hj.ValueTable, sim: SimConfig,
     )
 
 
-@partial(jax.jit, static_argnames=("agent", "sim", "reward_cfg", "num_steps", "greedy"))
+def _shielded(sim: SimConfig, spec: EpisodeSpec, st: EnvState, table: hj.ValueTable,
+              shield: Shield, command: Array, action: Array, alive: Array
+              ) -> tuple[Array, Array, Array]:
+    """(command, the action recorded, guard): the shield's command where it acts, recorded as
+    the turn it drives (straight: the network's own action stays)."""
+    command, guard = hj_shield(sim, spec, st, table, shield.eps, command, alive)
+    w = command[..., 1]
+    driven = jnp.where(w > 0, env.TURN_LEFT, jnp.where(w < 0, env.TURN_RIGHT, action))
+    return command, jnp.where(guard, driven, action), guard
+
+
+@partial(jax.jit, static_argnames=("agent", "sim", "reward_cfg", "num_steps", "greedy",
+                                   "shield"))
 def collect(
     agent: Agent,
     params: Params,
@@ -128,8 +156,10 @@ def collect(
     key: Array,
     num_steps: int,
     greedy: bool = False,
+    shield: Shield | None = None,
 ) -> tuple[Batch, Carry]:
-    """One chunk of ``num_steps`` steps. Episodes that end are replaced by ``next_spec``'s."""
+    """One chunk of ``num_steps`` steps. Episodes that end are replaced by ``next_spec``'s;
+    ``shield``: run behind the HJ shield (module docstring)."""
     n = carry.spec.num_agents
     slots = agent.obs.slots(n)
     z_empty = empty_latent(agent.nets, params)
@@ -141,18 +171,27 @@ def collect(
         alive = (st.status == TRAVELLING) & spec.filtered
         action, new_mem, extras = act_step(agent, params, fr, mem, k_act, greedy)
         action = jnp.where(alive, action, env.FOLLOW)
+        default = env.default_commands(sim, spec, st)
+        command, overriding = env.commands_from_actions(sim, default, action)
+        guard = jnp.zeros_like(alive)
+        if shield is not None:
+            command, action, guard = _shielded(sim, spec, st, table, shield, command, action,
+                                               alive)
+            overriding = overriding | guard
         logp_all = jax.nn.log_softmax(extras["logits"])
         logp = jnp.take_along_axis(logp_all, action[..., None], axis=-1)[..., 0]
         value = agent.nets.value(params, extras["z_aug"], target=True)
-        default = env.default_commands(sim, spec, st)
-        command, overriding = env.commands_from_actions(sim, default, action)
         nxt, info = env.step(sim, spec, st, command, overriding)
         fr_next = frame(agent.obs, sim, spec, nxt, table, slots)
-        reward = lrcam_reward(reward_cfg, sim, fr, fr_next, action, info) * alive
+        reward = lrcam_reward(reward_cfg, sim, fr, fr_next, action, info)
+        if shield is not None:  # the step into the shield's region pays (not the last one)
+            entered = (fr_next.min_value <= shield.eps) & (nxt.status == TRAVELLING)
+            reward = reward + jnp.where(entered, shield.penalty * reward_cfg.scale, 0.0)
+        reward = reward * alive
         terminal = alive & (nxt.status != TRAVELLING)
         out = Transition(fr.features, fr.mask, extras["noise"], c.age, extras["prev_actions"],
                          action, logp, extras["logits"], value, reward, alive, terminal,
-                         info.reached, info.collided, info.timed_out)
+                         info.reached, info.collided, info.timed_out, guard & alive)
         # Replace finished episodes with fresh ones. On most steps no episode ends, and then
         # the state, spec, frame and memory are the ones just computed: skip the second frame.
         done = info.done
@@ -204,6 +243,7 @@ def collect(
         reached=tr.reached,
         collided=tr.collided,
         timed_out=tr.timed_out,
+        shielded=tr.shielded,
     )
     return batch, last
 
@@ -217,10 +257,11 @@ def start_groups(agent: Agent, params: Params, table: hj.ValueTable, sim: SimCon
 
 def collect_groups(agent: Agent, params: Params, table: hj.ValueTable, sim: SimConfig,
                    reward_cfg: RewardConfig, carries: tuple[Carry, ...],
-                   next_specs: tuple[EpisodeSpec, ...], key: Array, num_steps: int
+                   next_specs: tuple[EpisodeSpec, ...], key: Array, num_steps: int,
+                   shield: Shield | None = None
                    ) -> tuple[tuple[Batch, ...], tuple[Carry, ...]]:
     """:func:`collect` for each team-size group: (batches, carries), one per group."""
     keys = jax.random.split(key, len(carries))
-    out = [collect(agent, params, table, sim, reward_cfg, c, s, k, num_steps)
+    out = [collect(agent, params, table, sim, reward_cfg, c, s, k, num_steps, shield=shield)
            for c, s, k in zip(carries, next_specs, keys, strict=True)]
     return tuple(b for b, _ in out), tuple(c for _, c in out)

@@ -1,0 +1,97 @@
+"""Training behind the HJ shield (``shield = true``): rollouts run as lrcam-shield deploys, a
+step records the turn the shield drove, a step into the shield's region pays the penalty, and
+a shielded run validates lrcam-shield."""
+
+import dataclasses
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from lrcam import env, scenarios
+from lrcam import reachability as hj
+from lrcam.config import SimConfig
+from lrcam.rewards import RewardConfig
+from lrcam.training import checkpoint as ckpt
+from lrcam.training.config import TrainConfig
+from lrcam.training.ppo import make_optimizer
+from lrcam.training.rollout import Shield, collect, start
+from lrcam.training.train import train
+
+PAIRS = TrainConfig(agents=(2,), scenarios=("crossing",), envs_per_task=4, minibatches=2,
+                    steps=16, epochs=1, iterations=2, eval_every=2, eval_trials=4,
+                    heatup_iterations=0, shield=True)
+
+
+@pytest.fixture(scope="module")
+def head_on():
+    """A fresh (untrained, sampling) network on 32 head-on pairs, 200 steps behind the
+    shield with penalty 0 and -3, and without it; the same keys for all three."""
+    sim = SimConfig()
+    agent = ckpt.make_agent(PAIRS)
+    params = agent.nets.init(jax.random.key(0))
+    table = hj.load_table(sim.profile, sim.danger_radius)
+    eps = hj.filter_eps(table, sim.profile, sim.dt)
+    sc = scenarios.make_config("crossing", num_agents=2, angle_deg=180.0)
+    spec = scenarios.sample(jax.random.key(4), sc, sim, 32)
+    carry = start(agent, params, table, sim, spec, jax.random.key(1))
+
+    def run(shield):
+        batch, _ = collect(agent, params, table, sim, RewardConfig(), carry, spec,
+                           jax.random.key(2), 200, shield=shield)
+        return jax.tree_util.tree_map(np.asarray, batch)
+
+    return eps, run(None), run(Shield(eps, 0.0)), run(Shield(eps, -3.0))
+
+
+def test_behind_the_shield_head_on_pairs_never_collide(head_on):
+    _, bare, shielded, _ = head_on
+    assert bare.collided.sum() >= 10  # the random network alone crashes the pairs
+    assert shielded.collided.sum() == 0 and shielded.reached.sum() > 0
+    assert not bare.shielded.any()
+    assert shielded.shielded.any() and not (shielded.shielded & ~shielded.alive).any()
+
+
+def test_a_shielded_step_records_the_turn_it_drove_with_its_log_probability(head_on):
+    _, _, b, _ = head_on
+    # The avoidance turn is never "straight" for a head-on pair inside the margin, so every
+    # shielded step is recorded as a full turn, whatever the network sampled.
+    assert np.isin(b.actions[b.shielded], (env.TURN_LEFT, env.TURN_RIGHT)).all()
+    logp = jax.nn.log_softmax(b.logits)
+    taken = np.take_along_axis(np.asarray(logp), b.actions[..., None], axis=-1)[..., 0]
+    assert np.allclose(b.logp[b.alive], taken[b.alive], atol=1e-5)
+
+
+def test_the_step_into_the_shields_region_pays_the_penalty(head_on):
+    _, _, free, paid = head_on
+    assert (free.actions == paid.actions).all()  # the penalty changes no decision
+    diff = paid.rewards - free.rewards
+    assert np.allclose(diff[diff != 0], -3.0 * RewardConfig().scale)
+    # It is paid on step t exactly when the shield drives the same robot on step t + 1.
+    pays = diff[:-1] < 0
+    assert pays.sum() > 0
+    still = paid.alive[:-1] & paid.alive[1:] & ~paid.terminal[:-1]
+    assert (pays[still] == paid.shielded[1:][still]).all()
+
+
+def test_a_shielded_run_validates_lrcam_shield_and_reports_the_shields_share(tmp_path):
+    out = train(PAIRS, tmp_path / "run", progress=False)
+    assert out["iteration"] == 2
+    lines = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    shares = [m["train_shield_share"] for m in lines]
+    assert len(shares) == 2 and all(0 <= s <= 1 for s in shares)
+    assert lines[-1]["val_success_crossing"] == 1.0  # behind the shield every pair gets home
+    stored = ckpt.load_train(tmp_path / "run" / "checkpoint.msgpack",
+                             lambda c, p: make_optimizer(c).init(p))["config"]
+    assert stored.shield and stored.shield_penalty == -3.0
+
+
+@pytest.mark.parametrize("field,value,message", [
+    ("shield", 1, "shield must be true or false, got 1"),
+    ("shield_penalty", 2.0, "shield_penalty must be a number in [-1000, 0], got 2.0"),
+    ("shield_penalty", float("nan"), "shield_penalty must be a number in [-1000, 0], got nan"),
+])
+def test_bad_shield_settings_are_named(field, value, message):
+    with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        dataclasses.replace(PAIRS, **{field: value})
