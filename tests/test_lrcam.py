@@ -129,6 +129,23 @@ def test_reward_matches_the_papers_cases():
     assert np.allclose(np.asarray(scaled), r * 0.01)
 
 
+def test_the_override_cost_is_added_to_every_override_but_a_terminal_one():
+    cfg = RewardConfig(kind="hj", danger_weight=10.0, scale=1.0, override_cost=-0.5)
+    before = _frame([1.5, 1.5, 0.5, 0.5, 0.5, 0.5])
+    after = _frame([1.5, 1.4, 0.4, -0.2, -0.2, 0.4])
+    action = jnp.array([1, 0, 2, 1, 1, 2])
+    z = jnp.zeros(6, bool)
+    info = StepInfo(reached=z.at[5].set(True), collided=z.at[4].set(True), timed_out=z,
+                    done=z, survived=z)
+    r = np.asarray(lrcam_reward(cfg, SIM, before, after, action, info))
+    paper = np.asarray(lrcam_reward(dataclasses.replace(cfg, override_cost=0.0), SIM, before,
+                                    after, action, info))
+    # Far and overriding: -5 - 0.5; following: 0; near and turning: -0.5; in the tube and
+    # turning: k * min R - 0.5; a collision and a goal stay exactly -300 and +300.
+    assert r.tolist() == pytest.approx([-5.5, 0.0, -0.5, -2.5, -300.0, 300.0])
+    assert (r - paper).tolist() == pytest.approx([-0.5, 0, -0.5, -0.5, 0, 0])
+
+
 def test_distance_reward_variant_uses_centre_distances():
     cfg = RewardConfig(kind="distance", danger_weight=10.0, scale=1.0)
     before = Frame(jnp.zeros((2, 1, 5)), jnp.ones((2, 1), bool), jnp.array([-1.0, -1.0]),

@@ -12,6 +12,9 @@ import pytest
 from lrcam import env, scenarios
 from lrcam import reachability as hj
 from lrcam.config import SimConfig
+from lrcam.evaluation import run_policy
+from lrcam.learned.checkpoint import load_policy_checkpoint, save_policy
+from lrcam.policies.lrcam import make, shipped_checkpoint, trained_behind_shield
 from lrcam.rewards import RewardConfig
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import TrainConfig
@@ -87,10 +90,33 @@ def test_a_shielded_run_validates_lrcam_shield_and_reports_the_shields_share(tmp
     assert stored.shield and stored.shield_penalty == -3.0
 
 
+def test_a_network_trained_behind_the_shield_is_deployed_behind_it(tmp_path):
+    sim = SimConfig()
+    agent, params, meta = load_policy_checkpoint(shipped_checkpoint())
+    shielded = tmp_path / "shielded.msgpack"
+    save_policy(shielded, agent, params, meta["profile"], {**meta["info"], "shield": True})
+    assert not trained_behind_shield(meta)
+    assert trained_behind_shield(load_policy_checkpoint(shielded)[2])
+    sc = scenarios.make_config("crossing", num_agents=2, angle_deg=180.0)
+    spec = scenarios.sample(jax.random.key(7), sc, sim, 16)
+
+    def overrides(policy):
+        state, _ = run_policy(policy, sim, spec, jax.random.key(8))
+        return np.asarray(state.stats.override_steps)
+
+    as_trained = overrides(make(sim, checkpoint=str(shielded)))
+    assert (as_trained == overrides(make(sim, shield=True))).all()
+    assert (overrides(make(sim, checkpoint=str(shielded), shield=False))
+            == overrides(make(sim))).all()
+    with pytest.raises(ValueError, match="shield must be true or false, got 'yes'"):
+        make(sim, shield="yes")
+
+
 @pytest.mark.parametrize("field,value,message", [
     ("shield", 1, "shield must be true or false, got 1"),
     ("shield_penalty", 2.0, "shield_penalty must be a number in [-1000, 0], got 2.0"),
     ("shield_penalty", float("nan"), "shield_penalty must be a number in [-1000, 0], got nan"),
+    ("override_cost", 1, "override_cost must be a number in [-300, 0], got 1"),
 ])
 def test_bad_shield_settings_are_named(field, value, message):
     with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):

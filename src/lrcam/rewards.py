@@ -42,6 +42,10 @@ class RewardConfig:
     kind: str = "hj"  # one of REWARD_KINDS
     danger_weight: float = DEFAULT_DANGER_GAIN
     scale: float = 0.01
+    # Beyond the paper: added to every step that does not follow the default, whatever is near
+    # (0 = the paper's reward). Without it, circling next to a neighbour until the time limit
+    # costs nothing (docs/lrcam.md, "Training behind the shield").
+    override_cost: float = 0.0
 
 
 def paper_reward(
@@ -82,6 +86,9 @@ def lrcam_reward(
         calm = (before.min_distance - sim.danger_radius) + sim.danger_radius
         danger = after.min_distance - sim.danger_radius
     r = paper_reward(calm, danger, action != FOLLOW, info, cfg.danger_weight)
+    if cfg.override_cost:
+        r = r + jnp.where((action != FOLLOW) & ~info.collided & ~info.reached,
+                          cfg.override_cost, 0.0)
     return (r * cfg.scale).astype(jnp.float32)
 
 

@@ -157,9 +157,11 @@ def load_policy_checkpoint(path: str | Path) -> tuple[Agent, Params, dict[str, A
     p = Path(path)
     state = read_state(p)
     if state["format"] == FORMAT_TRAIN:
-        agent = _train_agent(json_field(state, "config", p), p)
+        cfg = json_field(state, "config", p)
+        agent = _train_agent(cfg, p)
         meta = {"profile": json_field(state, "profile", p),
-                "progress": json_field(state, "progress", p)}
+                "progress": json_field(state, "progress", p),
+                "info": {"shield": bool(cfg.get("shield", False))}}
     else:
         model_fields = json_field(state, "model", p)
         obs_fields = json_field(state, "observation", p)

@@ -108,16 +108,28 @@ def shipped_checkpoint() -> Path:
     return data_path("lrcam_burger.msgpack")
 
 
+def trained_behind_shield(meta: dict[str, Any]) -> bool:
+    """Whether a checkpoint's network was trained behind the HJ shield (``shield = true``):
+    such a network is deployed behind it too, since it learned to leave the last moment to it."""
+    info = meta.get("info") or {}
+    flag = info.get("shield", False) if isinstance(info, dict) else False
+    if not isinstance(flag, bool):
+        raise ValueError(f"checkpoint: its info says shield = {flag!r}, not true or false")
+    return flag
+
+
 def make(
     sim: SimConfig,
     checkpoint: str | None = None,
-    shield: bool = False,
+    shield: bool | None = None,
     top_k: int | None = None,
     gate: float = DEFAULT_GATE,
     horizon: float | None = None,
     **options: Any,
 ) -> Policy:
-    """Options: ``checkpoint`` (default: the policy shipped in the package), ``top_k``
+    """Options: ``checkpoint`` (default: the policy shipped in the package), ``shield``
+    (the HJ filter behind the network; default: as the checkpoint was trained,
+    :func:`trained_behind_shield`), ``top_k``
     (override the checkpoint's neighbour count, e.g. 6 for the paper's Table I), ``gate`` (see
     :data:`DEFAULT_GATE`; ``math.inf`` turns it off), ``horizon`` (override the checkpoint's
     observation horizon, see ``ObservationConfig``; 0 = every neighbour). Partial adoption,
@@ -140,6 +152,10 @@ def make(
             f"checkpoint {str(path)!r} was trained for v_max={profile['v_max']}, "
             f"w_max={profile['w_max']}, not {sim.profile.v_max}, {sim.profile.w_max}"
         )
+    if shield is None:
+        shield = trained_behind_shield(meta)
+    if not isinstance(shield, bool):
+        raise ValueError(f"shield must be true or false, got {shield!r}")
     return make_policy(agent, net_params, sim, shield, gate=gate)
 
 

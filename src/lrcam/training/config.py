@@ -59,6 +59,10 @@ class TrainConfig:
             as much per step as the -5 for an unneeded override.
         reward_scale: all rewards are multiplied by this (0.01 keeps +-300 from swamping the
             critic's gradients in the shared encoder).
+        override_cost: reward of every step that does not follow the default, whatever is
+            near (beyond the paper, which charges -5 only where every R_ij >= 1; 0 = the
+            paper's reward). Without it a network can circle beside a neighbour until the time
+            limit at no cost, the jam that a shielded run learned (docs/lrcam.md).
         shield: train behind the HJ shield, as ``lrcam-shield`` deploys it (the shield's
             command wherever min_j V_ij <= eps, recorded as the turn it drove; validation runs
             lrcam-shield). Off in the paper's protocol.
@@ -111,6 +115,7 @@ class TrainConfig:
     reward: str = "hj"
     danger_weight: float = DEFAULT_DANGER_GAIN
     reward_scale: float = 0.01
+    override_cost: float = 0.0
     shield: bool = False
     shield_penalty: float = -3.0
 
@@ -225,13 +230,10 @@ class TrainConfig:
         for name in ("danger_weight", "kl_beta", "entropy", "elbo_weight", "vae_kl_weight",
                      "inner_lr", "time_budget_min"):
             non_negative_float(getattr(self, name), name)
+        number_in(self.override_cost, "override_cost", -300.0, 0.0)
         if not isinstance(self.shield, bool):
             raise ValueError(f"shield must be true or false, got {self.shield!r}")
-        if (isinstance(self.shield_penalty, bool)
-                or not isinstance(self.shield_penalty, int | float)
-                or not -1e3 <= self.shield_penalty <= 0):
-            raise ValueError(f"shield_penalty must be a number in [-1000, 0], got "
-                             f"{self.shield_penalty!r}")
+        number_in(self.shield_penalty, "shield_penalty", -1000.0, 0.0)
         if not isinstance(self.rl_through_encoder, bool):
             raise ValueError(f"rl_through_encoder must be true or false, got "
                              f"{self.rl_through_encoder!r}")

@@ -137,7 +137,7 @@ class Run:
     @property
     def reward_cfg(self) -> RewardConfig:
         c = self.cfg
-        return RewardConfig(c.reward, c.danger_weight, c.reward_scale)
+        return RewardConfig(c.reward, c.danger_weight, c.reward_scale, c.override_cost)
 
     @property
     def shield(self) -> Shield | None:

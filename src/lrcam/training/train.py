@@ -177,7 +177,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, sim: SimConfig | None = None,
         bar.close()
     _save(run, folder)
     save_policy(folder / "policy.msgpack", run.agent, run.ts.params, profile_dict(sim),
-                {"iteration": prog["iteration"]})
+                {"iteration": prog["iteration"], "shield": run.cfg.shield})
     return {**last, **prog}
 
 
@@ -232,7 +232,7 @@ def _validate_and_keep_best(run: Run, folder: Path, counts: tuple[int, ...]) -> 
         run.prog["best_score"] = val["val_score"]
         run.prog["best_iteration"] = it
         save_policy(folder / "best.msgpack", run.agent, run.ts.params, profile_dict(run.sim),
-                    {"iteration": it, **val})
+                    {"iteration": it, "shield": run.cfg.shield, **val})
     return val
 
 
