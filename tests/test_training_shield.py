@@ -92,7 +92,8 @@ def test_a_shielded_run_validates_lrcam_shield_and_reports_the_shields_share(tmp
 
 def test_a_network_trained_behind_the_shield_is_deployed_behind_it(tmp_path):
     sim = SimConfig()
-    agent, params, meta = load_policy_checkpoint(shipped_checkpoint())
+    circle = str(shipped_checkpoint().with_name("lrcam_burger_circle.msgpack"))
+    agent, params, meta = load_policy_checkpoint(circle)
     shielded = tmp_path / "shielded.msgpack"
     save_policy(shielded, agent, params, meta["profile"], {**meta["info"], "shield": True})
     assert not trained_behind_shield(meta)
@@ -104,10 +105,13 @@ def test_a_network_trained_behind_the_shield_is_deployed_behind_it(tmp_path):
         state, _ = run_policy(policy, sim, spec, jax.random.key(8))
         return np.asarray(state.stats.override_steps)
 
-    as_trained = overrides(make(sim, checkpoint=str(shielded)))
-    assert (as_trained == overrides(make(sim, shield=True))).all()
+    as_trained = make(sim, checkpoint=str(shielded))
+    assert as_trained.name == "lrcam"
+    assert (overrides(as_trained) == overrides(make(sim, checkpoint=circle, shield=True))).all()
     assert (overrides(make(sim, checkpoint=str(shielded), shield=False))
-            == overrides(make(sim))).all()
+            == overrides(make(sim, checkpoint=circle))).all()
+    # The shipped default is such a network.
+    assert trained_behind_shield(load_policy_checkpoint(shipped_checkpoint())[2])
     with pytest.raises(ValueError, match="shield must be true or false, got 'yes'"):
         make(sim, shield="yes")
 

@@ -152,11 +152,13 @@ def make(
             f"checkpoint {str(path)!r} was trained for v_max={profile['v_max']}, "
             f"w_max={profile['w_max']}, not {sim.profile.v_max}, {sim.profile.w_max}"
         )
+    # As trained, the policy keeps the name "lrcam" whether or not that means the shield.
+    name = "lrcam" if shield is None else None
     if shield is None:
         shield = trained_behind_shield(meta)
     if not isinstance(shield, bool):
         raise ValueError(f"shield must be true or false, got {shield!r}")
-    return make_policy(agent, net_params, sim, shield, gate=gate)
+    return make_policy(agent, net_params, sim, shield, name=name, gate=gate)
 
 
 def make_shield(sim: SimConfig, **options: Any) -> Policy:
