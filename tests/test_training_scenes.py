@@ -62,18 +62,24 @@ def test_validation_covers_the_trained_families():
 
 
 def test_a_run_on_random_scenes_and_mixed_teams_resumes_to_the_same_parameters(tmp_path):
-    init = init_params_from(shipped_checkpoint(), SCENES)  # other top_k than the shipped one
-    straight = train(SCENES, tmp_path / "a", progress=False, init_params=init)
-    train(dataclasses.replace(SCENES, iterations=1), tmp_path / "b", progress=False,
+    # Behind the shield, with the override cost, as the shipped default was trained.
+    cfg = dataclasses.replace(SCENES, shield=True, override_cost=-0.5)
+    init = init_params_from(shipped_checkpoint(), cfg)  # other top_k than the shipped one
+    straight = train(cfg, tmp_path / "a", progress=False, init_params=init)
+    train(dataclasses.replace(cfg, iterations=1), tmp_path / "b", progress=False,
           init_params=init)
-    resumed = train(SCENES, tmp_path / "b", progress=False, resume=True)
+    resumed = train(cfg, tmp_path / "b", progress=False, resume=True)
     assert resumed["agent_steps"] == straight["agent_steps"] > 0
     _, pa, _ = policy_ckpt.load_policy_checkpoint(tmp_path / "a" / "policy.msgpack")
     _, pb, _ = policy_ckpt.load_policy_checkpoint(tmp_path / "b" / "policy.msgpack")
     for x, y in zip(jax.tree_util.tree_leaves(pa), jax.tree_util.tree_leaves(pb), strict=True):
         assert np.allclose(np.asarray(x), np.asarray(y), atol=1e-6)
-    lines = (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()
-    assert [json.loads(x)["iteration"] for x in lines] == [1, 2]
+    lines = [json.loads(x) for x in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
+    assert [m["iteration"] for m in lines] == [1, 2]
+    assert all(0 <= m["train_shield_share"] <= 1 for m in lines)
+    # A network trained behind the shield says so, and is deployed behind it.
+    assert policy_ckpt.load_policy_checkpoint(tmp_path / "b" / "policy.msgpack")[2]["info"][
+        "shield"] is True
     with pytest.raises(ValueError, match="model/observation settings differ"):
         init_params_from(shipped_checkpoint(), dataclasses.replace(
             SCENES, observation=ObservationConfig(history=2)))

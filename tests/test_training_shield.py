@@ -1,9 +1,9 @@
 """Training behind the HJ shield (``shield = true``): rollouts run as lrcam-shield deploys, a
 step records the turn the shield drove, a step into the shield's region pays the penalty, and
-a shielded run validates lrcam-shield."""
+a network trained behind the shield is deployed behind it. (A shielded run that resumes:
+tests/test_training_scenes.py.)"""
 
 import dataclasses
-import json
 
 import jax
 import numpy as np
@@ -18,13 +18,9 @@ from lrcam.policies.lrcam import make, shipped_checkpoint, trained_behind_shield
 from lrcam.rewards import RewardConfig
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import TrainConfig
-from lrcam.training.ppo import make_optimizer
 from lrcam.training.rollout import Shield, collect, start
-from lrcam.training.train import train
 
-PAIRS = TrainConfig(agents=(2,), scenarios=("crossing",), envs_per_task=4, minibatches=2,
-                    steps=16, epochs=1, iterations=2, eval_every=2, eval_trials=4,
-                    heatup_iterations=0, shield=True)
+PAIRS = TrainConfig(agents=(2,), scenarios=("crossing",), shield=True)
 
 
 @pytest.fixture(scope="module")
@@ -76,18 +72,6 @@ def test_the_step_into_the_shields_region_pays_the_penalty(head_on):
     assert pays.sum() > 0
     still = paid.alive[:-1] & paid.alive[1:] & ~paid.terminal[:-1]
     assert (pays[still] == paid.shielded[1:][still]).all()
-
-
-def test_a_shielded_run_validates_lrcam_shield_and_reports_the_shields_share(tmp_path):
-    out = train(PAIRS, tmp_path / "run", progress=False)
-    assert out["iteration"] == 2
-    lines = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
-    shares = [m["train_shield_share"] for m in lines]
-    assert len(shares) == 2 and all(0 <= s <= 1 for s in shares)
-    assert lines[-1]["val_success_crossing"] == 1.0  # behind the shield every pair gets home
-    stored = ckpt.load_train(tmp_path / "run" / "checkpoint.msgpack",
-                             lambda c, p: make_optimizer(c).init(p))["config"]
-    assert stored.shield and stored.shield_penalty == -3.0
 
 
 def test_a_network_trained_behind_the_shield_is_deployed_behind_it(tmp_path):

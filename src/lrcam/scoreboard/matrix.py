@@ -15,7 +15,7 @@ from typing import Any
 
 # Policies the scoreboard runs by default, in its columns' order (any registered name may be
 # added with --policies).
-DEFAULT_POLICIES = ("none", "hj-pairwise", "hj-mip", "hj-rule", "orca", "lrcam", "lrcam-shield")
+DEFAULT_POLICIES = ("none", "hj-pairwise", "hj-mip", "hj-rule", "orca", "lrcam")
 
 
 @dataclass(frozen=True)
