@@ -132,31 +132,40 @@ def start(agent: Agent, params: Params, table: hj.ValueTable, sim: SimConfig,
     )
 
 
-def _shielded(sim: SimConfig, spec: EpisodeSpec, st: EnvState, table: hj.ValueTable,
-              shield: Shield, command: Array, action: Array, alive: Array
-              ) -> tuple[Array, Array, Array]:
-    """(command, the action recorded, guard): the shield's command where it acts, recorded as
-    the turn it drives (straight: the network's own action stays)."""
+def _commands(sim: SimConfig, spec: EpisodeSpec, st: EnvState, table: hj.ValueTable,
+              shield: Shield | None, action: Array, alive: Array
+              ) -> tuple[Array, Array, Array, Array]:
+    """(command, overriding, the action recorded, shielded) of one step. Behind the shield its
+    command wins where it acts, recorded as the turn it drives (straight: the network's own
+    action stays)."""
+    default = env.default_commands(sim, spec, st)
+    command, overriding = env.commands_from_actions(sim, default, action)
+    if shield is None:
+        return command, overriding, action, jnp.zeros_like(alive)
     command, guard = hj_shield(sim, spec, st, table, shield.eps, command, alive)
     w = command[..., 1]
     driven = jnp.where(w > 0, env.TURN_LEFT, jnp.where(w < 0, env.TURN_RIGHT, action))
-    return command, jnp.where(guard, driven, action), guard
+    return command, overriding | guard, jnp.where(guard, driven, action), guard
+
+
+def _reward(reward_cfg: RewardConfig, sim: SimConfig, shield: Shield | None, fr: Frame,
+            fr_next: Frame, nxt: EnvState, action: Array, info: env.StepInfo, alive: Array
+            ) -> Array:
+    """The step's reward [B, N], 0 for robots that were not alive; behind the shield the step
+    into its region pays (not the last one)."""
+    reward = lrcam_reward(reward_cfg, sim, fr, fr_next, action, info)
+    if shield is not None:
+        entered = (fr_next.min_value <= shield.eps) & (nxt.status == TRAVELLING)
+        reward = reward + jnp.where(entered, shield.penalty * reward_cfg.scale, 0.0)
+    return reward * alive
 
 
 @partial(jax.jit, static_argnames=("agent", "sim", "reward_cfg", "num_steps", "greedy",
                                    "shield"))
 def collect(
-    agent: Agent,
-    params: Params,
-    table: hj.ValueTable,
-    sim: SimConfig,
-    reward_cfg: RewardConfig,
-    carry: Carry,
-    next_spec: EpisodeSpec,
-    key: Array,
-    num_steps: int,
-    greedy: bool = False,
-    shield: Shield | None = None,
+    agent: Agent, params: Params, table: hj.ValueTable, sim: SimConfig,
+    reward_cfg: RewardConfig, carry: Carry, next_spec: EpisodeSpec, key: Array,
+    num_steps: int, greedy: bool = False, shield: Shield | None = None,
 ) -> tuple[Batch, Carry]:
     """One chunk of ``num_steps`` steps. Episodes that end are replaced by ``next_spec``'s;
     ``shield``: run behind the HJ shield (module docstring)."""
@@ -171,23 +180,14 @@ def collect(
         alive = (st.status == TRAVELLING) & spec.filtered
         action, new_mem, extras = act_step(agent, params, fr, mem, k_act, greedy)
         action = jnp.where(alive, action, env.FOLLOW)
-        default = env.default_commands(sim, spec, st)
-        command, overriding = env.commands_from_actions(sim, default, action)
-        guard = jnp.zeros_like(alive)
-        if shield is not None:
-            command, action, guard = _shielded(sim, spec, st, table, shield, command, action,
-                                               alive)
-            overriding = overriding | guard
+        command, overriding, action, guard = _commands(sim, spec, st, table, shield, action,
+                                                       alive)
         logp_all = jax.nn.log_softmax(extras["logits"])
         logp = jnp.take_along_axis(logp_all, action[..., None], axis=-1)[..., 0]
         value = agent.nets.value(params, extras["z_aug"], target=True)
         nxt, info = env.step(sim, spec, st, command, overriding)
         fr_next = frame(agent.obs, sim, spec, nxt, table, slots)
-        reward = lrcam_reward(reward_cfg, sim, fr, fr_next, action, info)
-        if shield is not None:  # the step into the shield's region pays (not the last one)
-            entered = (fr_next.min_value <= shield.eps) & (nxt.status == TRAVELLING)
-            reward = reward + jnp.where(entered, shield.penalty * reward_cfg.scale, 0.0)
-        reward = reward * alive
+        reward = _reward(reward_cfg, sim, shield, fr, fr_next, nxt, action, info, alive)
         terminal = alive & (nxt.status != TRAVELLING)
         out = Transition(fr.features, fr.mask, extras["noise"], c.age, extras["prev_actions"],
                          action, logp, extras["logits"], value, reward, alive, terminal,
