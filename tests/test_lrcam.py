@@ -113,14 +113,18 @@ def _frame(min_value, min_distance=5.0):
                  min_value=v, min_distance=jnp.full(v.shape, min_distance, jnp.float32))
 
 
+def _six_robots_4_collides_5_arrives():
+    z = jnp.zeros(6, bool)
+    return StepInfo(reached=z.at[5].set(True), collided=z.at[4].set(True), timed_out=z,
+                    done=z, survived=z)
+
+
 def test_reward_matches_the_papers_cases():
     cfg = RewardConfig(kind="hj", danger_weight=10.0, scale=1.0)
     before = _frame([1.5, 1.5, 0.5, 0.5, 0.5, 2.0])
     after = _frame([1.5, 1.4, 0.4, -0.2, -0.2, 2.0])
     action = jnp.array([1, 0, 2, 0, 1, 0])
-    z = jnp.zeros(6, bool)
-    info = StepInfo(reached=z.at[5].set(True), collided=z.at[4].set(True), timed_out=z,
-                    done=z, survived=z)
+    info = _six_robots_4_collides_5_arrives()
     r = np.asarray(lrcam_reward(cfg, SIM, before, after, action, info))
     # 0: far from everyone and overriding: -5. 1: far, following: 0. 2: in (0, 1): 0.
     # 3: inside the tube after the step: k * min R = -2. 4: collision: -300. 5: goal: +300.
@@ -134,9 +138,7 @@ def test_the_override_cost_is_added_to_every_override_but_a_terminal_one():
     before = _frame([1.5, 1.5, 0.5, 0.5, 0.5, 0.5])
     after = _frame([1.5, 1.4, 0.4, -0.2, -0.2, 0.4])
     action = jnp.array([1, 0, 2, 1, 1, 2])
-    z = jnp.zeros(6, bool)
-    info = StepInfo(reached=z.at[5].set(True), collided=z.at[4].set(True), timed_out=z,
-                    done=z, survived=z)
+    info = _six_robots_4_collides_5_arrives()
     r = np.asarray(lrcam_reward(cfg, SIM, before, after, action, info))
     paper = np.asarray(lrcam_reward(dataclasses.replace(cfg, override_cost=0.0), SIM, before,
                                     after, action, info))
