@@ -161,7 +161,7 @@ def load_policy_checkpoint(path: str | Path) -> tuple[Agent, Params, dict[str, A
         agent = _train_agent(cfg, p)
         meta = {"profile": json_field(state, "profile", p),
                 "progress": json_field(state, "progress", p),
-                "info": {"shield": bool(cfg.get("shield", False))}}
+                "info": {"shield": cfg.get("shield", False)}}  # checked where it is read
     else:
         model_fields = json_field(state, "model", p)
         obs_fields = json_field(state, "observation", p)
