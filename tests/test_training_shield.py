@@ -18,6 +18,7 @@ from lrcam.policies.lrcam import make, shipped_checkpoint, trained_behind_shield
 from lrcam.rewards import RewardConfig
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import TrainConfig
+from lrcam.training.ppo import MiniBatch, loss_fn
 from lrcam.training.rollout import Shield, collect, start
 
 PAIRS = TrainConfig(agents=(2,), scenarios=("crossing",), shield=True)
@@ -74,6 +75,31 @@ def test_the_step_into_the_shields_region_pays_the_penalty(head_on):
     assert (pays[still] == paid.shielded[1:][still]).all()
 
 
+def test_shielded_steps_train_the_actor_only_with_shield_actor(head_on):
+    _, _, b, _ = head_on
+    agent = ckpt.make_agent(PAIRS)
+    params = agent.nets.init(jax.random.key(0))
+    rng = np.random.default_rng(0)
+    adv = rng.normal(size=b.rewards.shape).astype(np.float32)
+    ret = np.zeros_like(adv)
+    # Other advantages and actions on the shielded steps only.
+    adv2 = np.where(b.shielded, adv + 3.0 * rng.normal(size=adv.shape), adv).astype(np.float32)
+    batch2 = b._replace(actions=np.where(b.shielded, (b.actions + 1) % 3, b.actions))
+
+    def actor(flag, batch, a):
+        # The actor loss's gradient (its value at the old parameters is -c H whatever A is).
+        cfg = dataclasses.replace(PAIRS, shield_actor=flag)
+        grad = jax.grad(lambda p: loss_fn(p, agent, cfg, MiniBatch(batch, a, ret), 1.0)[1][
+            "actor_loss"])(params)
+        return np.concatenate([np.ravel(g) for g in jax.tree_util.tree_leaves(grad)])
+
+    assert b.shielded.sum() > 20
+    assert np.array_equal(actor(False, b, adv), actor(False, batch2, adv2))
+    changed = actor(True, b, adv) - actor(True, batch2, adv2)
+    assert np.linalg.norm(changed) > 0.1 * np.linalg.norm(actor(True, b, adv))
+    assert not np.allclose(actor(True, b, adv), actor(False, b, adv))
+
+
 def test_a_network_trained_behind_the_shield_is_deployed_behind_it(tmp_path):
     sim = SimConfig()
     circle = str(shipped_checkpoint().with_name("lrcam_burger_circle.msgpack"))
@@ -102,6 +128,7 @@ def test_a_network_trained_behind_the_shield_is_deployed_behind_it(tmp_path):
 
 @pytest.mark.parametrize("field,value,message", [
     ("shield", 1, "shield must be true or false, got 1"),
+    ("shield_actor", "no", "shield_actor must be true or false, got 'no'"),
     ("shield_penalty", 2.0, "shield_penalty must be a number in [-1000, 0], got 2.0"),
     ("shield_penalty", float("nan"), "shield_penalty must be a number in [-1000, 0], got nan"),
     ("override_cost", 1, "override_cost must be a number in [-300, 0], got 1"),

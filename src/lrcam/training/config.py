@@ -69,6 +69,10 @@ class TrainConfig:
         shield_penalty: reward of a step that ends inside the shield's region (min_j V_ij <=
             eps), so the network learns to act before the shield must. -3 is what the danger
             term charges for a tube entry of V = -0.3 (k V), the depth a late turn reaches.
+        shield_actor: whether the steps the shield drove enter the actor's loss (as the turn
+            the shield drove, a sample the network did not draw). false: they train only the
+            critic and the encoder, since the network's choice there is never deployed and its
+            PPO ratio is not an importance weight (docs/lrcam.md). true: the v1 rule.
     PPO
         gamma: discount (0.99: a horizon of ~10 s, the span of an avoidance manoeuvre).
         gae_lambda, clip, kl_beta (the paper's KL penalty), entropy, epochs, minibatches.
@@ -118,6 +122,7 @@ class TrainConfig:
     override_cost: float = 0.0
     shield: bool = False
     shield_penalty: float = -3.0
+    shield_actor: bool = True
 
     gamma: float = 0.99
     gae_lambda: float = 0.95
@@ -234,6 +239,8 @@ class TrainConfig:
         if not isinstance(self.shield, bool):
             raise ValueError(f"shield must be true or false, got {self.shield!r}")
         number_in(self.shield_penalty, "shield_penalty", -1000.0, 0.0)
+        if not isinstance(self.shield_actor, bool):
+            raise ValueError(f"shield_actor must be true or false, got {self.shield_actor!r}")
         if not isinstance(self.rl_through_encoder, bool):
             raise ValueError(f"rl_through_encoder must be true or false, got "
                              f"{self.rl_through_encoder!r}")

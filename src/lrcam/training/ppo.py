@@ -120,9 +120,11 @@ def loss_fn(params: Params, agent: Agent, cfg: TrainConfig, mb: MiniBatch, rl_on
 
     logits = nets.logits(params, z_aug)
     logp_all = jax.nn.log_softmax(logits)
+    # Steps the shield drove train the actor only if cfg.shield_actor (TrainConfig).
+    acting = alive if cfg.shield_actor else alive & ~b.shielded
     actor_per, terms = actor_terms(logp_all, jax.nn.log_softmax(b.logits), b.actions, mb.adv,
-                                   alive, cfg.clip, cfg.kl_beta, cfg.entropy)
-    actor_loss = _masked_mean(actor_per, alive)
+                                   acting, cfg.clip, cfg.kl_beta, cfg.entropy)
+    actor_loss = _masked_mean(actor_per, acting)
 
     value = nets.value(params, z_aug)
     critic_loss = _masked_mean((value - mb.ret) ** 2, alive)
