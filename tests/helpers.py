@@ -128,8 +128,12 @@ LOOPBACK_NS = ROOT / "scripts" / "loopback-ns"
 
 def loopback_env(**extra: str) -> dict[str, str]:
     """The environment for a child lrcam: this one, with PYTHONPATH made absolute (Ray's
-    workers start in other folders) and ``extra``."""
-    env = dict(os.environ, PYTHONUNBUFFERED="1", **extra)
+    workers start in other folders), Ray's workers at the suite's own priority and ``extra``.
+
+    Ray starts its workers at nice 15 (``RAY_worker_niceness``): beside the other pytest
+    worker, at nice 0, they got so little of the 2 cores that the joined-cluster test took
+    250 to 400 s in the suite against 70 s alone."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1", RAY_worker_niceness="0", **extra)
     if env.get("PYTHONPATH"):
         env["PYTHONPATH"] = os.pathsep.join(str(Path(p).resolve())
                                             for p in env["PYTHONPATH"].split(os.pathsep) if p)

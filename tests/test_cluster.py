@@ -194,6 +194,7 @@ def test_cells_on_a_joined_cluster_equal_the_single_process_ones(tmp_path):
     temp = tempfile.mkdtemp(prefix="lrcam-ray-", dir="/tmp")
     script = (f"{ray} start --head --port 6379 --num-cpus 2 --node-ip-address 127.0.0.1 "
               f"--include-dashboard false --disable-usage-stats --temp-dir {temp} "
+              f"--object-store-memory 100000000 "
               f">/dev/null && {' '.join(map(repr, lrcam + board))} && "
               f"{' '.join(map(repr, lrcam + rep))}; code=$?; {ray} stop >/dev/null; exit $code")
     try:

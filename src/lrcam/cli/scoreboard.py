@@ -29,7 +29,8 @@ def register(sub: Any) -> None:
     p.add_argument("--quick", action="store_true", help=f"a row or two per scene family, "
                    f"{QUICK_TRIALS} x {QUICK_REPEATS} episodes per cell (a few minutes)")
     p.add_argument("--policies", help="comma-separated policy names (default: none, "
-                   "hj-pairwise, hj-mip, hj-rule, orca, lrcam, lrcam-shield)")
+                   "hj-pairwise, hj-mip, hj-rule, orca, lrcam; lrcam-shield on request, the "
+                   "same policy as lrcam for a checkpoint trained behind the shield)")
     p.add_argument("--checkpoint", help="lrcam / lrcam-shield: policy checkpoint (default: the "
                    "one shipped in the package)")
     p.add_argument("--trials", type=positive_int, help="episodes per repeat (100; quick: 4)")
