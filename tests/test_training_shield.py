@@ -86,11 +86,15 @@ def test_shielded_steps_train_the_actor_only_with_shield_actor(head_on):
     adv2 = np.where(b.shielded, adv + 3.0 * rng.normal(size=adv.shape), adv).astype(np.float32)
     batch2 = b._replace(actions=np.where(b.shielded, (b.actions + 1) % 3, b.actions))
 
+    grads = {}
+    for flag in (False, True):
+        cfg = dataclasses.replace(PAIRS, shield_actor=flag)
+        grads[flag] = jax.jit(jax.grad(
+            lambda p, mb, cfg=cfg: loss_fn(p, agent, cfg, mb, 1.0)[1]["actor_loss"]))
+
     def actor(flag, batch, a):
         # The actor loss's gradient (its value at the old parameters is -c H whatever A is).
-        cfg = dataclasses.replace(PAIRS, shield_actor=flag)
-        grad = jax.grad(lambda p: loss_fn(p, agent, cfg, MiniBatch(batch, a, ret), 1.0)[1][
-            "actor_loss"])(params)
+        grad = grads[flag](params, MiniBatch(batch, a, ret))
         return np.concatenate([np.ravel(g) for g in jax.tree_util.tree_leaves(grad)])
 
     assert b.shielded.sum() > 20
