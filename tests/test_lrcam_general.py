@@ -1,6 +1,6 @@
 """The shipped default is a safety layer off the circle too: on a small fixed set of random,
 moderate and mixed-team episodes it beats `none` and meets a floor (its 100 x 5 figures:
-docs/results/scoreboard/, random sparse N = 8 0.998, moderate N = 4 0.998, mixed K = 3
+docs/results/scoreboard/, random sparse N = 8 0.999, moderate N = 4 1.000, mixed K = 3
 0.969)."""
 
 import pytest
