@@ -29,14 +29,14 @@ def pytest_unconfigure(config):
         shutil.rmtree(_CACHE, ignore_errors=True)
 
 
-# The files that keep a worker longest (seconds of one worker in a full run, from `pytest
-# --durations=60`: reproduce's quick run ~300 to 420, then 100 to 220 each), longest first.
-# They are handed out first (addopts' --no-loadscope-reorder keeps this order; xdist's own
-# order is by test count), so that none of them starts near the end and holds the run up.
+# The files that keep a worker longest, longest first (seconds of one worker in a full run with
+# nothing else on the machine, `pytest --durations=80`: reproduce's quick run 210, then 140 down
+# to 50). They are handed out first (addopts' --no-loadscope-reorder keeps this order; xdist's
+# own order is by test count), so that none of them starts near the end and holds the run up.
 FIRST = ("test_reproduce.py", "test_training_scenes.py", "test_training.py",
-         "test_lrcam_teams.py", "test_lrcam_policy.py", "test_training_shield.py",
-         "test_training_groups.py", "test_env.py", "test_lrcam_general.py", "test_suites.py",
-         "test_lrcam_gated.py", "test_cluster.py", "test_baselines.py")
+         "test_lrcam_policy.py", "test_lrcam_teams.py", "test_training_shield.py",
+         "test_training_groups.py", "test_lrcam_general.py", "test_env.py", "test_cluster.py",
+         "test_suites.py", "test_scenes.py", "test_lrcam_gated.py")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -34,6 +34,8 @@ from lrcam.ros import settings as ros
         (checks.positive_int, 0, "dt must be >= 1, got 0"),
         (checks.positive_int, 2.0, "dt must be an integer >= 1, got 2.0"),
         (checks.positive_int, True, "dt must be an integer >= 1, got True"),
+        (checks.boolean, 1, "dt must be true or false, got 1"),
+        (checks.boolean, "false", "dt must be true or false, got 'false'"),
     ],
 )
 def test_a_failed_check_is_one_line_naming_the_setting_and_the_value(check, value, message):

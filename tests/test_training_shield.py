@@ -9,6 +9,7 @@ import jax
 import numpy as np
 import pytest
 
+from helpers import ROOT
 from lrcam import env, scenarios
 from lrcam import reachability as hj
 from lrcam.config import SimConfig
@@ -17,7 +18,7 @@ from lrcam.learned.checkpoint import load_policy_checkpoint, save_policy
 from lrcam.policies.lrcam import make, shipped_checkpoint, trained_behind_shield
 from lrcam.rewards import RewardConfig
 from lrcam.training import checkpoint as ckpt
-from lrcam.training.config import TrainConfig
+from lrcam.training.config import TrainConfig, load_config
 from lrcam.training.ppo import MiniBatch, loss_fn
 from lrcam.training.rollout import Shield, collect, start
 
@@ -98,10 +99,12 @@ def test_shielded_steps_train_the_actor_only_with_shield_actor(head_on):
         return np.concatenate([np.ravel(g) for g in jax.tree_util.tree_leaves(grad)])
 
     assert b.shielded.sum() > 20
-    assert np.array_equal(actor(False, b, adv), actor(False, batch2, adv2))
-    changed = actor(True, b, adv) - actor(True, batch2, adv2)
-    assert np.linalg.norm(changed) > 0.1 * np.linalg.norm(actor(True, b, adv))
-    assert not np.allclose(actor(True, b, adv), actor(False, b, adv))
+    without = actor(False, b, adv)
+    assert np.array_equal(without, actor(False, batch2, adv2))
+    with_ = actor(True, b, adv)
+    changed = with_ - actor(True, batch2, adv2)
+    assert np.linalg.norm(changed) > 0.1 * np.linalg.norm(with_)
+    assert not np.allclose(with_, without)
 
 
 def test_a_network_trained_behind_the_shield_is_deployed_behind_it(tmp_path):
@@ -128,6 +131,15 @@ def test_a_network_trained_behind_the_shield_is_deployed_behind_it(tmp_path):
     assert trained_behind_shield(load_policy_checkpoint(shipped_checkpoint())[2])
     with pytest.raises(ValueError, match="shield must be true or false, got 'yes'"):
         make(sim, shield="yes")
+
+
+def test_the_shipped_recipe_is_the_config_the_default_was_trained_with():
+    run = load_policy_checkpoint(shipped_checkpoint())[2]["info"]["run"]
+    trained_with = ROOT / run.split(",")[0]
+    assert trained_with.name == "v3_config.toml"
+    recipe = load_config(ROOT / "configs" / "general_shield.toml")
+    assert recipe == load_config(trained_with)
+    assert recipe.shield and not recipe.shield_actor
 
 
 @pytest.mark.parametrize("field,value,message", [

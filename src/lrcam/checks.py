@@ -1,4 +1,4 @@
-"""Number checks shared by the command line, the ROS settings and the config dataclasses.
+"""Number and flag checks shared by the command line, the ROS settings and the config dataclasses.
 
 ``read_number`` and ``read_int`` read a value that may be text (a command-line argument, a ROS
 parameter). The checks take a number and the name of the setting and return it (as a float or an
@@ -47,6 +47,13 @@ def read_int(value: Any, expected: str = "an integer") -> int:
         except ValueError:
             pass
     raise ValueError(f"expected {expected}, got {value!r}")
+
+
+def boolean(value: Any, name: str = "") -> bool:
+    """A flag: exactly true or false (1, 0 and text are refused)."""
+    if not isinstance(value, bool):
+        raise _error(name, "must be true or false", value)
+    return value
 
 
 def _real(value: Any, name: str, rule: str) -> float:

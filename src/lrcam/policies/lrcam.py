@@ -22,6 +22,7 @@ from jax import Array
 
 from lrcam import env
 from lrcam import reachability as hj
+from lrcam.checks import boolean
 from lrcam.config import SimConfig
 from lrcam.env import TRAVELLING, PolicyInput
 from lrcam.learned.agent import DEFAULT_GATE, Agent
@@ -156,8 +157,7 @@ def make(
     name = "lrcam" if shield is None else None
     if shield is None:
         shield = trained_behind_shield(meta)
-    if not isinstance(shield, bool):
-        raise ValueError(f"shield must be true or false, got {shield!r}")
+    boolean(shield, "shield")
     return make_policy(agent, net_params, sim, shield, name=name, gate=gate)
 
 

@@ -27,6 +27,7 @@ import numpy as np
 import pyrvo
 
 from lrcam import env
+from lrcam.checks import boolean
 from lrcam.config import SimConfig
 from lrcam.env import TRAVELLING, PolicyInput
 from lrcam.policies import Policy
@@ -95,8 +96,7 @@ class OrcaConfig:
         if not isinstance(self.obstacle_sides, int) or self.obstacle_sides < 3:
             raise ValueError(f"orca: obstacle_sides must be an integer >= 3, "
                              f"got {self.obstacle_sides!r}")
-        if not isinstance(self.full_speed, bool):
-            raise ValueError(f"orca: full_speed must be true or false, got {self.full_speed!r}")
+        boolean(self.full_speed, "orca: full_speed")
         if self.static_as not in _STATIC_AS:
             raise ValueError(f"orca: static_as must be one of {_STATIC_AS}, "
                              f"got {self.static_as!r}")

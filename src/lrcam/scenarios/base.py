@@ -17,6 +17,7 @@ import numpy as np
 from jax import Array
 
 from lrcam import rng
+from lrcam.checks import boolean
 from lrcam.config import SimConfig
 from lrcam.controllers import WANDERER
 from lrcam.limits import check_agents, check_episode_steps
@@ -106,8 +107,7 @@ class ScenarioConfig:
     def validate_team(self) -> None:
         """The mixed-team options (every scenario; the custom one, whose frozen robots are in
         its file, is checked against them in :func:`choose_filtered`)."""
-        if not isinstance(self.filtered_random, bool):
-            raise ValueError(f"filtered_random must be true or false, got {self.filtered_random!r}")
+        boolean(self.filtered_random, "filtered_random")
         k = self.num_filtered
         if k is None:
             if self.filtered_random:

@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from lrcam.checks import boolean
 from lrcam.config import SimConfig
 from lrcam.controllers import controller_id
 from lrcam.io import read_toml
@@ -100,8 +101,7 @@ def load_layout(path: str | Path) -> Layout:
             raise ValueError(f"{where}: missing field 'start'")
         start = _vector(f"{where}: start", r["start"], 3)
         is_frozen = r.get("frozen", False)
-        if not isinstance(is_frozen, bool):
-            raise ValueError(f"{where}: frozen must be true or false, got {is_frozen!r}")
+        boolean(is_frozen, f"{where}: frozen")
         name = r.get("controller", "goal")
         if not isinstance(name, str):
             raise ValueError(f"{where}: controller must be a name, got {name!r}")
@@ -140,8 +140,7 @@ def load_layout(path: str | Path) -> Layout:
             isinstance(tl, int | float) and math.isfinite(tl) and tl > 0)):
         raise ValueError(f"{p.name}: time_limit must be a positive number of seconds, got {tl!r}")
     sas = data.get("stop_and_stay", True)
-    if not isinstance(sas, bool):
-        raise ValueError(f"{p.name}: stop_and_stay must be true or false, got {sas!r}")
+    boolean(sas, f"{p.name}: stop_and_stay")
     return Layout(
         start=np.stack(starts),
         goal=np.stack(goals),

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lrcam.checks import int_in, non_negative_float, number_in, positive_float
+from lrcam.checks import boolean, int_in, non_negative_float, number_in, positive_float
 from lrcam.checks import seed as check_seed
 from lrcam.io import read_toml
 from lrcam.learned.agent import DEFAULT_GATE
@@ -236,14 +236,10 @@ class TrainConfig:
                      "inner_lr", "time_budget_min"):
             non_negative_float(getattr(self, name), name)
         number_in(self.override_cost, "override_cost", -300.0, 0.0)
-        if not isinstance(self.shield, bool):
-            raise ValueError(f"shield must be true or false, got {self.shield!r}")
+        boolean(self.shield, "shield")
         number_in(self.shield_penalty, "shield_penalty", -1000.0, 0.0)
-        if not isinstance(self.shield_actor, bool):
-            raise ValueError(f"shield_actor must be true or false, got {self.shield_actor!r}")
-        if not isinstance(self.rl_through_encoder, bool):
-            raise ValueError(f"rl_through_encoder must be true or false, got "
-                             f"{self.rl_through_encoder!r}")
+        for name in ("shield_actor", "rl_through_encoder"):
+            boolean(getattr(self, name), name)
         if isinstance(self.validation_gate, bool) or not (
                 isinstance(self.validation_gate, int | float) and self.validation_gate > 0):
             raise ValueError(f"validation_gate must be positive (or inf), got "
