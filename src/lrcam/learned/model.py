@@ -53,8 +53,27 @@ class ModelConfig:
             int_in(w, "mlp width", 1, MAX_WIDTH)
 
 
+def _masked_step(cell: nn.OptimizedLSTMCell, carry: tuple[Array, Array],
+                 xs: tuple[Array, Array]) -> tuple[tuple[Array, Array], Array]:
+    """One slot: the cell's step where the slot is kept, the carry unchanged where it is not."""
+    x, keep = xs
+    new_carry, y = cell(carry, x)
+    keep = keep[..., None]
+    carry = (jnp.where(keep, new_carry[0], carry[0]), jnp.where(keep, new_carry[1], carry[1]))
+    return carry, jnp.where(keep, y, 0.0)
+
+
+# The encoder loops over the slots for acting (its forward pass runs about twice as fast as one
+# copy of the cell per slot, and the programs holding it, one per capacity of
+# lrcam.learned.gated, compile faster), and is unrolled where it is differentiated (the PPO loss:
+# its backward pass is about a quarter faster unrolled). The same values to float rounding, and
+# the same parameter names either way (docs/performance.md, "The LSTM over the slots").
+_scan_slots = nn.scan(_masked_step, variable_broadcast="params", split_rngs={"params": False})
+
+
 class _MaskedLSTM(nn.Module):
     hidden: int
+    unrolled: bool = False
 
     @nn.compact
     def __call__(self, inputs: Array, mask: Array) -> tuple[Array, Array]:
@@ -62,24 +81,25 @@ class _MaskedLSTM(nn.Module):
         cell = nn.OptimizedLSTMCell(self.hidden)
         batch = inputs.shape[:-2]
         carry = (jnp.zeros((*batch, self.hidden)), jnp.zeros((*batch, self.hidden)))
-        outs = []
-        for m in range(inputs.shape[-2]):  # M <= 15: unrolled, small to compile
-            new_carry, y = cell(carry, inputs[..., m, :])
-            keep = mask[..., m, None]
-            carry = (
-                jnp.where(keep, new_carry[0], carry[0]),
-                jnp.where(keep, new_carry[1], carry[1]),
-            )
-            outs.append(jnp.where(keep, y, 0.0))
-        return carry[1], jnp.stack(outs, axis=-2)
+        xs, keep = jnp.moveaxis(inputs, -2, 0), jnp.moveaxis(mask, -1, 0)  # slots first
+        if self.unrolled:
+            steps = []
+            for m in range(xs.shape[0]):  # M <= 15
+                carry, y = _masked_step(cell, carry, (xs[m], keep[m]))
+                steps.append(y)
+            outs = jnp.stack(steps)
+        else:
+            carry, outs = _scan_slots(cell, carry, (xs, keep))
+        return carry[1], jnp.moveaxis(outs, 0, -2)
 
 
 class Encoder(nn.Module):
     cfg: ModelConfig
+    unrolled: bool = False
 
     @nn.compact
     def __call__(self, features: Array, mask: Array) -> tuple[Array, Array]:
-        h, _ = _MaskedLSTM(self.cfg.hidden)(features, mask)
+        h, _ = _MaskedLSTM(self.cfg.hidden, self.unrolled)(features, mask)
         mu = nn.Dense(self.cfg.latent)(h)
         logvar = jnp.clip(nn.Dense(self.cfg.latent)(h), -8.0, 4.0)
         return mu, logvar
@@ -93,7 +113,7 @@ class Decoder(nn.Module):
     def __call__(self, z: Array) -> Array:
         inputs = jnp.broadcast_to(z[..., None, :], (*z.shape[:-1], self.slots, z.shape[-1]))
         ones = jnp.ones(inputs.shape[:-1], bool)
-        _, outs = _MaskedLSTM(self.cfg.hidden)(inputs, ones)
+        _, outs = _MaskedLSTM(self.cfg.hidden, unrolled=True)(inputs, ones)  # only in the loss
         return nn.Dense(NUM_FEATURES)(outs)
 
 
@@ -170,8 +190,11 @@ class Networks:
             "target_critic": jax.tree_util.tree_map(jnp.array, critic),
         }
 
-    def encode(self, params: Params, features: Array, mask: Array) -> tuple[Array, Array]:
-        out: Any = self.encoder.apply({"params": params["encoder"]}, features, mask)
+    def encode(self, params: Params, features: Array, mask: Array, unrolled: bool = False
+               ) -> tuple[Array, Array]:
+        """(mu, logvar) of z; ``unrolled`` for a program that differentiates through it."""
+        out: Any = Encoder(self.cfg, unrolled).apply({"params": params["encoder"]}, features,
+                                                     mask)
         return out
 
     def decode(self, params: Params, z: Array) -> Array:

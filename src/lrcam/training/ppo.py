@@ -88,7 +88,7 @@ def loss_fn(params: Params, agent: Agent, cfg: TrainConfig, mb: MiniBatch, rl_on
     alive = b.alive
 
     # LSTM-VAE: every frame encoded once.
-    mu, logvar = nets.encode(params, b.features, b.masks)  # [T + H - 1, e, N, Z]
+    mu, logvar = nets.encode(params, b.features, b.masks, unrolled=True)  # [T + H - 1, e, N, Z]
     z_all = mu + jnp.exp(0.5 * logvar) * b.noise
     # The ELBO on every `elbo_stride`-th step's frame: an unbiased estimate of the same
     # objective at a fraction of the decoder's cost.
