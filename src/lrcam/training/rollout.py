@@ -41,10 +41,11 @@ from lrcam.scenarios.base import EpisodeSpec
 
 
 class Shield(NamedTuple):
-    """Training behind the HJ shield (static: one compiled program per setting)."""
+    """Training behind the HJ shield: traced values, so every eps and penalty share one compiled
+    program (``None``, no shield, is another)."""
 
-    eps: float  # the filter margin (lrcam.reachability.filter_eps)
-    penalty: float  # reward (before scaling) of a step that ends inside the shield's region
+    eps: Array | float  # the filter margin (lrcam.reachability.filter_eps)
+    penalty: Array | float  # reward (before scaling) of a step that ends inside the shield's region
 
 
 class Carry(NamedTuple):
@@ -160,8 +161,7 @@ def _reward(reward_cfg: RewardConfig, sim: SimConfig, shield: Shield | None, fr:
     return reward * alive
 
 
-@partial(jax.jit, static_argnames=("agent", "sim", "reward_cfg", "num_steps", "greedy",
-                                   "shield"))
+@partial(jax.jit, static_argnames=("agent", "sim", "reward_cfg", "num_steps", "greedy"))
 def collect(
     agent: Agent, params: Params, table: hj.ValueTable, sim: SimConfig,
     reward_cfg: RewardConfig, carry: Carry, next_spec: EpisodeSpec, key: Array,
