@@ -34,6 +34,7 @@ from test_training import TINY
     ("seed", 1180591620717411303424, "seed must be an integer in [0, 4294967295]"),
     ("seed", -1, "seed must be an integer in [0, 4294967295]"),
     ("max_frozen", -3, "max_frozen must be an integer >= 0, got -3"),
+    ("eval_every", -1, "eval_every must be an integer >= 0, got -1"),
     ("radius_range", [1.0, 2.0, 3.0], "radius_range must be two numbers"),
     ("radius_range", [math.nan, 1.7], "radius_range must be a number in (0, 100]"),
     ("stop_and_stay_prob", 1.5, "stop_and_stay_prob must be a number in [0, 1]"),

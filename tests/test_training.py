@@ -19,9 +19,9 @@ from lrcam.training.train import train
 
 TINY = TrainConfig(
     agents=(3,), scenarios=("difficult",), envs_per_task=4, minibatches=2, steps=16,
-    epochs=2, iterations=4, eval_every=100, eval_trials=4, checkpoint_every=2,
+    epochs=2, iterations=4, eval_every=0, eval_trials=4, checkpoint_every=2,
     heatup_iterations=1,
-)
+)  # no validation: the short training run below validates and keeps its best
 
 
 def leaves(params):
@@ -105,8 +105,12 @@ def test_a_short_training_run_on_three_robots_raises_the_success_rate(tmp_path):
                       steps=32, iterations=20, heatup_iterations=0, eval_every=20,
                       eval_trials=4, checkpoint_every=20, seed=1,
                       model=ModelConfig(hidden=16, latent=8, mlp=(32, 32)))
-    train(cfg, tmp_path / "run", sim=sim, progress=False)
+    result = train(cfg, tmp_path / "run", sim=sim, progress=False)
     agent, trained, _ = policy_ckpt.load_policy_checkpoint(tmp_path / "run" / "policy.msgpack")
+    # Validated at iteration 20 (the last): the record and best.msgpack carry the same score.
+    _, _, best = policy_ckpt.load_policy_checkpoint(tmp_path / "run" / "best.msgpack")
+    assert best["info"]["iteration"] == result["best_iteration"] == 20
+    assert best["info"]["val_score"] == result["val_score"] == result["best_score"]
     _, k_init = jax.random.split(jax.random.key(cfg.seed))  # the run's own initialisation
     untrained = agent.nets.init(k_init)
     episodes = scenarios.make_config("moderate", num_agents=3)

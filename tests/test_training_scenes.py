@@ -62,8 +62,9 @@ def test_validation_covers_the_trained_families():
 
 
 def test_a_run_on_random_scenes_and_mixed_teams_resumes_to_the_same_parameters(tmp_path):
-    # Behind the shield, with the override cost, as the shipped default was trained.
-    cfg = dataclasses.replace(SCENES, shield=True, override_cost=-0.5)
+    # Behind the shield, with the override cost, as the shipped default was trained; without
+    # validation (eval_every = 0: no val_ fields, no best.msgpack), which the other tests cover.
+    cfg = dataclasses.replace(SCENES, shield=True, override_cost=-0.5, eval_every=0)
     init = init_params_from(shipped_checkpoint(), cfg)  # other top_k than the shipped one
     straight = train(cfg, tmp_path / "a", progress=False, init_params=init)
     train(dataclasses.replace(cfg, iterations=1), tmp_path / "b", progress=False,
@@ -77,6 +78,8 @@ def test_a_run_on_random_scenes_and_mixed_teams_resumes_to_the_same_parameters(t
     lines = [json.loads(x) for x in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
     assert [m["iteration"] for m in lines] == [1, 2]
     assert all(0 <= m["train_shield_share"] <= 1 for m in lines)
+    assert not any(k.startswith("val_") for m in lines for k in m)
+    assert not (tmp_path / "b" / "best.msgpack").exists()
     # A network trained behind the shield says so, and is deployed behind it.
     assert policy_ckpt.load_policy_checkpoint(tmp_path / "b" / "policy.msgpack")[2]["info"][
         "shield"] is True

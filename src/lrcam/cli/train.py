@@ -70,7 +70,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     keys = [k for k in result if k.startswith(("val_success", "train_success", "iteration",
                                               "agent_steps", "wall_s", "best"))]
     print(json.dumps({k: result[k] for k in keys}))
-    print(f"wrote {out}/policy.msgpack, best.msgpack, checkpoint.msgpack, metrics.jsonl")
+    best = " best.msgpack," if cfg.eval_every else ""
+    print(f"wrote {out}/policy.msgpack,{best} checkpoint.msgpack, metrics.jsonl")
     return 0
 
 

@@ -95,7 +95,9 @@ class TrainConfig:
         inner_lr: MAML's inner (adaptation) SGD step size.
     Run
         iterations, time_budget_min: stop at whichever comes first (0 = no time limit).
-        eval_every, eval_trials: validation on fixed seeds (not the evaluation seeds).
+        eval_every, eval_trials: validation on fixed seeds (not the evaluation seeds) every
+            ``eval_every`` iterations and after the last, keeping the best in best.msgpack;
+            ``eval_every = 0``: no validation and no best.msgpack (a run validated elsewhere).
         validation_gate: the deployed policy's gate used in validation (see
             ``lrcam.policies.lrcam.DEFAULT_GATE``), so the checkpoint kept is the best policy as
             it will run; inf validates the bare network (runs made before the gate existed).
@@ -221,12 +223,13 @@ class TrainConfig:
     def _check_numbers(self) -> None:
         """Every number finite, of its type and in its range (``true`` is not a number)."""
         for name in ("envs_per_task", "steps", "epochs", "minibatches", "iterations",
-                     "eval_every", "eval_trials", "checkpoint_every", "elbo_stride",
+                     "eval_trials", "checkpoint_every", "elbo_stride",
                      "lr_decay_iterations"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
         int_in(self.heatup_iterations, "heatup_iterations", 0)
+        int_in(self.eval_every, "eval_every", 0)
         check_seed(self.seed, "seed")
         for name in ("gamma", "gae_lambda", "lr_final_fraction", "target_tau"):
             number_in(getattr(self, name), name, 0.0, 1.0, lo_open=True)

@@ -162,7 +162,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, sim: SimConfig | None = None,
             record.update(batch_stats(batches, cfg.max_agents))
             record.update(stats)
             final = it == cfg.iterations
-            if it % cfg.eval_every == 0 or final:
+            if cfg.eval_every and (it % cfg.eval_every == 0 or final):
                 record.update(_validate_and_keep_best(run, folder, counts))
             with open(folder / "metrics.jsonl", "a") as fh:
                 fh.write(json.dumps(record) + "\n")
