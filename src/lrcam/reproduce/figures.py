@@ -40,4 +40,4 @@ def trajectories(rec: records.Trajectories, plan: Plan, out: Path) -> None:
         plotting.plot_trajectories(rec.sim, e.spec, e.traj, out / f"{e.fig}_trajectories.png",
                                    title=title)
         plotting.animate_trajectories(rec.sim, e.spec, e.traj, out / f"{e.fig}_trajectories.gif",
-                                      max_frames=40 if plan.quick else 200)
+                                      max_frames=20 if plan.quick else 200)
