@@ -37,7 +37,11 @@ def test_an_interrupted_run_resumes_to_the_same_parameters(tmp_path, capsys):
     capsys.readouterr()
     assert main(["train", "--resume", "--out", str(tmp_path / "b"), "--iterations", "4",
                  "--quiet"]) == 0
-    resumed = json.loads(capsys.readouterr().out.splitlines()[0])
+    printed = capsys.readouterr().out.splitlines()
+    resumed = json.loads(printed[0])
+    # TINY does not validate: no best to report (its -inf score would not be JSON), none written.
+    assert not [k for k in resumed if k.startswith("best")] and "Infinity" not in printed[0]
+    assert "best.msgpack" not in printed[1]
     assert resumed["iteration"] == straight["iteration"] == 4
     assert resumed["agent_steps"] == straight["agent_steps"]
     _, pa, _ = policy_ckpt.load_policy_checkpoint(tmp_path / "a" / "policy.msgpack")

@@ -67,9 +67,10 @@ def cmd_train(args: argparse.Namespace) -> int:
             raise ValueError("--init starts a new run; it cannot be combined with --resume")
         init = init_params_from(args.init, cfg)
     result = train(cfg, out, resume=args.resume, progress=not args.quiet, init_params=init)
-    keys = [k for k in result if k.startswith(("val_success", "train_success", "iteration",
-                                              "agent_steps", "wall_s", "best"))]
-    print(json.dumps({k: result[k] for k in keys}))
+    # Without validation (eval_every = 0) there is no best: its score stays -inf, not JSON.
+    shown: tuple[str, ...] = ("val_success", "train_success", "iteration", "agent_steps",
+                              "wall_s", *(("best",) if cfg.eval_every else ()))
+    print(json.dumps({k: v for k, v in result.items() if k.startswith(shown)}))
     best = " best.msgpack," if cfg.eval_every else ""
     print(f"wrote {out}/policy.msgpack,{best} checkpoint.msgpack, metrics.jsonl")
     return 0
