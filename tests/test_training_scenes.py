@@ -17,7 +17,7 @@ from lrcam.learned.observation import ObservationConfig
 from lrcam.policies.lrcam import shipped_checkpoint
 from lrcam.training.config import TrainConfig
 from lrcam.training.loop import sample_tasks, tasks_of
-from lrcam.training.train import init_params_from, train, validation_cells
+from lrcam.training.train import init_params_from, train, validate, validation_cells
 
 SCENES = TrainConfig(
     agents=(6,), scenarios=("random", "difficult"), controllers=("goal", "path", "wanderer"),
@@ -62,8 +62,8 @@ def test_validation_covers_the_trained_families():
 
 
 def test_a_run_on_random_scenes_and_mixed_teams_resumes_to_the_same_parameters(tmp_path):
-    # Behind the shield, with the override cost, as the shipped default was trained; without
-    # validation (eval_every = 0: no val_ fields, no best.msgpack), which the other tests cover.
+    # Behind the shield, with the override cost, as the shipped default was trained; the runs
+    # do not validate (eval_every = 0: no val_ fields, no best.msgpack), the end validates once.
     cfg = dataclasses.replace(SCENES, shield=True, override_cost=-0.5, eval_every=0)
     init = init_params_from(shipped_checkpoint(), cfg)  # other top_k than the shipped one
     straight = train(cfg, tmp_path / "a", progress=False, init_params=init)
@@ -72,7 +72,7 @@ def test_a_run_on_random_scenes_and_mixed_teams_resumes_to_the_same_parameters(t
     resumed = train(cfg, tmp_path / "b", progress=False, resume=True)
     assert resumed["agent_steps"] == straight["agent_steps"] > 0
     _, pa, _ = policy_ckpt.load_policy_checkpoint(tmp_path / "a" / "policy.msgpack")
-    _, pb, _ = policy_ckpt.load_policy_checkpoint(tmp_path / "b" / "policy.msgpack")
+    agent, pb, _ = policy_ckpt.load_policy_checkpoint(tmp_path / "b" / "policy.msgpack")
     for x, y in zip(jax.tree_util.tree_leaves(pa), jax.tree_util.tree_leaves(pb), strict=True):
         assert np.allclose(np.asarray(x), np.asarray(y), atol=1e-6)
     lines = [json.loads(x) for x in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
@@ -80,6 +80,11 @@ def test_a_run_on_random_scenes_and_mixed_teams_resumes_to_the_same_parameters(t
     assert all(0 <= m["train_shield_share"] <= 1 for m in lines)
     assert not any(k.startswith("val_") for m in lines for k in m)
     assert not (tmp_path / "b" / "best.msgpack").exists()
+    # Validation on every family the run trains (the circle, both random presets, mixed teams).
+    val = validate(agent, pb, SimConfig(), cfg, (6,))
+    rates = {k: v for k, v in val.items() if k.startswith("val_success_")}
+    assert sorted(rates) == sorted(f"val_success_{c[0]}" for c in validation_cells((6,), cfg))
+    assert all(0.0 <= v <= 1.0 for v in rates.values()) and np.isfinite(val["val_score"])
     # A network trained behind the shield says so, and is deployed behind it.
     assert policy_ckpt.load_policy_checkpoint(tmp_path / "b" / "policy.msgpack")[2]["info"][
         "shield"] is True
