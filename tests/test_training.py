@@ -13,14 +13,19 @@ from flax import serialization
 from lrcam.cli import main
 from lrcam.config import SimConfig
 from lrcam.learned import checkpoint as policy_ckpt
+from lrcam.learned.model import ModelConfig
 from lrcam.training.config import TrainConfig
 from lrcam.training.loop import sample_tasks, tasks_of
 from lrcam.training.train import train
 
+# A small network and the batch shapes of the short training run below: the update and rollout
+# programs do not depend on the scene, the seed or the run's length, so the runs of this file
+# share their compilations (most of a tiny run's time) through the suite's compilation cache.
+SMALL = ModelConfig(hidden=16, latent=8, mlp=(32, 32))
 TINY = TrainConfig(
-    agents=(3,), scenarios=("difficult",), envs_per_task=4, minibatches=2, steps=16,
-    epochs=2, iterations=4, eval_every=0, eval_trials=4, checkpoint_every=2,
-    heatup_iterations=1,
+    agents=(3,), scenarios=("difficult",), envs_per_task=8, minibatches=2, steps=32,
+    iterations=4, eval_every=0, eval_trials=4, checkpoint_every=2, heatup_iterations=1,
+    model=SMALL,
 )  # no validation: the short training run below validates and keeps its best
 
 
@@ -101,14 +106,11 @@ def test_a_short_training_run_on_three_robots_raises_the_success_rate(tmp_path):
     from lrcam import scenarios
     from lrcam.config import SimConfig
     from lrcam.evaluation import evaluate
-    from lrcam.learned.model import ModelConfig
     from lrcam.policies.lrcam import make_policy
 
     sim = SimConfig()
-    cfg = TrainConfig(agents=(3,), scenarios=("moderate",), envs_per_task=8, minibatches=2,
-                      steps=32, iterations=20, heatup_iterations=0, eval_every=20,
-                      eval_trials=4, checkpoint_every=20, seed=1,
-                      model=ModelConfig(hidden=16, latent=8, mlp=(32, 32)))
+    cfg = dataclasses.replace(TINY, scenarios=("moderate",), iterations=20,
+                              heatup_iterations=0, eval_every=20, checkpoint_every=20, seed=1)
     result = train(cfg, tmp_path / "run", sim=sim, progress=False)
     agent, trained, _ = policy_ckpt.load_policy_checkpoint(tmp_path / "run" / "policy.msgpack")
     # Validated at iteration 20 (the last): the record and best.msgpack carry the same score.

@@ -80,10 +80,11 @@ def load_train(path: str | Path, opt_template_fn: Any) -> dict[str, Any]:
     p = Path(path)
     state, cfg = _train_state(p)
     agent = make_agent(cfg)
-    template = agent.nets.init(jax.random.key(0))
+    # Shapes only (nothing to compute or compile): the stored arrays are the values.
+    template = jax.eval_shape(agent.nets.init, jax.random.key(0))
     params = restore_arrays(template, state.get("params"), p, "parameters")
-    opt_state = restore_arrays(opt_template_fn(cfg, params), state.get("opt_state"), p,
-                         "optimiser state")
+    opt_state = restore_arrays(jax.eval_shape(lambda q: opt_template_fn(cfg, q), params),
+                               state.get("opt_state"), p, "optimiser state")
     try:
         key = jax.random.wrap_key_data(jnp.asarray(state["key"], jnp.uint32))
     except (KeyError, TypeError, ValueError):
