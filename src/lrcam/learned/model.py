@@ -178,13 +178,12 @@ class Networks:
 
     def init(self, key: Array) -> Params:
         """Fresh parameters; the target critic starts as a copy of the critic. The modules are
-        initialised in one compiled program (run op by op, each layer shape's initialisers
-        compiled one by one took 6.3 s against 3.9 s for the default model here; the values
-        are the same)."""
-        params: Params = dict(_init_params(self, key))
+        initialised in one compiled program (docs/performance.md, "Other timings")."""
+        params: Params = dict(self._init(key))
         params["target_critic"] = jax.tree_util.tree_map(jnp.array, params["critic"])
         return params
 
+    @partial(jax.jit, static_argnums=0)
     def _init(self, key: Array) -> Params:
         k1, k2, k3, k4 = jax.random.split(key, 4)
         feats = jnp.zeros((1, self.slots, NUM_FEATURES))
@@ -230,8 +229,3 @@ def augment(z_hist: Array, a_hist: Array, action_history: int) -> Array:
 
 def count_params(params: Params) -> int:
     return sum(int(x.size) for x in jax.tree_util.tree_leaves(params))
-
-
-@partial(jax.jit, static_argnums=0)
-def _init_params(nets: Networks, key: Array) -> Params:
-    return nets._init(key)
