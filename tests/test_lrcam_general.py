@@ -1,7 +1,6 @@
 """The shipped default is a safety layer off the circle too: on a small fixed set of random,
 moderate and mixed-team episodes it beats `none` and meets a floor (its 100 x 5 figures:
-docs/results/scoreboard/, random sparse N = 8 0.999, moderate N = 4 1.000, mixed K = 3
-0.969)."""
+docs/results/scoreboard/)."""
 
 import pytest
 
@@ -14,11 +13,10 @@ SIM = SimConfig()
 CELLS = [
     ("random", {"num_agents": 8, "preset": "sparse"}, 0.95),
     ("moderate", {"num_agents": 4}, 0.95),
-    ("difficult", {"num_agents": 6, "num_filtered": 3, "filtered_random": True}, 0.9),
 ]
 
 
-@pytest.mark.parametrize("scenario,options,floor", CELLS, ids=["random", "moderate", "mixed"])
+@pytest.mark.parametrize("scenario,options,floor", CELLS, ids=["random", "moderate"])
 def test_the_default_beats_none_and_meets_a_floor_off_the_circle(scenario, options, floor):
     cfg = scenarios.make_config(scenario, **options)
     rates = {}
@@ -30,3 +28,19 @@ def test_the_default_beats_none_and_meets_a_floor_off_the_circle(scenario, optio
     (s_none, _), (s, collided) = rates["none"], rates["lrcam"]
     assert s >= floor and collided <= 1 - floor, rates
     assert s - s_none >= 0.2, rates  # none collides in every one of these scenes
+
+
+def test_the_shields_stop_keeps_a_robot_clear_of_five_that_do_not_cooperate():
+    """The mixed-team cell: K = 1 on the circle of 6, the five others drive through the centre
+    (`none`: the filtered robot always collides). The full-speed turns alone cannot always get
+    out of their way; with the stop the filtered robot never collides (docs/lrcam.md, "The
+    shield's stop")."""
+    cfg = scenarios.make_config("difficult", num_agents=6, num_filtered=1, filtered_random=True)
+    rates = {}
+    for rule in ("stop", "turn"):
+        r = evaluate(make_policy("lrcam", SIM, shield_rule=rule), "difficult", cfg, SIM,
+                     trials=32, repeats=1, seed=3, progress=False)
+        rates[rule] = (r.layer_stat("success_rate")["mean"],
+                       r.layer_stat("collision_rate")["mean"])
+    assert rates["stop"][1] == 0.0 and rates["stop"][0] >= 0.95, rates
+    assert rates["turn"][1] > 0, rates  # the scene is a real test of the rule

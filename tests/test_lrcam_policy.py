@@ -38,9 +38,10 @@ def test_lrcam_follows_the_default_when_alone():
     assert np.asarray(traj.overriding).mean() < 0.1
 
 
-def test_shield_overrides_whenever_the_hj_value_is_low():
+@pytest.mark.parametrize("rule", ["stop", "turn"])
+def test_shield_overrides_whenever_the_hj_value_is_low(rule):
     spec = make_spec(SIM, [[0, 0, 0], [0.6, 0, math.pi]], [[3, 0], [-3, 0]])
-    policy = make_policy("lrcam-shield", SIM)
+    policy = make_policy("lrcam-shield", SIM, shield_rule=rule)
     from lrcam import env
 
     state = env.reset(SIM, spec, jax.random.key(0))
@@ -49,7 +50,49 @@ def test_shield_overrides_whenever_the_hj_value_is_low():
     cmd, over, _ = policy.act(policy.params, env.PolicyInput(SIM, spec, state, default), memory,
                               jax.random.key(1))
     assert np.asarray(over).tolist() == [[True, True]]
-    assert np.allclose(np.asarray(cmd[..., 0]), SIM.profile.v_max)
+    speed = np.asarray(cmd[..., 0])
+    if rule == "turn":
+        assert np.allclose(speed, SIM.profile.v_max)
+    else:  # head on at 0.6 m, closing at 2 v_max: both stop (and turn in place)
+        assert np.allclose(speed, 0.0) and np.all(np.abs(np.asarray(cmd[..., 1])) > 0)
+
+
+def _shield_inputs(n=12, envs=8):
+    from lrcam import env
+    from lrcam import reachability as hj
+
+    cfg = scenarios.make_config("random", num_agents=n, preset="dense")
+    spec = scenarios.sample(jax.random.key(5), cfg, SIM, envs)
+    state = env.reset(SIM, spec, jax.random.key(6))
+    table = hj.load_table(SIM.profile, SIM.danger_radius)
+    return spec, state, table, env.default_commands(SIM, spec, state)
+
+
+def test_the_turn_rule_is_hj_pairwise_avoidance_and_the_stop_rule_is_never_worse():
+    from lrcam import reachability as hj
+    from lrcam.policies import hj_common as H
+
+    spec, state, table, default = _shield_inputs()
+    active = np.ones(default.shape[:2], bool)
+    x, v = H.pair_states(SIM, spec, state, table)
+    _, _, x_j = H.most_critical(x, v)
+    turn, guard = H.shield(SIM, spec, state, table, np.inf, default, active,
+                           H.SHIELD_RULES["turn"])
+    assert np.asarray(guard).all()  # eps = inf: the shield drives every robot
+    np.testing.assert_array_equal(np.asarray(turn), np.asarray(H.avoid_command(SIM, table, x_j)))
+    stop, _ = H.shield(SIM, spec, state, table, np.inf, default, active)
+
+    def worst(cmd):  # the one-step worst case of each robot's command against its neighbour
+        c = np.asarray(cmd) / np.array([SIM.profile.v_max, SIM.profile.w_max])
+        rows = [hj.command_worst_values(table, x_j[b, i], SIM.profile,
+                                        commands=((float(c[b, i, 0]), float(c[b, i, 1])),))
+                for b in range(c.shape[0]) for i in range(c.shape[1])]
+        return np.asarray(rows).reshape(c.shape[:2])
+
+    w_stop, w_turn = worst(stop), worst(turn)
+    assert (w_stop >= w_turn - 1e-6).all()
+    stopped = np.asarray(stop)[..., 0] == 0.0
+    assert stopped.any() and (w_stop[stopped] > w_turn[stopped]).all()  # it stops only to gain
 
 
 def test_partial_adoption_reports_both_groups(tmp_path, capsys):
@@ -70,6 +113,8 @@ def test_partial_adoption_reports_both_groups(tmp_path, capsys):
 def test_the_old_partial_adoption_option_is_refused_with_its_new_name():
     with pytest.raises(ValueError, match="now the scenario option num_filtered"):
         make_policy("lrcam", SIM, lrcam_agents=2)
+    with pytest.raises(ValueError, match="shield_rule must be one of stop, turn, got 'brake'"):
+        make_policy("lrcam", SIM, shield_rule="brake")
 
 
 @pytest.mark.parametrize("top_k", [None, 6])
@@ -124,6 +169,8 @@ def test_the_gate_lets_lrcam_override_only_near_the_tube():
     (["--policy", "lrcam", "--horizon", "-1"], "--horizon: must be >= 0, got -1"),
     (["--policy", "lrcam", "--horizon", "inf"], "--horizon: must be a finite number, got inf"),
     (["--policy", "orca", "--horizon", "1"], "--horizon applies to --policy lrcam"),
+    (["--policy", "orca", "--shield-rule", "turn"], "--shield-rule applies to --policy lrcam"),
+    (["--policy", "lrcam", "--shield-rule", "brake"], "invalid choice: 'brake'"),
 ])
 def test_bad_gate_or_horizon_is_a_one_line_error(args, message, capsys):
     assert main(["evaluate", *args, "--trials", "2", "--repeats", "1", "--quiet"]) == 2

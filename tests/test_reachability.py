@@ -250,6 +250,11 @@ def test_eps_bounds_every_one_step_drop(table):
     v0 = R.values(table, x)
     drop = v0 - R.values(table, R.relative_step(x, wi, wj, V, DT_S))
     assert float(jnp.max(jnp.where(v0 >= 0, drop, 0.0))) <= m.eps
+    # ... and with agent i at any speed (a default controller that slows, the shield's stop):
+    # the game's table assumes v_max, but eps still bounds the drop.
+    vi = rng.uniform(0.0, V, 200_000).astype(np.float32)
+    drop = v0 - R.values(table, R.relative_step(x, wi, wj, V, DT_S, vi))
+    assert float(jnp.max(jnp.where(v0 >= 0, drop, 0.0))) <= m.eps
     # The drop is well above the 2 v dt the distance alone allows: theta matters.
     assert m.max_drop > 2 * V * DT_S
 
@@ -270,6 +275,37 @@ def test_avoid_turn_is_the_best_one_step_worst_case(table):
     np.testing.assert_allclose(np.asarray(worst[0]), brute, atol=1e-6)
     with pytest.raises(ValueError, match="does not match the value table"):
         R.avoid_turn(table, x, PROFILES["waffle_pi"])
+
+
+def test_command_worst_values_of_a_stop_against_closed_form_arcs(table):
+    """For agent i stopped (turning in place or not) the next relative state is j's arc seen
+    from i's rotated frame; for full-speed commands the values are those of the turn levels."""
+    rng = np.random.default_rng(19)
+    x = box_states(rng, 400, e=1.2).astype(np.float64)
+    commands = ((0.0, 0.0), (0.0, 1.0), (0.0, -1.0))
+    got = np.asarray(R.command_worst_values(table, jnp.asarray(x, jnp.float32), BURGER,
+                                            commands=commands))
+    want = np.full((len(x), len(commands)), np.inf)
+    for b in (-W, 0.0, W):  # j's arc, closed form (b = 0: a straight line)
+        th = x[:, 2]
+        if b == 0.0:
+            pj = x[:, :2] + V * DT_S * np.stack([np.cos(th), np.sin(th)], -1)
+        else:
+            pj = x[:, :2] + (V / b) * np.stack(
+                [np.sin(th + b * DT_S) - np.sin(th), np.cos(th) - np.cos(th + b * DT_S)], -1)
+        for k, (_, a) in enumerate(commands):
+            phi = a * W * DT_S  # i's new heading; its position is unchanged
+            c, s_ = np.cos(phi), np.sin(phi)
+            rel = np.stack([c * pj[:, 0] + s_ * pj[:, 1], -s_ * pj[:, 0] + c * pj[:, 1],
+                            (th + b * DT_S - phi + np.pi) % (2 * np.pi) - np.pi], -1)
+            v = np.asarray(R.values(table, jnp.asarray(rel, jnp.float32)))
+            want[:, k] = np.minimum(want[:, k], v)
+    np.testing.assert_allclose(got, want, atol=2e-5)
+    full = tuple((1.0, w) for w in R.TURN_LEVELS)
+    np.testing.assert_array_equal(
+        np.asarray(R.command_worst_values(table, jnp.asarray(x, jnp.float32), BURGER,
+                                          commands=full)),
+        np.asarray(R.one_step_worst_values(table, jnp.asarray(x, jnp.float32), BURGER)))
 
 
 def test_filter_is_least_restrictive_and_batched_over_pairs(table):

@@ -109,6 +109,10 @@ def test_settings_flag_beats_parameter_beats_default():
     assert settings.poses("a=1,2,3; b=0,0,0") == {"a": (1, 2, 3), "b": (0, 0, 0)}
     assert settings.resolve(settings.TEAM, {"gate": "inf"})["gate"] == math.inf
     assert settings.resolve(settings.TEAM, {})["gate"] is None  # the policy's default
+    assert settings.resolve(settings.TEAM, {"shield_rule": "turn"})["shield_rule"] == "turn"
+    assert settings.resolve(settings.TEAM, {})["shield_rule"] is None
+    with pytest.raises(ValueError, match=r"--shield-rule: expected stop or turn, got 'brake'"):
+        settings.resolve(settings.TEAM, {"shield_rule": "brake"})
     with pytest.raises(ValueError, match=r"--gate: expected a positive number or inf, got '0'"):
         settings.resolve(settings.TEAM, {"gate": "0"})
     with pytest.raises(ValueError, match=r"--tau: must be a positive number, got -1"):

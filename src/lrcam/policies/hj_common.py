@@ -72,13 +72,30 @@ def avoid_command(sim: SimConfig, table: hj.ValueTable, x_j: Array, bang_bang: b
     return jnp.stack([jnp.full_like(w, p.v_max), w], axis=-1)
 
 
+# The shield's rules: the commands it chooses from, as fractions (of v_max, of w_max), in tie-break
+# order. "turn", the rule through issue 14's v3 training: the HJ filter's five turns at full speed
+# (as hj-pairwise avoids). "stop", the deployed default since: the same turns, or stopped while
+# turning in place (docs/hj.md, "The shield's stop"; measured in docs/lrcam.md).
+Commands = tuple[tuple[float, float], ...]
+SHIELD_RULES: dict[str, Commands] = {
+    "stop": hj.STOP_COMMANDS,
+    "turn": tuple((1.0, w) for w in hj.TURN_LEVELS),
+}
+
+
 def shield(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: hj.ValueTable,
-           eps: Array | float, command: Array, active: Array) -> tuple[Array, Array]:
-    """The HJ shield behind a learned layer: ``(command [B, N, 2], guard [B, N])``, the
-    avoidance command against the most critical neighbour wherever ``active`` and min_j V_ij
-    <= eps, else ``command`` unchanged. One home for ``lrcam-shield`` and shielded training
-    (docs/lrcam.md, "Training behind the shield")."""
+           eps: Array | float, command: Array, active: Array,
+           commands: Commands = hj.STOP_COMMANDS) -> tuple[Array, Array]:
+    """The HJ shield behind a learned layer: ``(command [B, N, 2], guard [B, N])``. Wherever
+    ``active`` and min_j V_ij <= eps it drives the candidate of ``commands`` (a rule of
+    :data:`SHIELD_RULES`) with the best one-step worst-case V against the most critical
+    neighbour (:func:`lrcam.reachability.command_worst_values`; ties: the earlier), else
+    ``command`` unchanged. One home for ``lrcam-shield`` and shielded training (docs/lrcam.md,
+    "Training behind the shield")."""
     x, v = pair_states(sim, spec, state, table)
     _, v_min, x_j = most_critical(x, v)
     guard = (v_min <= eps) & active
-    return jnp.where(guard[..., None], avoid_command(sim, table, x_j), command), guard
+    worst = hj.command_worst_values(table, x_j, sim.profile, sim.dt, commands)  # [B, N, K]
+    c = jnp.asarray(commands, jnp.float32)[jnp.argmax(worst, axis=-1)]
+    safe = c * jnp.asarray([sim.profile.v_max, sim.profile.w_max], jnp.float32)
+    return jnp.where(guard[..., None], safe, command), guard

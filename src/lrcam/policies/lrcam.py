@@ -3,9 +3,10 @@ policy, and ``lrcam-shield``: LR-CAM with the HJ filter as a last line of defenc
 
 The acting core lives in :mod:`lrcam.learned.agent`; this adapter adds what deployment needs:
 the gate (the network may override only while min_j V_ij < ``gate``,
-:data:`~lrcam.learned.agent.DEFAULT_GATE`), the shield, and checkpoint loading. Partial
-adoption is the scenario's ``filtered`` flags (``--filtered K``): the robots outside it follow
-their default, and their history records that.
+:data:`~lrcam.learned.agent.DEFAULT_GATE`), the shield (its rule:
+:data:`~lrcam.policies.hj_common.SHIELD_RULES`, ``stop`` by default), and checkpoint loading.
+Partial adoption is the scenario's ``filtered`` flags (``--filtered K``): the robots outside it
+follow their default, and their history records that.
 Reasons and measurements: docs/lrcam.md.
 """
 
@@ -31,6 +32,7 @@ from lrcam.learned.gated import GatedMemory, act_gated, init_gated_memory
 from lrcam.learned.model import Params
 from lrcam.learned.observation import frame
 from lrcam.policies import Policy
+from lrcam.policies.hj_common import SHIELD_RULES, Commands
 from lrcam.policies.hj_common import shield as hj_shield
 from lrcam.scenarios.base import EpisodeSpec
 
@@ -47,7 +49,7 @@ def _init(agent: Agent, params: AgentParams, sim: SimConfig, spec: EpisodeSpec) 
                              agent.obs.slots(spec.num_agents))
 
 
-def _act(agent: Agent, shield: bool, params: AgentParams, inp: PolicyInput,
+def _act(agent: Agent, shield: Commands | None, params: AgentParams, inp: PolicyInput,
          memory: GatedMemory, key: Array) -> tuple[Array, Array, GatedMemory]:
     sim, spec, state, default = inp
     slots = agent.obs.slots(spec.num_agents)
@@ -61,9 +63,9 @@ def _act(agent: Agent, shield: bool, params: AgentParams, inp: PolicyInput,
     open_ = (fr.min_value < params.gate) & uses & travelling
     action, memory = act_gated(agent, params.net, fr, memory, open_)
     command, overriding = env.commands_from_actions(sim, default, action)
-    if shield:
+    if shield is not None:
         command, guard = hj_shield(sim, spec, state, params.table, params.eps, command,
-                                   travelling & uses)
+                                   travelling & uses, shield)
         overriding = overriding | guard
     return command, overriding, memory
 
@@ -75,25 +77,30 @@ def make_policy(
     shield: bool = False,
     name: str | None = None,
     gate: float = DEFAULT_GATE,
+    shield_rule: str = "stop",
 ) -> Policy:
     """A Policy from trained parameters. ``gate``: overrides only while min_j V_ij < gate
-    (``math.inf`` = the bare network)."""
+    (``math.inf`` = the bare network); ``shield_rule``: a name of
+    :data:`~lrcam.policies.hj_common.SHIELD_RULES`, used when ``shield``."""
     if not gate > 0:  # also catches NaN
         raise ValueError(f"gate must be a positive safety value (or inf), got {gate!r}")
+    if shield_rule not in SHIELD_RULES:
+        raise ValueError(f"shield_rule must be one of {', '.join(SHIELD_RULES)}, "
+                         f"got {shield_rule!r}")
     table = hj.load_table(sim.profile, sim.danger_radius)
     eps = hj.filter_eps(table, sim.profile, sim.dt)
     params = AgentParams(net=net_params, table=table, eps=jnp.float32(eps),
                          gate=jnp.float32(gate))
     return Policy(
         name or ("lrcam-shield" if shield else "lrcam"),
-        _act_fn(agent, shield),
+        _act_fn(agent, SHIELD_RULES[shield_rule] if shield else None),
         params,
         init=_init_fn(agent),
     )
 
 
 @functools.lru_cache(maxsize=64)
-def _act_fn(agent: Agent, shield: bool) -> Any:
+def _act_fn(agent: Agent, shield: Commands | None) -> Any:
     """One function object per configuration, so jit reuses its compilation across parameters."""
     return partial(_act, agent, shield)
 
@@ -126,6 +133,7 @@ def make(
     top_k: int | None = None,
     gate: float = DEFAULT_GATE,
     horizon: float | None = None,
+    shield_rule: str = "stop",
     **options: Any,
 ) -> Policy:
     """Options: ``checkpoint`` (default: the policy shipped in the package), ``shield``
@@ -133,7 +141,9 @@ def make(
     :func:`trained_behind_shield`), ``top_k``
     (override the checkpoint's neighbour count, e.g. 6 for the paper's Table I), ``gate`` (see
     :data:`DEFAULT_GATE`; ``math.inf`` turns it off), ``horizon`` (override the checkpoint's
-    observation horizon, see ``ObservationConfig``; 0 = every neighbour). Partial adoption,
+    observation horizon, see ``ObservationConfig``; 0 = every neighbour), ``shield_rule``
+    (``stop``, the default, or ``turn``: :data:`~lrcam.policies.hj_common.SHIELD_RULES`).
+    Partial adoption,
     once the option ``lrcam_agents``, is the scenario's ``num_filtered`` (``--filtered K``) for
     every policy."""
     if "lrcam_agents" in options:
@@ -158,7 +168,8 @@ def make(
     if shield is None:
         shield = trained_behind_shield(meta)
     boolean(shield, "shield")
-    return make_policy(agent, net_params, sim, shield, name=name, gate=gate)
+    return make_policy(agent, net_params, sim, shield, name=name, gate=gate,
+                       shield_rule=shield_rule)
 
 
 def make_shield(sim: SimConfig, **options: Any) -> Policy:

@@ -32,20 +32,30 @@ OPPONENT_LEVELS: tuple[float, ...] = (-1.0, 0.0, 1.0)
 # Controls tried by max_one_step_drop: a finer set than the filter's, since the drop bound must
 # hold for every command a default controller may send, not only the extremes.
 DROP_LEVELS: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0)
+# The commands of agent i the shield of lrcam chooses from by default, as fractions (of v_max, of
+# w_max), in tie-break order: the filter's five turns at full speed, then the same turns stopped,
+# i.e. in place (a differential-drive robot can). Why a stop, and why turning in place with it:
+# docs/hj.md, "The shield's stop".
+STOP_COMMANDS: tuple[tuple[float, float], ...] = tuple(
+    (s, w) for s in (1.0, 0.0) for w in TURN_LEVELS)
 
 
-def relative_step(x: Array, w_i: Array, w_j: Array, v: float, dt: float) -> Array:
-    """x_ij after one period with both robots at speed v and turn rates (w_i, w_j), exact arcs.
+def relative_step(x: Array, w_i: Array, w_j: Array, v: float, dt: float,
+                  v_i: Array | float | None = None) -> Array:
+    """x_ij after one period with both robots at speed v (agent i at ``v_i`` if given) and turn
+    rates (w_i, w_j), exact arcs.
 
     Agent i starts at the origin facing +x and agent j at pose x; both are advanced with
     :func:`lrcam.dynamics.unicycle_step` and the relative state is recomputed with
-    :func:`lrcam.dynamics.relative_state`. Broadcasts x[..., 0] with w_i and w_j.
+    :func:`lrcam.dynamics.relative_state`. Broadcasts x[..., 0] with w_i, w_j and v_i.
     """
     x = jnp.asarray(x)
-    shape = jnp.broadcast_shapes(x.shape[:-1], jnp.shape(w_i), jnp.shape(w_j))
+    shape = jnp.broadcast_shapes(x.shape[:-1], jnp.shape(w_i), jnp.shape(w_j),
+                                 () if v_i is None else jnp.shape(v_i))
     x = jnp.broadcast_to(x, (*shape, 3))
     speed = jnp.asarray(v, x.dtype)
-    pose_i = unicycle_step(jnp.zeros_like(x), speed, jnp.broadcast_to(w_i, shape), dt)
+    speed_i = speed if v_i is None else jnp.broadcast_to(jnp.asarray(v_i, x.dtype), shape)
+    pose_i = unicycle_step(jnp.zeros_like(x), speed_i, jnp.broadcast_to(w_i, shape), dt)
     pose_j = unicycle_step(x, speed, jnp.broadcast_to(w_j, shape), dt)
     return relative_state(pose_i, pose_j)
 
@@ -85,6 +95,28 @@ def one_step_worst_values(
     w_i = jnp.asarray(levels, jnp.float32)[:, None] * w
     w_j = jnp.asarray(opponent_levels, jnp.float32)[None, :] * w
     nxt = relative_step(jnp.asarray(x)[..., None, None, :], w_i, w_j, profile.v_max, dt)
+    return jnp.min(values(table, nxt), axis=-1)
+
+
+@functools.partial(jax.jit, static_argnames=("profile", "dt", "commands", "opponent_levels"))
+def command_worst_values(
+    table: ValueTable,
+    x: Array,
+    profile: RobotProfile,
+    dt: float = DT_S,
+    commands: tuple[tuple[float, float], ...] = STOP_COMMANDS,
+    opponent_levels: tuple[float, ...] = OPPONENT_LEVELS,
+) -> Array:
+    """``[..., K]``: for each candidate command ``(v_max * s, w_max * w) = commands[k]`` of agent
+    i, the smallest V one step ahead over the opponent's turns ``w_max * opponent_levels`` (the
+    opponent at v_max, exact arcs). V one step ahead is a certificate whatever i's speed was
+    on the step: the table's game starts there with both robots at v_max."""
+    _check_profile(table, profile)
+    c = jnp.asarray(commands, jnp.float32)
+    v_i = c[:, 0, None] * profile.v_max
+    w_i = c[:, 1, None] * profile.w_max
+    w_j = jnp.asarray(opponent_levels, jnp.float32)[None, :] * profile.w_max
+    nxt = relative_step(jnp.asarray(x)[..., None, None, :], w_i, w_j, profile.v_max, dt, v_i)
     return jnp.min(values(table, nxt), axis=-1)
 
 

@@ -75,6 +75,15 @@ def optional_gate(value: Any) -> float | None:
         raise ValueError(f"expected a positive number or inf, got {value!r}") from None
 
 
+def optional_shield_rule(value: Any) -> str | None:
+    """stop or turn (the rule of the HJ shield behind LR-CAM; None = the policy's default)."""
+    if value is None or _text(value).lower() in ("", "none"):
+        return None
+    if _text(value) not in ("stop", "turn"):
+        raise ValueError(f"expected stop or turn, got {value!r}")
+    return _text(value)
+
+
 def optional_text(value: Any) -> str | None:
     return None if value is None or _text(value).lower() in ("", "none") else _text(value)
 
@@ -200,6 +209,8 @@ TEAM: list[Option] = [
     Option("tau", None, optional_positive, "hj-rule: trigger value (a positive number)"),
     Option("gate", None, optional_gate, "lrcam, lrcam-shield: override only while the "
            "smallest safety value is below this (default 0.3; inf: never gated)"),
+    Option("shield_rule", None, optional_shield_rule, "lrcam behind its shield, lrcam-shield: "
+           "stop (default: full-speed turns, or stopped turning in place) or turn"),
 ]
 
 GOALS: list[Option] = [

@@ -307,7 +307,8 @@ def build_team(cfg: dict[str, Any]) -> TeamFilter:
     from lrcam.config import load_profile
 
     sim = SimConfig(profile=load_profile(cfg["profile"], cfg["v_max"], cfg["w_max"]))
-    options = {"checkpoint": cfg["checkpoint"], "tau": cfg["tau"], "gate": cfg["gate"]}
+    options = {"checkpoint": cfg["checkpoint"], "tau": cfg["tau"], "gate": cfg["gate"],
+               "shield_rule": cfg["shield_rule"]}
     return TeamFilter(sim, cfg["robots"], cfg["policy"], odom_timeout=cfg["odom_timeout"],
                       default_timeout=cfg["default_timeout"], extrapolate=cfg["extrapolate"],
                       latency=cfg["latency"], warn_period=cfg["warn_period"],

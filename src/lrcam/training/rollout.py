@@ -35,6 +35,7 @@ from lrcam.env import TRAVELLING, EnvState
 from lrcam.learned.agent import Agent, Memory, act_step, empty_latent, init_memory
 from lrcam.learned.model import Params
 from lrcam.learned.observation import Frame, frame
+from lrcam.policies.hj_common import SHIELD_RULES
 from lrcam.policies.hj_common import shield as hj_shield
 from lrcam.rewards import RewardConfig, lrcam_reward
 from lrcam.scenarios.base import EpisodeSpec
@@ -143,7 +144,10 @@ def _commands(sim: SimConfig, spec: EpisodeSpec, st: EnvState, table: hj.ValueTa
     command, overriding = env.commands_from_actions(sim, default, action)
     if shield is None:
         return command, overriding, action, jnp.zeros_like(alive)
-    command, guard = hj_shield(sim, spec, st, table, shield.eps, command, alive)
+    # Training runs behind the turn rule, as the default was trained (docs/lrcam.md, "The
+    # shield's stop": a run behind the stop rule is not measured yet).
+    command, guard = hj_shield(sim, spec, st, table, shield.eps, command, alive,
+                               SHIELD_RULES["turn"])
     w = command[..., 1]
     driven = jnp.where(w > 0, env.TURN_LEFT, jnp.where(w < 0, env.TURN_RIGHT, action))
     return command, overriding | guard, jnp.where(guard, driven, action), guard
