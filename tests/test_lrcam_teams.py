@@ -52,8 +52,9 @@ def _run_cells(policy, max_n: int) -> dict[str, tuple[float, float]]:
 
 
 # The default (trained behind the shield) never collides here, but two robots of a circle of
-# 3 can lock side by side until the time limit (docs/lrcam.md, "Training behind the shield":
-# v1 scored 0.994 on the scoreboard's circle of 3, v3 0.999), so its success floor is 0.98.
+# 3 could lock side by side until the time limit (docs/lrcam.md, "Training behind the shield":
+# v1 scored 0.994 on the scoreboard's circle of 3, v3 0.999; behind the shield's stop, 1.000),
+# so its success floor is 0.98.
 @pytest.mark.parametrize("checkpoint,floor", [
     (None, 0.98), ("lrcam_burger_circle.msgpack", 0.99), ("lrcam_burger_paper.msgpack", 0.99)],
     ids=["default", "circle", "paper"])
