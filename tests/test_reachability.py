@@ -279,7 +279,8 @@ def test_avoid_turn_is_the_best_one_step_worst_case(table):
 
 def test_command_worst_values_of_a_stop_against_closed_form_arcs(table):
     """For agent i stopped (turning in place or not) the next relative state is j's arc seen
-    from i's rotated frame; for full-speed commands the values are those of the turn levels."""
+    from i's rotated frame (full-speed commands: test_avoid_turn_is_the_best_one_step_worst_case,
+    whose one_step_worst_values are those commands)."""
     rng = np.random.default_rng(19)
     x = box_states(rng, 400, e=1.2).astype(np.float64)
     commands = ((0.0, 0.0), (0.0, 1.0), (0.0, -1.0))
@@ -301,11 +302,6 @@ def test_command_worst_values_of_a_stop_against_closed_form_arcs(table):
             v = np.asarray(R.values(table, jnp.asarray(rel, jnp.float32)))
             want[:, k] = np.minimum(want[:, k], v)
     np.testing.assert_allclose(got, want, atol=2e-5)
-    full = tuple((1.0, w) for w in R.TURN_LEVELS)
-    np.testing.assert_array_equal(
-        np.asarray(R.command_worst_values(table, jnp.asarray(x, jnp.float32), BURGER,
-                                          commands=full)),
-        np.asarray(R.one_step_worst_values(table, jnp.asarray(x, jnp.float32), BURGER)))
 
 
 def test_filter_is_least_restrictive_and_batched_over_pairs(table):

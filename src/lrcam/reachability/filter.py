@@ -90,12 +90,8 @@ def one_step_worst_values(
     This is the per-pair score the multi-agent baselines combine (e.g. maximise the minimum over
     neighbours).
     """
-    _check_profile(table, profile)
-    w = profile.w_max
-    w_i = jnp.asarray(levels, jnp.float32)[:, None] * w
-    w_j = jnp.asarray(opponent_levels, jnp.float32)[None, :] * w
-    nxt = relative_step(jnp.asarray(x)[..., None, None, :], w_i, w_j, profile.v_max, dt)
-    return jnp.min(values(table, nxt), axis=-1)
+    return command_worst_values(table, x, profile, dt, tuple((1.0, w) for w in levels),
+                                opponent_levels)
 
 
 @functools.partial(jax.jit, static_argnames=("profile", "dt", "commands", "opponent_levels"))
