@@ -81,16 +81,18 @@ def test_the_turn_rule_is_hj_pairwise_avoidance_and_the_stop_rule_is_never_worse
     assert np.asarray(guard).all()  # eps = inf: the shield drives every robot
     np.testing.assert_array_equal(np.asarray(turn), np.asarray(H.avoid_command(SIM, table, x_j)))
     stop, _ = H.shield(SIM, spec, state, table, np.inf, default, active)
+    # Each robot's one-step worst case of every candidate against its most critical neighbour,
+    # then of the command each rule drove (found among the candidates by its value).
+    every = np.asarray(hj.command_worst_values(table, x_j, SIM.profile))  # [B, N, 10]
+    cands = np.asarray(hj.STOP_COMMANDS) * np.array([SIM.profile.v_max, SIM.profile.w_max])
 
-    def worst(cmd):  # the one-step worst case of each robot's command against its neighbour
-        c = np.asarray(cmd) / np.array([SIM.profile.v_max, SIM.profile.w_max])
-        rows = [hj.command_worst_values(table, x_j[b, i], SIM.profile,
-                                        commands=((float(c[b, i, 0]), float(c[b, i, 1])),))
-                for b in range(c.shape[0]) for i in range(c.shape[1])]
-        return np.asarray(rows).reshape(c.shape[:2])
+    def worst(cmd):
+        match = np.all(np.isclose(np.asarray(cmd)[..., None, :], cands), axis=-1)
+        assert (match.sum(-1) == 1).all()  # every command driven is one of the candidates
+        return np.take_along_axis(every, match.argmax(-1)[..., None], -1)[..., 0]
 
     w_stop, w_turn = worst(stop), worst(turn)
-    assert (w_stop >= w_turn - 1e-6).all()
+    assert (w_stop >= w_turn).all()
     stopped = np.asarray(stop)[..., 0] == 0.0
     assert stopped.any() and (w_stop[stopped] > w_turn[stopped]).all()  # it stops only to gain
 
