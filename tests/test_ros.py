@@ -111,7 +111,7 @@ def test_settings_flag_beats_parameter_beats_default():
     assert settings.resolve(settings.TEAM, {})["gate"] is None  # the policy's default
     assert settings.resolve(settings.TEAM, {"shield_rule": "turn"})["shield_rule"] == "turn"
     assert settings.resolve(settings.TEAM, {})["shield_rule"] is None
-    with pytest.raises(ValueError, match=r"--shield-rule: expected stop or turn, got 'brake'"):
+    with pytest.raises(ValueError, match=r"--shield-rule: must be one of stop, turn, got 'brake'"):
         settings.resolve(settings.TEAM, {"shield_rule": "brake"})
     with pytest.raises(ValueError, match=r"--gate: expected a positive number or inf, got '0'"):
         settings.resolve(settings.TEAM, {"gate": "0"})

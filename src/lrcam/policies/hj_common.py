@@ -79,7 +79,7 @@ def avoid_command(sim: SimConfig, table: hj.ValueTable, x_j: Array, bang_bang: b
 Commands = tuple[tuple[float, float], ...]
 SHIELD_RULES: dict[str, Commands] = {
     "stop": hj.STOP_COMMANDS,
-    "turn": tuple((1.0, w) for w in hj.TURN_LEVELS),
+    "turn": hj.TURN_COMMANDS,
 }
 
 

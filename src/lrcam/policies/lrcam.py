@@ -143,9 +143,8 @@ def make(
     :data:`DEFAULT_GATE`; ``math.inf`` turns it off), ``horizon`` (override the checkpoint's
     observation horizon, see ``ObservationConfig``; 0 = every neighbour), ``shield_rule``
     (``stop``, the default, or ``turn``: :data:`~lrcam.policies.hj_common.SHIELD_RULES`).
-    Partial adoption,
-    once the option ``lrcam_agents``, is the scenario's ``num_filtered`` (``--filtered K``) for
-    every policy."""
+    Partial adoption, once the option ``lrcam_agents``, is the scenario's ``num_filtered``
+    (``--filtered K``) for every policy."""
     if "lrcam_agents" in options:
         raise ValueError("lrcam_agents is now the scenario option num_filtered "
                          "(--filtered K), for every policy")

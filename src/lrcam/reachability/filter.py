@@ -32,12 +32,13 @@ OPPONENT_LEVELS: tuple[float, ...] = (-1.0, 0.0, 1.0)
 # Controls tried by max_one_step_drop: a finer set than the filter's, since the drop bound must
 # hold for every command a default controller may send, not only the extremes.
 DROP_LEVELS: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0)
-# The commands of agent i the shield of lrcam chooses from by default, as fractions (of v_max, of
-# w_max), in tie-break order: the filter's five turns at full speed, then the same turns stopped,
-# i.e. in place (a differential-drive robot can). Why a stop, and why turning in place with it:
-# docs/hj.md, "The shield's stop".
-STOP_COMMANDS: tuple[tuple[float, float], ...] = tuple(
-    (s, w) for s in (1.0, 0.0) for w in TURN_LEVELS)
+# Commands of agent i as fractions (of v_max, of w_max), in tie-break order. TURN_COMMANDS: the
+# filter's five turns at full speed. STOP_COMMANDS, what the shield of lrcam chooses from by
+# default: those, then the same turns stopped, i.e. in place (a differential-drive robot can).
+# Why a stop, and why turning in place with it: docs/hj.md, "The shield's stop".
+TURN_COMMANDS: tuple[tuple[float, float], ...] = tuple((1.0, w) for w in TURN_LEVELS)
+STOP_COMMANDS: tuple[tuple[float, float], ...] = TURN_COMMANDS + tuple(
+    (0.0, w) for w in TURN_LEVELS)
 
 
 def relative_step(x: Array, w_i: Array, w_j: Array, v: float, dt: float,

@@ -79,9 +79,7 @@ def optional_shield_rule(value: Any) -> str | None:
     """stop or turn (the rule of the HJ shield behind LR-CAM; None = the policy's default)."""
     if value is None or _text(value).lower() in ("", "none"):
         return None
-    if _text(value) not in ("stop", "turn"):
-        raise ValueError(f"expected stop or turn, got {value!r}")
-    return _text(value)
+    return choice("stop", "turn")(value)
 
 
 def optional_text(value: Any) -> str | None:
