@@ -127,9 +127,10 @@ def test_unseen_eight_robot_team_runs_with_all_or_the_six_most_critical(top_k):
     assert res.agents == 8 and res.stat("success_rate")["mean"] is not None
 
 
-def _min_values_before_each_step(sim, traj):
+def _min_values_before_each_step(sim, traj, skip_parked=False):
     """min_j V_ij of every robot on the true poses each decision was made from, computed
-    independently of the policy (noise-free sim: the policy saw the same poses)."""
+    independently of the policy (noise-free sim: the policy saw the same poses); with
+    ``skip_parked`` over the neighbours that had not reached their goal (stop-and-stay)."""
     from lrcam import reachability as hj
     from lrcam.dynamics import pairwise_relative_states
 
@@ -143,6 +144,10 @@ def _min_values_before_each_step(sim, traj):
     from lrcam.env import ABSENT
 
     v[np.broadcast_to(status[:, None, :] == ABSENT, v.shape)] = np.inf
+    if skip_parked:
+        from lrcam.env import REACHED
+
+        v[np.broadcast_to(status[:, None, :] == REACHED, v.shape)] = np.inf
     return v.min(axis=2).reshape(t, b, n)
 
 
@@ -164,14 +169,35 @@ def test_the_gate_lets_lrcam_override_only_near_the_tube():
     assert (_min_values_before_each_step(sim, raw)[raw_over] >= gate).sum() > 10
 
 
+def test_parked_robots_do_not_open_the_gate_unless_asked():
+    # Moderate scenes: robots park at goals scattered over the arena, beside others' routes.
+    sim = SimConfig(pos_noise=0.0, heading_noise=0.0)
+    spec = scenarios.sample(jax.random.key(5), scenarios.make_config("moderate", num_agents=8),
+                            sim, 16)
+    gate, eps = 0.3, make_policy("lrcam", sim).params.eps
+    outside = {}
+    for gate_parked in (False, True):
+        _, traj = run_policy(make_policy("lrcam", sim, gate=gate, gate_parked=gate_parked), sim,
+                             spec, jax.random.key(6), record=True)
+        over = np.asarray(traj.overriding)
+        moving = _min_values_before_each_step(sim, traj, skip_parked=True)
+        every = _min_values_before_each_step(sim, traj)
+        # Overrides the gate (over the robots that may move) and the shield do not explain.
+        outside[gate_parked] = int((over & (moving >= gate) & (every > eps + 1e-4)).sum())
+        assert over.sum() > 100
+    assert outside[False] == 0
+    assert outside[True] > 10  # as trained, parked robots open it: the option is not a no-op
+
+
 @pytest.mark.parametrize(("args", "message"), [
-    (["--policy", "lrcam", "--gate", "0"], "--gate: must be a positive number or inf, got 0"),
+    (["--policy", "lrcam", "--gate-parked", "--gate", "0"], "--gate: must be a positive number or inf, got 0"),
     (["--policy", "lrcam", "--gate", "soon"], "--gate: expected a number or inf, got 'soon'"),
     (["--policy", "hj-rule", "--gate", "0.3"], "--gate applies to --policy lrcam"),
     (["--policy", "lrcam", "--horizon", "-1"], "--horizon: must be >= 0, got -1"),
     (["--policy", "lrcam", "--horizon", "inf"], "--horizon: must be a finite number, got inf"),
     (["--policy", "orca", "--horizon", "1"], "--horizon applies to --policy lrcam"),
     (["--policy", "orca", "--shield-rule", "turn"], "--shield-rule applies to --policy lrcam"),
+    (["--policy", "hj-mip", "--gate-parked"], "--gate-parked applies to --policy lrcam"),
     (["--policy", "lrcam", "--shield-rule", "brake"], "invalid choice: 'brake'"),
 ])
 def test_bad_gate_or_horizon_is_a_one_line_error(args, message, capsys):

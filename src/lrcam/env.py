@@ -109,6 +109,12 @@ def in_arena(status: Array, spec: EpisodeSpec) -> Array:
     return (status != ABSENT) & ~left
 
 
+def parked(status: Array, spec: EpisodeSpec) -> Array:
+    """Robots that reached their goal and stay there as obstacles (stop-and-stay) [B, N]: in the
+    arena, and they will not move again."""
+    return (status == REACHED) & spec.stop_and_stay[:, None]
+
+
 def neighbour_mask(arena: ArrayT) -> ArrayT:
     """Whom each robot counts as a neighbour [..., N, N] from ``arena`` [..., N]: row i, column j
     is True when robot j is in the arena and is not i. Plain array arithmetic, so it serves

@@ -81,6 +81,9 @@ def add_policy_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--gate", type=gate_value, default=None,
                    help="lrcam: override only while the smallest safety value is below this "
                    "(0.3; inf = the bare network)")
+    g.add_argument("--gate-parked", action="store_const", const=True, default=None,
+                   help="lrcam: let parked robots (at their goal, staying) open the gate too, "
+                   "as in training (default: only robots that may still move open it)")
     g.add_argument("--shield-rule", choices=("stop", "turn"), default=None,
                    help="lrcam behind its shield: stop (the default: the full-speed turns, or "
                    "stopped turning in place) or turn (the full-speed turns only, the rule the "
@@ -94,11 +97,11 @@ def _policy(name: str, sim: Any, args: argparse.Namespace) -> Any:
     from lrcam.policies import make_policy
 
     options: dict[str, Any] = {}
-    for opt in ("checkpoint", "top_k", "horizon", "gate", "shield_rule", "tau"):
+    for opt in ("checkpoint", "top_k", "horizon", "gate", "gate_parked", "shield_rule", "tau"):
         value = getattr(args, opt, None)
         if value is not None:
             options[opt] = value
-    lrcam_only = {"checkpoint", "top_k", "horizon", "gate", "shield_rule"}
+    lrcam_only = {"checkpoint", "top_k", "horizon", "gate", "gate_parked", "shield_rule"}
     if name not in ("lrcam", "lrcam-shield") and lrcam_only & set(options):
         bad = sorted(lrcam_only & set(options))[0].replace("_", "-")
         raise CliError(f"--{bad} applies to --policy lrcam or lrcam-shield, not {name!r}")

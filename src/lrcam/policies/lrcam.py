@@ -3,7 +3,8 @@ policy, and ``lrcam-shield``: LR-CAM with the HJ filter as a last line of defenc
 
 The acting core lives in :mod:`lrcam.learned.agent`; this adapter adds what deployment needs:
 the gate (the network may override only while min_j V_ij < ``gate``,
-:data:`~lrcam.learned.agent.DEFAULT_GATE`), the shield (its rule:
+:data:`~lrcam.learned.agent.DEFAULT_GATE`, over the neighbours that may still move: parked
+robots do not open it unless ``gate_parked``), the shield (its rule:
 :data:`~lrcam.policies.hj_common.SHIELD_RULES`, ``stop`` by default), and checkpoint loading.
 Partial adoption is the scenario's ``filtered`` flags (``--filtered K``): the robots outside it
 follow their default, and their history records that.
@@ -30,7 +31,7 @@ from lrcam.learned.agent import DEFAULT_GATE, Agent
 from lrcam.learned.checkpoint import load_policy_checkpoint
 from lrcam.learned.gated import GatedMemory, act_gated, init_gated_memory
 from lrcam.learned.model import Params
-from lrcam.learned.observation import frame
+from lrcam.learned.observation import frame_from_pairs
 from lrcam.policies import Policy
 from lrcam.policies.hj_common import SHIELD_RULES, Commands
 from lrcam.policies.hj_common import shield as hj_shield
@@ -49,18 +50,23 @@ def _init(agent: Agent, params: AgentParams, sim: SimConfig, spec: EpisodeSpec) 
                              agent.obs.slots(spec.num_agents))
 
 
-def _act(agent: Agent, shield: Commands | None, params: AgentParams, inp: PolicyInput,
-         memory: GatedMemory, key: Array) -> tuple[Array, Array, GatedMemory]:
+def _act(agent: Agent, shield: Commands | None, gate_parked: bool, params: AgentParams,
+         inp: PolicyInput, memory: GatedMemory, key: Array) -> tuple[Array, Array, GatedMemory]:
     sim, spec, state, default = inp
     slots = agent.obs.slots(spec.num_agents)
-    fr = frame(agent.obs, sim, spec, state, params.table, slots)
+    nb = env.neighbours(sim, spec, state)
+    v = jnp.where(nb.mask, hj.values(params.table, nb.x), jnp.inf)
+    fr = frame_from_pairs(agent.obs, nb.x, v, slots)  # what the network sees: every neighbour
     travelling = state.status == TRAVELLING
     # The network acts only behind an open gate, for the robots that run LR-CAM (mixed teams:
     # the others follow their default; the simulator enforces it for every policy,
     # env.team_commands) and only while travelling. Elsewhere the action, and the history,
-    # read "followed".
+    # read "followed". A parked neighbour does not open the gate (unless gate_parked): it will
+    # not move again, and the shield still guards against it (docs/lrcam.md, "Parked robots").
     uses = spec.filtered
-    open_ = (fr.min_value < params.gate) & uses & travelling
+    gate_v = fr.min_value if gate_parked else jnp.min(
+        jnp.where(env.parked(state.status, spec)[:, None, :], jnp.inf, v), axis=-1)
+    open_ = (gate_v < params.gate) & uses & travelling
     action, memory = act_gated(agent, params.net, fr, memory, open_)
     command, overriding = env.commands_from_actions(sim, default, action)
     if shield is not None:
@@ -78,12 +84,15 @@ def make_policy(
     name: str | None = None,
     gate: float = DEFAULT_GATE,
     shield_rule: str = "stop",
+    gate_parked: bool = False,
 ) -> Policy:
     """A Policy from trained parameters. ``gate``: overrides only while min_j V_ij < gate
     (``math.inf`` = the bare network); ``shield_rule``: a name of
-    :data:`~lrcam.policies.hj_common.SHIELD_RULES`, used when ``shield``."""
+    :data:`~lrcam.policies.hj_common.SHIELD_RULES`, used when ``shield``; ``gate_parked``:
+    parked robots (:func:`lrcam.env.parked`) open the gate too, as in training."""
     if not gate > 0:  # also catches NaN
         raise ValueError(f"gate must be a positive safety value (or inf), got {gate!r}")
+    boolean(gate_parked, "gate_parked")
     if shield_rule not in SHIELD_RULES:
         raise ValueError(f"shield_rule must be one of {', '.join(SHIELD_RULES)}, "
                          f"got {shield_rule!r}")
@@ -93,16 +102,16 @@ def make_policy(
                          gate=jnp.float32(gate))
     return Policy(
         name or ("lrcam-shield" if shield else "lrcam"),
-        _act_fn(agent, SHIELD_RULES[shield_rule] if shield else None),
+        _act_fn(agent, SHIELD_RULES[shield_rule] if shield else None, gate_parked),
         params,
         init=_init_fn(agent),
     )
 
 
 @functools.lru_cache(maxsize=64)
-def _act_fn(agent: Agent, shield: Commands | None) -> Any:
+def _act_fn(agent: Agent, shield: Commands | None, gate_parked: bool) -> Any:
     """One function object per configuration, so jit reuses its compilation across parameters."""
-    return partial(_act, agent, shield)
+    return partial(_act, agent, shield, gate_parked)
 
 
 @functools.lru_cache(maxsize=64)
@@ -134,6 +143,7 @@ def make(
     gate: float = DEFAULT_GATE,
     horizon: float | None = None,
     shield_rule: str = "stop",
+    gate_parked: bool = False,
     **options: Any,
 ) -> Policy:
     """Options: ``checkpoint`` (default: the policy shipped in the package), ``shield``
@@ -142,7 +152,8 @@ def make(
     (override the checkpoint's neighbour count, e.g. 6 for the paper's Table I), ``gate`` (see
     :data:`DEFAULT_GATE`; ``math.inf`` turns it off), ``horizon`` (override the checkpoint's
     observation horizon, see ``ObservationConfig``; 0 = every neighbour), ``shield_rule``
-    (``stop``, the default, or ``turn``: :data:`~lrcam.policies.hj_common.SHIELD_RULES`).
+    (``stop``, the default, or ``turn``: :data:`~lrcam.policies.hj_common.SHIELD_RULES`),
+    ``gate_parked`` (parked robots open the gate too, as in training; default: they do not).
     Partial adoption, once the option ``lrcam_agents``, is the scenario's ``num_filtered``
     (``--filtered K``) for every policy."""
     if "lrcam_agents" in options:
@@ -168,7 +179,7 @@ def make(
         shield = trained_behind_shield(meta)
     boolean(shield, "shield")
     return make_policy(agent, net_params, sim, shield, name=name, gate=gate,
-                       shield_rule=shield_rule)
+                       shield_rule=shield_rule, gate_parked=gate_parked)
 
 
 def make_shield(sim: SimConfig, **options: Any) -> Policy:
