@@ -14,7 +14,7 @@ from lrcam.config import SimConfig
 from lrcam.evaluation import run_policy
 from lrcam.learned.agent import act_step, init_memory
 from lrcam.learned.checkpoint import load_policy_checkpoint
-from lrcam.learned.gated import capacities, compacted
+from lrcam.learned.gated import block_rows, compacted
 from lrcam.learned.observation import frame
 from lrcam.policies import Policy
 from lrcam.policies.lrcam import make_policy, shipped_checkpoint
@@ -37,7 +37,8 @@ def _reference_act(agent, params, inp, memory, key):
 @pytest.fixture(scope="module")
 def policies():
     agent, net, _ = load_policy_checkpoint(shipped_checkpoint())
-    gated = make_policy(agent, net, SIM)
+    # Parked robots open both gates (the reference's gate reads every neighbour).
+    gated = make_policy(agent, net, SIM, gate_parked=True)
 
     def init(params, sim, spec):
         return init_memory(agent, params.net, spec.num_envs, spec.num_agents)
@@ -64,18 +65,23 @@ def test_gated_decisions_equal_encoding_every_frame(policies, scenario, options)
     np.testing.assert_allclose(np.asarray(a.pose), np.asarray(b.pose), atol=1e-4)
 
 
-@pytest.mark.parametrize("count", [0, 1, 3, 17, 40, 64])
-def test_compacted_equals_the_plain_map_at_every_capacity(count):
-    rows = 64
-    assert capacities(rows) == (1, 4, 16, 64)
+@pytest.mark.parametrize("rows, count", [(64, 0), (64, 1), (64, 3), (64, 17), (64, 40), (64, 64),
+                                         (50, 9), (50, 50), (3, 2), (1000, 999)])
+def test_compacted_equals_the_plain_map_for_any_count_of_needed_rows(rows, count):
+    # Blocks of 8 rows (1/64 of the rows for more than 512): none, one, a part of one, some
+    # full blocks and a last part, all; row counts that are no multiple of the block.
+    assert block_rows(rows) == (16 if rows == 1000 else min(rows, 8))
     x = jax.random.normal(jax.random.key(count), (rows, 3))
     need = jnp.zeros(rows, bool).at[jax.random.permutation(jax.random.key(9), rows)[:count]].set(
         True)
     fill = jnp.full((rows, 2), -7.0)
+    calls = []
 
     def fn(r):
+        calls.append(r.shape[0])  # traced once: the program holds a single copy of fn
         return jnp.stack([r.sum(-1), (r ** 2).sum(-1)], axis=-1)
 
     got = jax.jit(compacted, static_argnums=0)(fn, x, need, fill)
     want = jnp.where(need[:, None], fn(x), fill)
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-6)
+    assert calls[0] == block_rows(rows) and len(calls) == 2  # (the second is `want`'s)

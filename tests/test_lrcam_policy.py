@@ -190,7 +190,7 @@ def test_parked_robots_do_not_open_the_gate_unless_asked():
 
 
 @pytest.mark.parametrize(("args", "message"), [
-    (["--policy", "lrcam", "--gate-parked", "--gate", "0"], "--gate: must be a positive number or inf, got 0"),
+    (["--policy", "lrcam", "--gate", "0"], "--gate: must be a positive number or inf, got 0"),
     (["--policy", "lrcam", "--gate", "soon"], "--gate: expected a number or inf, got 'soon'"),
     (["--policy", "hj-rule", "--gate", "0.3"], "--gate applies to --policy lrcam"),
     (["--policy", "lrcam", "--horizon", "-1"], "--horizon: must be >= 0, got -1"),

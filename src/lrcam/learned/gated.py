@@ -10,9 +10,10 @@ is open. Nothing is approximated: every action equals the one computed from ever
 In open space most robots are gated most of the time, so this is several times cheaper than
 encoding every frame of every robot (docs/performance.md, "LR-CAM behind its gate").
 
-The work is compacted into a fixed number of rows (XLA needs static shapes): the smallest of a few
-capacities that holds this step's rows, picked by ``lax.switch``, so a step with few open gates
-costs few LSTM passes and a step with many costs at most what encoding everything would.
+The work is compacted (XLA needs static shapes): the needed rows are gathered into blocks of a
+fixed size and a loop runs as many blocks as hold them, so a step with few open gates costs few
+LSTM passes, a step with none costs none, and the program holds one copy of the encoder and one
+of the actor.
 """
 
 from __future__ import annotations
@@ -87,31 +88,28 @@ def act_gated(agent: Agent, params: Params, fr: Frame, memory: GatedMemory, open
     return action, GatedMemory(z, valid, feats, mask, actions)
 
 
-def capacities(rows: int) -> tuple[int, ...]:
-    """The row counts one compacted call may run: 1/64, 1/16 and 1/4 of ``rows``, and all."""
-    return tuple(sorted({max(1, -(-rows // d)) for d in (64, 16, 4)} | {rows}))
+def block_rows(rows: int) -> int:
+    """Rows per block of one compacted call: 1/64 of ``rows``, but at least 8 (or all)."""
+    return max(-(-rows // 64), min(rows, 8))
 
 
 def compacted(fn: Callable[[Any], Array], rows: Any, need: Array, fill: Array) -> Array:
     """``fn`` on the rows where ``need`` [R] is True, ``fill`` [R, ...] elsewhere.
 
-    ``fn`` maps a pytree of [C, ...] arrays to [C, ...] (row by row); it runs on C rows for the
-    smallest C of :func:`capacities` that holds every needed row."""
+    ``fn`` maps a pytree of [C, ...] arrays to [C, ...] (row by row); it runs on blocks of
+    C = :func:`block_rows` gathered rows, as many blocks as hold the needed ones (a loop with
+    a traced trip count: none when nothing is needed). One copy of ``fn`` in the program."""
     total = need.shape[0]
-    levels = capacities(total)
-    count = jnp.sum(need)
+    size = block_rows(total)
+    blocks = -(-jnp.sum(need) // size)
+    # The needed rows first, then ``total`` (out of range: gathers row 0, writes are dropped),
+    # padded so that the last block's slice stays in the array.
+    idx = jnp.nonzero(need, size=total, fill_value=total)[0]
+    idx = jnp.concatenate([idx, jnp.full((-total % size,), total, idx.dtype)])
 
-    def level(cap: int) -> Callable[[None], Array]:
-        def run(_: None) -> Array:
-            if cap == total:  # everything: no gather
-                out = fn(rows)
-                keep = need.reshape(need.shape + (1,) * (out.ndim - 1))
-                return jnp.where(keep, out, fill)
-            idx = jnp.nonzero(need, size=cap, fill_value=total)[0]
-            sub = jax.tree_util.tree_map(lambda a: a[jnp.minimum(idx, total - 1)], rows)
-            return fill.at[idx].set(fn(sub), mode="drop")
+    def block(i: Array, out: Array) -> Array:
+        ids = jax.lax.dynamic_slice(idx, (i * size,), (size,))
+        sub = jax.tree_util.tree_map(lambda a: a[jnp.minimum(ids, total - 1)], rows)
+        return out.at[ids].set(fn(sub), mode="drop")
 
-        return run
-
-    which = jnp.searchsorted(jnp.asarray(levels), count, side="left")
-    return jax.lax.switch(which, [level(c) for c in levels], None)
+    return jax.lax.fori_loop(0, blocks, block, fill)

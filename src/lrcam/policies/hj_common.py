@@ -5,7 +5,8 @@ Conventions: V_ij = V(x_ij), x_ij = robot j as robot i sees it (its own true pos
 observed pose; see :func:`lrcam.env.observe`). Pairs with robots that are not in the arena
 (padding, robots that left after reaching their goal) and the diagonal get V = +inf. Stationary
 robots (frozen, collided, arrived) are still treated as players of the game, which assumes they
-move at v_max with the worst turn: conservative, and the only model the one table offers.
+move at v_max with the worst turn: conservative, and the only model the one table offers (LR-CAM's
+gate alone skips parked robots: :mod:`lrcam.policies.lrcam`).
 """
 
 from __future__ import annotations
