@@ -22,7 +22,9 @@ from lrcam.config import SimConfig
 from lrcam.learned.checkpoint import load_policy_checkpoint
 from lrcam.scoreboard import Row, Settings, run_scoreboard
 
+# Multi-task PPO: a sweep runs every meta mode the same way, and it compiles the fastest.
 TINY = """agents = [3]
+meta = "multitask"
 scenarios = ["difficult"]
 envs_per_task = 4
 minibatches = 2

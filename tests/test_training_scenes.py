@@ -19,11 +19,14 @@ from lrcam.training.config import TrainConfig
 from lrcam.training.loop import sample_tasks, tasks_of
 from lrcam.training.train import init_params_from, train, validate, validation_cells
 
+# Multi-task PPO: the scenes, the mixed teams and the resume are the same code for every meta
+# mode, and first-order MAML's update compiles about 2.4 times slower (it trains end to end in
+# tests/test_training.py and tests/test_training_shield.py).
 SCENES = TrainConfig(
     agents=(6,), scenarios=("random", "difficult"), controllers=("goal", "path", "wanderer"),
     max_unfiltered=2, max_frozen=1, envs_per_task=4, minibatches=2, steps=16, epochs=1,
     iterations=2, eval_every=100, eval_trials=4, checkpoint_every=1, heatup_iterations=0,
-    observation=ObservationConfig(top_k=3),
+    observation=ObservationConfig(top_k=3), meta="multitask",
 )
 
 
