@@ -266,6 +266,30 @@ def test_gate_and_mixed_team_fields_against_the_value_along_the_path(tmp_path):
     assert by[2]["turn_rate_last_1s"] == pytest.approx([0.0] * 10, abs=1e-3)
 
 
+class ParkedGateParams(NamedTuple):
+    gate: jax.Array
+    gate_parked: jax.Array
+
+
+@pytest.mark.parametrize("gate_parked", [True, False])
+def test_the_gate_fields_skip_parked_robots_as_the_policy_does(tmp_path, gate_parked):
+    """Robot 5 drives into robot 4, parked at its goal, with every other robot 3 m away or
+    more: its gate opens before the crash only where parked robots open it."""
+    crash = tmp_path / "crash.toml"
+    crash.write_text(CRASH)
+    params = ParkedGateParams(jnp.float32(0.3), jnp.bool_(gate_parked))
+    recorder = FailureRecorder(Policy("none-gated", follow_default, params), SIM,
+                               tmp_path / "fail", max_records=1)
+    evaluate_suite(recorder.policy, [crash], SIM, trials=1, repeats=1, progress=False,
+                   on_batch=recorder)
+    by = {f["robot"]: f for f in recorder.records[0]["failures"]}
+    assert _partners(recorder.records[0])[5] == [(4, "parked")]
+    if gate_parked:
+        assert all(by[5]["gate_open_last_1s"]) and by[5]["below_gate_for_s"] > 1.0
+    else:
+        assert not any(by[5]["gate_open_last_1s"]) and by[5]["below_gate_for_s"] == 0.0
+
+
 @pytest.mark.parametrize(
     ("extra", "message"),
     [

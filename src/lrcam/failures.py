@@ -21,7 +21,8 @@ Per failed robot the record gives:
 - ``overriding_last_1s`` and ``turn_rate_last_1s`` [rad/s] of its last decisions (the turn rate
   as driven, from the recorded headings);
 - for LR-CAM (a policy with a gate), ``gate``, ``gate_open_last_1s`` (min_j V_ij < gate at each
-  of those decisions), ``below_gate_for_s`` (how long the value had been below the gate without
+  of those decisions, over the neighbours that open the gate: parked robots only with
+  ``gate_parked``), ``below_gate_for_s`` (how long the value had been below the gate without
   a break) and ``first_override_s_before`` (how long before the failure it first overrode in that
   stretch; null: it never did).
 
@@ -159,6 +160,11 @@ class FailureRecorder:
         filtered = self._filtered(spec, e)
         gate = getattr(self.policy.params, "gate", None)
         gate = None if gate is None else float(gate)
+        if gate is not None and not bool(getattr(self.policy.params, "gate_parked", True)):
+            parked = (status == REACHED) & bool(np.asarray(spec.stop_and_stay)[e])
+            gate_values = np.where(parked[:, None, :], np.inf, values)
+        else:
+            gate_values = values
         window = max(1, round(LAST_S / sim.dt))
         out = []
         final = status[-1]
@@ -184,7 +190,7 @@ class FailureRecorder:
                 rec["distance_to_goal_m"] = _num(
                     np.linalg.norm(pose[k, i, :2] - np.asarray(spec.goal[e, i], np.float64)))
             if gate is not None:
-                rec.update(_gate(v_i, over[:, i], gate, lo, k, sim.dt))
+                rec.update(_gate(gate_values[:, i].min(axis=-1), over[:, i], gate, lo, k, sim.dt))
             out.append(rec)
         return out
 

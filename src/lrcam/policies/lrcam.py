@@ -43,6 +43,7 @@ class AgentParams(NamedTuple):
     table: hj.ValueTable
     eps: Array  # HJ filter margin, used by lrcam-shield
     gate: Array  # overrides only while min_j V_ij < gate (inf: never gated)
+    gate_parked: Array  # bool: parked robots (lrcam.env.parked) open the gate too
 
 
 def _init(agent: Agent, params: AgentParams, sim: SimConfig, spec: EpisodeSpec) -> GatedMemory:
@@ -50,8 +51,8 @@ def _init(agent: Agent, params: AgentParams, sim: SimConfig, spec: EpisodeSpec) 
                              agent.obs.slots(spec.num_agents))
 
 
-def _act(agent: Agent, shield: Commands | None, gate_parked: bool, params: AgentParams,
-         inp: PolicyInput, memory: GatedMemory, key: Array) -> tuple[Array, Array, GatedMemory]:
+def _act(agent: Agent, shield: Commands | None, params: AgentParams, inp: PolicyInput,
+         memory: GatedMemory, key: Array) -> tuple[Array, Array, GatedMemory]:
     sim, spec, state, default = inp
     slots = agent.obs.slots(spec.num_agents)
     nb = env.neighbours(sim, spec, state)
@@ -64,8 +65,8 @@ def _act(agent: Agent, shield: Commands | None, gate_parked: bool, params: Agent
     # read "followed". A parked neighbour does not open the gate (unless gate_parked): it will
     # not move again, and the shield still guards against it (docs/lrcam.md, "Parked robots").
     uses = spec.filtered
-    gate_v = fr.min_value if gate_parked else jnp.min(
-        jnp.where(env.parked(state.status, spec)[:, None, :], jnp.inf, v), axis=-1)
+    skip = env.parked(state.status, spec) & ~params.gate_parked
+    gate_v = jnp.min(jnp.where(skip[:, None, :], jnp.inf, v), axis=-1)
     open_ = (gate_v < params.gate) & uses & travelling
     action, memory = act_gated(agent, params.net, fr, memory, open_)
     command, overriding = env.commands_from_actions(sim, default, action)
@@ -99,19 +100,19 @@ def make_policy(
     table = hj.load_table(sim.profile, sim.danger_radius)
     eps = hj.filter_eps(table, sim.profile, sim.dt)
     params = AgentParams(net=net_params, table=table, eps=jnp.float32(eps),
-                         gate=jnp.float32(gate))
+                         gate=jnp.float32(gate), gate_parked=jnp.bool_(gate_parked))
     return Policy(
         name or ("lrcam-shield" if shield else "lrcam"),
-        _act_fn(agent, SHIELD_RULES[shield_rule] if shield else None, gate_parked),
+        _act_fn(agent, SHIELD_RULES[shield_rule] if shield else None),
         params,
         init=_init_fn(agent),
     )
 
 
 @functools.lru_cache(maxsize=64)
-def _act_fn(agent: Agent, shield: Commands | None, gate_parked: bool) -> Any:
+def _act_fn(agent: Agent, shield: Commands | None) -> Any:
     """One function object per configuration, so jit reuses its compilation across parameters."""
-    return partial(_act, agent, shield, gate_parked)
+    return partial(_act, agent, shield)
 
 
 @functools.lru_cache(maxsize=64)
