@@ -276,14 +276,8 @@ def step(
     )
     waypoint = controllers.advance_waypoints(pose, spec.waypoints, state.waypoint, sim.lookahead,
                                              ring=wander, arrival=sim.goal_tolerance)
-    new_state = EnvState(
-        pose=pose,
-        status=status,
-        waypoint=waypoint,
-        step=t_next,
-        key=rng.next_key(state.key),
-        stats=stats,
-    )
+    new_state = EnvState(pose=pose, status=status, waypoint=waypoint, step=t_next,
+                         key=rng.next_key(state.key), stats=stats)
     done = ~jnp.any(status == TRAVELLING, axis=1)
     return new_state, StepInfo(reached=reached, collided=collided, timed_out=timed_out, done=done,
                                survived=survived)
