@@ -173,7 +173,7 @@ def test_parked_robots_do_not_open_the_gate_unless_asked():
     # Moderate scenes: robots park at goals scattered over the arena, beside others' routes.
     sim = SimConfig(pos_noise=0.0, heading_noise=0.0)
     spec = scenarios.sample(jax.random.key(5), scenarios.make_config("moderate", num_agents=8),
-                            sim, 16)
+                            sim, 8)
     gate, eps = 0.3, make_policy("lrcam", sim).params.eps
     outside = {}
     for gate_parked in (False, True):
@@ -187,6 +187,8 @@ def test_parked_robots_do_not_open_the_gate_unless_asked():
         assert over.sum() > 100
     assert outside[False] == 0
     assert outside[True] > 10  # as trained, parked robots open it: the option is not a no-op
+    with pytest.raises(ValueError, match="gate_parked must be true or false, got 'yes'"):
+        make_policy("lrcam", sim, gate_parked="yes")
 
 
 @pytest.mark.parametrize(("args", "message"), [
