@@ -33,7 +33,7 @@ from lrcam.learned.gated import GatedMemory, act_gated, init_gated_memory
 from lrcam.learned.model import Params
 from lrcam.learned.observation import frame_from_pairs
 from lrcam.policies import Policy
-from lrcam.policies.hj_common import SHIELD_RULES, Commands
+from lrcam.policies.hj_common import SHIELD_RULES, Commands, pair_states
 from lrcam.policies.hj_common import shield as hj_shield
 from lrcam.scenarios.base import EpisodeSpec
 
@@ -55,9 +55,8 @@ def _act(agent: Agent, shield: Commands | None, params: AgentParams, inp: Policy
          memory: GatedMemory, key: Array) -> tuple[Array, Array, GatedMemory]:
     sim, spec, state, default = inp
     slots = agent.obs.slots(spec.num_agents)
-    nb = env.neighbours(sim, spec, state)
-    v = jnp.where(nb.mask, hj.values(params.table, nb.x), jnp.inf)
-    fr = frame_from_pairs(agent.obs, nb.x, v, slots)  # what the network sees: every neighbour
+    x, v = pair_states(sim, spec, state, params.table)
+    fr = frame_from_pairs(agent.obs, x, v, slots)  # what the network sees: every neighbour
     travelling = state.status == TRAVELLING
     # The network acts only behind an open gate, for the robots that run LR-CAM (mixed teams:
     # the others follow their default; the simulator enforces it for every policy,
