@@ -7,6 +7,7 @@ cache (so only the first one compiles)."""
 
 import json
 import os
+import secrets
 import shutil
 import signal
 import subprocess
@@ -199,9 +200,12 @@ def test_cells_on_a_joined_cluster_equal_the_single_process_ones(tmp_path):
               f"--object-store-memory 100000000 "
               f">/dev/null && {' '.join(map(repr, lrcam + board))} && "
               f"{' '.join(map(repr, lrcam + rep))}; code=$?; {ray} stop >/dev/null; exit $code")
+    # Ray 2.61 starts a head with token authentication: every process of the cluster (its
+    # nodes, and lrcam joining it) reads the same token, here from the environment.
+    token = secrets.token_hex(32)
     try:
         done = subprocess.run(in_loopback([])[:1] + ["sh", "-c", script], capture_output=True,
-                              text=True, env=loopback_env(), timeout=600)
+                              text=True, env=loopback_env(RAY_AUTH_TOKEN=token), timeout=600)
     finally:
         shutil.rmtree(temp, ignore_errors=True)
     assert done.returncode == 0, done.stderr
