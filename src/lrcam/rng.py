@@ -3,29 +3,41 @@
 With one key per episode (a key array of shape [B]) each episode's draws depend on its own key
 alone, not on the batch it runs in: what lets a fixed test suite batch many layouts together
 and still give each the numbers it gets alone (:mod:`lrcam.suites`).
+
+Every draw here is the draw of ``jax.random`` of the same shape, bit for bit, made as one flat
+vector and reshaped: XLA compiles a multi-dimensional threefry draw 3 to 4 times slower than a
+flat one (docs/performance.md, "Random draws"). Scenario samplers draw through these too.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 from jax import Array
 
 
-def normal(key: Array, shape: tuple[int, ...], dtype: Any) -> Array:
+def flat(draw: Any, key: Array, shape: tuple[int, ...], **options: Any) -> Array:
+    """``draw(key, shape, **options)`` (a ``jax.random`` sampler) bit for bit, drawn flat."""
+    return draw(key, (math.prod(shape),), **options).reshape(shape)
+
+
+def normal(key: Array, shape: tuple[int, ...], dtype: Any = jnp.float32) -> Array:
     """Standard normal draws of ``shape`` [B, ...] from one key, or from one key per episode
     [B] (episode b's from key b)."""
     if key.ndim == 0:
-        return jax.random.normal(key, shape, dtype)
-    return jax.vmap(lambda k: jax.random.normal(k, shape[1:], dtype))(key)
+        return flat(jax.random.normal, key, shape, dtype=dtype)
+    return jax.vmap(lambda k: flat(jax.random.normal, k, shape[1:], dtype=dtype))(key)
 
 
-def uniform(key: Array, shape: tuple[int, ...]) -> Array:
-    """Uniform [0, 1) draws of ``shape`` [B, ...], as :func:`normal`."""
+def uniform(key: Array, shape: tuple[int, ...], minval: Any = 0.0, maxval: Any = 1.0) -> Array:
+    """Uniform draws in [minval, maxval) (scalars) of ``shape`` [B, ...], as :func:`normal`."""
     if key.ndim == 0:
-        return jax.random.uniform(key, shape)
-    return jax.vmap(lambda k: jax.random.uniform(k, shape[1:]))(key)
+        return flat(jax.random.uniform, key, shape, minval=minval, maxval=maxval)
+    return jax.vmap(lambda k: flat(jax.random.uniform, k, shape[1:], minval=minval,
+                                   maxval=maxval))(key)
 
 
 def next_key(key: Array) -> Array:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -183,6 +184,21 @@ def path_length(waypoints: Array, start_xy: Array) -> Array:
     return total
 
 
+@partial(jax.jit, static_argnums=0)
+def _timing(sim: SimConfig, start: Array, waypoints: Array, controller: Array, present: Array,
+            frozen: Array) -> tuple[Array, Array]:
+    """(nominal times [B, N], the time limit of the rule [B]): one compiled program per batch
+    shape, not one per array operation (the same values)."""
+    length = path_length(waypoints, start[..., :2])
+    # A wanderer's ring has no end: its first leg stands for its path in the time limit.
+    first_leg = jnp.linalg.norm(waypoints[:, :, 0, :] - start[..., :2], axis=-1)
+    length = jnp.where(controller == WANDERER, first_leg, length)
+    # Straight-line time to get within the goal tolerance (the moment a robot counts as there).
+    nominal = jnp.maximum(length - sim.goal_tolerance, 0.0) / sim.profile.v_max
+    longest = jnp.max(jnp.where(present & ~frozen, nominal, 0.0), axis=1)
+    return nominal, jnp.maximum(sim.time_limit_factor * longest, sim.min_time_limit)
+
+
 def finish_spec(
     sim: SimConfig,
     start: Array,
@@ -206,16 +222,10 @@ def finish_spec(
         waypoints = goal[:, :, None, :]
     if present is None:
         present = jnp.ones((b, n), bool)
-    length = path_length(waypoints, start[..., :2])
-    # A wanderer's ring has no end: its first leg stands for its path in the time limit.
-    first_leg = jnp.linalg.norm(waypoints[:, :, 0, :] - start[..., :2], axis=-1)
-    length = jnp.where(jnp.asarray(controller) == WANDERER, first_leg, length)
-    # Straight-line time to get within the goal tolerance (the moment a robot counts as there).
-    nominal = jnp.maximum(length - sim.goal_tolerance, 0.0) / sim.profile.v_max
-    moving = present & ~frozen
+    nominal, rule = _timing(sim, jnp.asarray(start), jnp.asarray(waypoints),
+                            jnp.asarray(controller), jnp.asarray(present), jnp.asarray(frozen))
     if time_limit is None or np.ndim(time_limit) == 1:
-        longest = jnp.max(jnp.where(moving, nominal, 0.0), axis=1)
-        limit = jnp.maximum(sim.time_limit_factor * longest, sim.min_time_limit)
+        limit = rule
         if time_limit is not None:
             given = np.asarray(time_limit, np.float64)
             bad = ~np.isnan(given) & ~(np.isfinite(given) & (given > 0))

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from lrcam import rng
 from lrcam.config import SimConfig
 from lrcam.controllers import controller_id
 from lrcam.scenarios.base import EpisodeSpec, ScenarioConfig, finish_spec, random_frozen
@@ -76,21 +77,21 @@ def sample(key: Array, cfg: CrossingConfig, sim: SimConfig, num_envs: int) -> Ep
     validate(cfg, sim)
     k_rot, k_arm, k_off, k_head, k_frozen, k_ang = jax.random.split(key, 6)
     b = num_envs
-    rot = jax.random.uniform(k_rot, (b, 1), minval=0.0, maxval=2 * jnp.pi)
+    rot = rng.uniform(k_rot, (b, 1), minval=0.0, maxval=2 * jnp.pi)
     jit = math.radians(cfg.angle_jitter_deg)
-    angle = math.radians(cfg.angle_deg) + jax.random.uniform(k_ang, (b,), minval=-jit, maxval=jit)
+    angle = math.radians(cfg.angle_deg) + rng.uniform(k_ang, (b,), minval=-jit, maxval=jit)
     direction = rot + jnp.stack([jnp.zeros(b), angle], axis=-1)  # [B, 2] path headings
     unit = jnp.stack([jnp.cos(direction), jnp.sin(direction)], axis=-1)  # [B, 2, 2]
-    arm = cfg.arm + jax.random.uniform(k_arm, (b, 2), minval=-cfg.arm_jitter,
+    arm = cfg.arm + rng.uniform(k_arm, (b, 2), minval=-cfg.arm_jitter,
                                        maxval=cfg.arm_jitter)
     k_r, k_a = jax.random.split(k_off)
-    rho = cfg.pos_perturbation * jnp.sqrt(jax.random.uniform(k_r, (b, 1)))
-    ang = jax.random.uniform(k_a, (b, 1), minval=0.0, maxval=2 * jnp.pi)
+    rho = cfg.pos_perturbation * jnp.sqrt(rng.uniform(k_r, (b, 1)))
+    ang = rng.uniform(k_a, (b, 1), minval=0.0, maxval=2 * jnp.pi)
     centre = jnp.concatenate([rho * jnp.cos(ang), rho * jnp.sin(ang)], axis=-1)[:, None, :]
     start_xy = centre - arm[..., None] * unit
     goal = centre + cfg.arm * unit
     half = math.radians(cfg.heading_perturbation_deg)
-    heading = direction + jax.random.uniform(k_head, (b, 2), minval=-half, maxval=half)
+    heading = direction + rng.uniform(k_head, (b, 2), minval=-half, maxval=half)
     start = jnp.concatenate([start_xy, heading[..., None]], axis=-1)
     seed = int(jax.random.randint(k_frozen, (), 0, 2**31 - 1))
     frozen = random_frozen(np.random.default_rng(seed), b, 2, cfg.num_frozen)

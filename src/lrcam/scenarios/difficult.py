@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from lrcam import rng
 from lrcam.config import SimConfig
 from lrcam.controllers import controller_id
 from lrcam.scenarios.base import EpisodeSpec, ScenarioConfig, finish_spec, random_frozen
@@ -87,15 +88,15 @@ def _place(key: Array, n: int, num_envs: int, radius: Array, pos_perturbation: f
            heading_perturbation_deg: float) -> tuple[Array, Array]:
     """Starts [B, N, 3] and antipodal goals [B, N, 2]; the radius is traced (no recompiles)."""
     k_rot, k_rad, k_phi, k_head = jax.random.split(key, 4)
-    rotation = jax.random.uniform(k_rot, (num_envs, 1), minval=0.0, maxval=2 * jnp.pi)
+    rotation = rng.uniform(k_rot, (num_envs, 1), minval=0.0, maxval=2 * jnp.pi)
     angle = rotation + 2 * jnp.pi * jnp.arange(n) / n
     nominal = radius * jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)
     # Uniform in a disc: radius ~ sqrt(U).
-    rad = pos_perturbation * jnp.sqrt(jax.random.uniform(k_rad, (num_envs, n)))
-    phi = jax.random.uniform(k_phi, (num_envs, n), minval=0.0, maxval=2 * jnp.pi)
+    rad = pos_perturbation * jnp.sqrt(rng.uniform(k_rad, (num_envs, n)))
+    phi = rng.uniform(k_phi, (num_envs, n), minval=0.0, maxval=2 * jnp.pi)
     start_xy = nominal + rad[..., None] * jnp.stack([jnp.cos(phi), jnp.sin(phi)], axis=-1)
     half = math.radians(heading_perturbation_deg)
-    heading = jnp.arctan2(-start_xy[..., 1], -start_xy[..., 0]) + jax.random.uniform(
+    heading = jnp.arctan2(-start_xy[..., 1], -start_xy[..., 0]) + rng.uniform(
         k_head, (num_envs, n), minval=-half, maxval=half
     )
     start = jnp.concatenate([start_xy, heading[..., None]], axis=-1)

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from lrcam import rng
 from lrcam.config import SimConfig
 from lrcam.controllers import controller_id
 from lrcam.scenarios.base import (
@@ -69,8 +70,8 @@ def validate(cfg: ModerateConfig, sim: SimConfig) -> None:
 
 def _annulus_points(key: Array, shape: tuple[int, ...], r1: float, r2: float) -> Array:
     k_r, k_a = jax.random.split(key)
-    rho = jnp.sqrt(jax.random.uniform(k_r, shape, minval=r1 * r1, maxval=r2 * r2))
-    ang = jax.random.uniform(k_a, shape, minval=0.0, maxval=2 * jnp.pi)
+    rho = jnp.sqrt(rng.uniform(k_r, shape, minval=r1 * r1, maxval=r2 * r2))
+    ang = rng.uniform(k_a, shape, minval=0.0, maxval=2 * jnp.pi)
     return rho[..., None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], axis=-1)
 
 
@@ -98,7 +99,7 @@ def _sample_geometry(
                               blocked=frozen)
     half = math.radians(heading_deg)
     bearing = jnp.arctan2(goals[..., 1] - starts[..., 1], goals[..., 0] - starts[..., 0])
-    heading = bearing + jax.random.uniform(k_h, (num_envs, n), minval=-half, maxval=half)
+    heading = bearing + rng.uniform(k_h, (num_envs, n), minval=-half, maxval=half)
     return jnp.concatenate([starts, heading[..., None]], axis=-1), goals, ok_s & ok_g
 
 

@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from lrcam import rng
 from lrcam.checks import int_in, non_negative_float, number_in
 from lrcam.config import SimConfig
 from lrcam.controllers import controller_id
@@ -118,7 +119,7 @@ def validate(cfg: RandomConfig, sim: SimConfig) -> None:
 
 def _square(key: Array, shape: tuple[int, ...], side: Array) -> Array:
     """Points uniform in the square [-L/2, L/2]^2, shape + (2,)."""
-    return jax.random.uniform(key, shape + (2,), minval=-side / 2, maxval=side / 2)
+    return rng.uniform(key, shape + (2,), minval=-side / 2, maxval=side / 2)
 
 
 def _clear_points(key: Array, shape: tuple[int, ...], side: Array, park: Array,
@@ -171,7 +172,7 @@ def _sample_geometry(key: Array, geometry: tuple, side: Array, min_travel: Array
     if heading_to_goal:
         heading = jnp.arctan2(first[..., 1] - starts[..., 1], first[..., 0] - starts[..., 0])
     else:
-        heading = jax.random.uniform(k_h, (b, n), minval=-jnp.pi, maxval=jnp.pi)
+        heading = rng.uniform(k_h, (b, n), minval=-jnp.pi, maxval=jnp.pi)
     start = jnp.concatenate([starts, heading[..., None]], axis=-1)
     return start, goals, waypoints, ok
 
