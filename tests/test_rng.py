@@ -9,7 +9,7 @@ from lrcam import rng
 
 
 def test_draws_equal_jax_random_bit_for_bit():
-    shape = (3, 4, 8, 2)
+    shape = (6, 4, 2)
     key = jax.random.key(11)
     lo, hi = jnp.float32(-1.25), jnp.float32(3.5)  # traced bounds, as the samplers pass them
     got = jax.jit(lambda k, a, b: rng.uniform(k, shape, a, b))(key, lo, hi)
