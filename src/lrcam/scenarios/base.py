@@ -188,7 +188,8 @@ def path_length(waypoints: Array, start_xy: Array) -> Array:
 def _timing(sim: SimConfig, start: Array, waypoints: Array, controller: Array, present: Array,
             frozen: Array) -> tuple[Array, Array]:
     """(nominal times [B, N], the time limit of the rule [B]): one compiled program per batch
-    shape, not one per array operation (the same values)."""
+    shape, not one per array operation. A multi-waypoint path's length may differ from the
+    op-by-op sum in its last float32 bit (docs/performance.md, "Random draws")."""
     length = path_length(waypoints, start[..., :2])
     # A wanderer's ring has no end: its first leg stands for its path in the time limit.
     first_leg = jnp.linalg.norm(waypoints[:, :, 0, :] - start[..., :2], axis=-1)

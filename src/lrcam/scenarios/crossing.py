@@ -82,8 +82,7 @@ def sample(key: Array, cfg: CrossingConfig, sim: SimConfig, num_envs: int) -> Ep
     angle = math.radians(cfg.angle_deg) + rng.uniform(k_ang, (b,), minval=-jit, maxval=jit)
     direction = rot + jnp.stack([jnp.zeros(b), angle], axis=-1)  # [B, 2] path headings
     unit = jnp.stack([jnp.cos(direction), jnp.sin(direction)], axis=-1)  # [B, 2, 2]
-    arm = cfg.arm + rng.uniform(k_arm, (b, 2), minval=-cfg.arm_jitter,
-                                       maxval=cfg.arm_jitter)
+    arm = cfg.arm + rng.uniform(k_arm, (b, 2), minval=-cfg.arm_jitter, maxval=cfg.arm_jitter)
     k_r, k_a = jax.random.split(k_off)
     rho = cfg.pos_perturbation * jnp.sqrt(rng.uniform(k_r, (b, 1)))
     ang = rng.uniform(k_a, (b, 1), minval=0.0, maxval=2 * jnp.pi)
