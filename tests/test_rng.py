@@ -26,3 +26,15 @@ def test_draws_equal_jax_random_bit_for_bit():
     per = np.asarray(rng.uniform(keys, shape, -2.0, 2.0))
     assert np.array_equal(per[-1], np.asarray(jax.random.uniform(keys[-1], shape[1:],
                                                                  minval=-2.0, maxval=2.0)))
+
+
+def test_integer_and_categorical_draws_equal_jax_random_bit_for_bit():
+    key = jax.random.key(5)
+    got = rng.randint(key, (6, 4), 0, 3)
+    assert np.array_equal(np.asarray(got), np.asarray(jax.random.randint(key, (6, 4), 0, 3)))
+    # Logits [B, N, K] as the LR-CAM agent samples them, spread so that every action is drawn.
+    logits = jax.random.normal(jax.random.key(6), (6, 4, 3)) * 2.0
+    got = np.asarray(jax.jit(rng.categorical)(key, logits))
+    want = np.asarray(jax.random.categorical(key, logits))
+    assert got.shape == (6, 4) and np.array_equal(got, want)
+    assert set(got.ravel().tolist()) == {0, 1, 2}

@@ -40,6 +40,18 @@ def uniform(key: Array, shape: tuple[int, ...], minval: Any = 0.0, maxval: Any =
                                    maxval=maxval))(key)
 
 
+def randint(key: Array, shape: tuple[int, ...], minval: int, maxval: int) -> Array:
+    """Integers in [minval, maxval) of ``shape`` from one key (``jax.random.randint``)."""
+    return flat(jax.random.randint, key, shape, minval=minval, maxval=maxval)
+
+
+def categorical(key: Array, logits: Array) -> Array:
+    """One draw per row of ``logits`` [..., K] over its last axis, from one key
+    (``jax.random.categorical``): the rows drawn as one [R, K] batch."""
+    k = logits.shape[-1]
+    return jax.random.categorical(key, logits.reshape(-1, k)).reshape(logits.shape[:-1])
+
+
 def next_key(key: Array) -> Array:
     """The key for the next step (each key of a batch of keys renewed on its own)."""
     if key.ndim == 0:

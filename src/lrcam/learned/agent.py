@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from lrcam import rng
 from lrcam.learned.model import Networks, Params, augment
 from lrcam.learned.observation import NUM_FEATURES, Frame, ObservationConfig
 
@@ -71,7 +72,7 @@ def act_step(
     if greedy:
         noise = jnp.zeros_like(mu)
     else:
-        noise = jax.random.normal(k_z, mu.shape, mu.dtype)
+        noise = rng.normal(k_z, mu.shape, mu.dtype)
     z = mu + jnp.exp(0.5 * logvar) * noise
     z_hist = jnp.concatenate([z[..., None, :], memory.z[..., :-1, :]], axis=-2)
     z_aug = augment(z_hist, memory.actions, agent.obs.action_history)
@@ -79,7 +80,7 @@ def act_step(
     if greedy:
         action = jnp.argmax(logits, axis=-1)
     else:
-        action = jax.random.categorical(k_a, logits)
+        action = rng.categorical(k_a, logits)
     action = action.astype(jnp.int32)
     actions = jnp.concatenate([action[..., None], memory.actions[..., :-1]], axis=-1)
     extras = {"noise": noise, "logits": logits, "z_aug": z_aug, "prev_actions": memory.actions}

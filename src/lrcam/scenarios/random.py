@@ -184,7 +184,7 @@ def sample(key: Array, cfg: RandomConfig, sim: SimConfig, num_envs: int) -> Epis
     seed = int(jax.random.randint(k_frozen, (), 0, 2**31 - 1))
     frozen = jnp.asarray(random_frozen(np.random.default_rng(seed), num_envs, n, cfg.num_frozen))
     names = jnp.asarray([controller_id(c) for c in cfg.controllers], jnp.int32)
-    controller = names[jax.random.randint(k_ctrl, (num_envs, n), 0, len(cfg.controllers))]
+    controller = names[rng.randint(k_ctrl, (num_envs, n), 0, len(cfg.controllers))]
     moving_kinds = set(cfg.controllers) - {"goal"}
     w = cfg.waypoints if moving_kinds else 1  # goal-reaching only: single-waypoint paths
     ids = tuple(controller_id(c) for c in CONTROLLERS)
