@@ -6,7 +6,8 @@ and still give each the numbers it gets alone (:mod:`lrcam.suites`).
 
 Every draw here is the draw of ``jax.random`` of the same shape, bit for bit, made as one flat
 vector and reshaped: XLA compiles a multi-dimensional threefry draw 3 to 4 times slower than a
-flat one (docs/performance.md, "Random draws"). Scenario samplers draw through these too.
+flat one (docs/performance.md, "Random draws"). Scenario samplers and the LR-CAM agent's
+sampled latents and actions draw through these too.
 """
 
 from __future__ import annotations
