@@ -62,6 +62,10 @@ def test_validation_covers_the_trained_families():
     names = [c[0] for c in validation_cells((6,), SCENES)]
     assert names == ["6", "random_sparse", "random_dense", "mixed"]
     assert [c[0] for c in validation_cells((2, 3))] == ["2", "3", "crossing"]
+    moderate = dataclasses.replace(SCENES, agents=(3, 5), scenarios=("difficult", "moderate"))
+    cells = validation_cells((3, 5), moderate)
+    assert [c[0] for c in cells] == ["3", "5", "moderate", "mixed"]
+    assert cells[2][2].num_agents == 5  # the largest trained team
 
 
 def test_a_run_on_random_scenes_and_mixed_teams_resumes_to_the_same_parameters(tmp_path):
