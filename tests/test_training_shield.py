@@ -4,6 +4,7 @@ a network trained behind the shield is deployed behind it. (A shielded run that 
 tests/test_training_scenes.py.)"""
 
 import dataclasses
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -18,7 +19,7 @@ from lrcam.learned.checkpoint import load_policy_checkpoint, save_policy
 from lrcam.policies.lrcam import make, shipped_checkpoint, trained_behind_shield
 from lrcam.rewards import RewardConfig
 from lrcam.training import checkpoint as ckpt
-from lrcam.training.config import TrainConfig, load_config
+from lrcam.training.config import TrainConfig, differences, load_config
 from lrcam.training.ppo import MiniBatch, loss_fn
 from lrcam.training.rollout import Shield, collect, start
 
@@ -134,12 +135,21 @@ def test_a_network_trained_behind_the_shield_is_deployed_behind_it(tmp_path):
 
 
 def test_the_shipped_recipe_is_the_config_the_default_was_trained_with():
+    # Two stages: v3 (configs/general_shield.toml), then v4 from it
+    # (configs/general_shield_finetune.toml, `--init lrcam_burger_v3.msgpack`).
     run = load_policy_checkpoint(shipped_checkpoint())[2]["info"]["run"]
-    trained_with = ROOT / run.split(",")[0]
-    assert trained_with.name == "v3_config.toml"
+    trained_with, init = run.split(",")[0].split(" --init ")
+    assert Path(trained_with).name == "v4_config.toml"
+    finetune = load_config(ROOT / "configs" / "general_shield_finetune.toml")
+    assert finetune == load_config(ROOT / trained_with)
+    assert Path(init).name == "lrcam_burger_v3.msgpack"
+    first = load_policy_checkpoint(ROOT / init)[2]["info"]["run"]
+    assert Path(first.split(",")[0]).name == "v3_config.toml"
     recipe = load_config(ROOT / "configs" / "general_shield.toml")
-    assert recipe == load_config(trained_with)
+    assert recipe == load_config(ROOT / first.split(",")[0])
     assert recipe.shield and not recipe.shield_actor
+    # The second stage changes the learning rates and the length only.
+    assert differences(recipe, finetune) == ["lr_vae", "lr_critic", "lr_actor"]
 
 
 @pytest.mark.parametrize("field,value,message", [
