@@ -143,10 +143,10 @@ def test_the_shipped_recipe_is_the_config_the_default_was_trained_with():
     finetune = load_config(ROOT / "configs" / "general_shield_finetune.toml")
     assert finetune == load_config(ROOT / trained_with)
     assert Path(init).name == "lrcam_burger_v3.msgpack"
-    first = load_policy_checkpoint(ROOT / init)[2]["info"]["run"]
-    assert Path(first.split(",")[0]).name == "v3_config.toml"
+    first = load_policy_checkpoint(ROOT / init)[2]["info"]["run"].split(",")[0]
+    assert Path(first).name == "v3_config.toml"
     recipe = load_config(ROOT / "configs" / "general_shield.toml")
-    assert recipe == load_config(ROOT / first.split(",")[0])
+    assert recipe == load_config(ROOT / first)
     assert recipe.shield and not recipe.shield_actor
     # The second stage changes the learning rates and the length only.
     assert differences(recipe, finetune) == ["lr_vae", "lr_critic", "lr_actor"]

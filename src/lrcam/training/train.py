@@ -44,9 +44,9 @@ def validation_cells(counts: tuple[int, ...], cfg: TrainConfig | None = None
     """(metric suffix, scenario, config) of each validation cell: difficult r = 1.7 for every
     team size, and the two-robot 90-degree crossing when pairs are trained. A run that trains
     on the random scene also validates on it (16 robots, the scoreboard's sparse and dense
-    presets, its default controllers, one frozen robot in the sparse one), one on ``moderate``
-    (the largest team) validates on it, and one with mixed teams on the circle of 6 with 3
-    robots filtered (drawn per episode)."""
+    presets, its default controllers, one frozen robot in the sparse one), one that trains on
+    ``moderate`` validates on it at its largest team, and one with mixed teams on the circle of
+    6 with 3 robots filtered (drawn per episode)."""
     cells: list[tuple[str, str, Any]] = [
         (str(n), "difficult", scenarios.make_config("difficult", num_agents=n, radius=1.7))
         for n in counts]
