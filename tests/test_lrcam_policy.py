@@ -201,6 +201,10 @@ def test_parked_robots_do_not_open_the_gate_unless_asked():
     (["--policy", "orca", "--shield-rule", "turn"], "--shield-rule applies to --policy lrcam"),
     (["--policy", "hj-mip", "--gate-parked"], "--gate-parked applies to --policy lrcam"),
     (["--policy", "lrcam", "--shield-rule", "brake"], "invalid choice: 'brake'"),
+    (["--policy", "orca", "--static-obstacles", "on"], "--static-obstacles applies to --policy"),
+    (["--policy", "lrcam", "--static-obstacles", "yes"], "invalid choice: 'yes'"),
+    (["--policy", "lrcam", "--static-obstacles", "on", "--shield-rule", "turn"],
+     "static_obstacles needs the shield rule stop"),
 ])
 def test_bad_gate_or_horizon_is_a_one_line_error(args, message, capsys):
     assert main(["evaluate", *args, "--trials", "2", "--repeats", "1", "--quiet"]) == 2

@@ -115,6 +115,12 @@ def parked(status: Array, spec: EpisodeSpec) -> Array:
     return (status == REACHED) & spec.stop_and_stay[:, None]
 
 
+def stationary(status: Array, spec: EpisodeSpec) -> Array:
+    """Robots in the arena that will not move again [B, N]: parked, frozen, collided (the
+    simulator drives only travelling robots, :func:`step`)."""
+    return in_arena(status, spec) & (status != TRAVELLING)
+
+
 def neighbour_mask(arena: ArrayT) -> ArrayT:
     """Whom each robot counts as a neighbour [..., N, N] from ``arena`` [..., N]: row i, column j
     is True when robot j is in the arena and is not i. Plain array arithmetic, so it serves

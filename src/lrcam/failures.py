@@ -22,9 +22,9 @@ Per failed robot the record gives:
   as driven, from the recorded headings);
 - for LR-CAM (a policy with a gate), ``gate``, ``gate_open_last_1s`` (min_j V_ij < gate at each
   of those decisions, over the neighbours that open the gate: parked robots only with
-  ``gate_parked``), ``below_gate_for_s`` (how long the value had been below the gate without
-  a break) and ``first_override_s_before`` (how long before the failure it first overrode in that
-  stretch; null: it never did).
+  ``gate_parked``, frozen ones not with ``static_obstacles``), ``below_gate_for_s`` (how long
+  the value had been below the gate without a break) and ``first_override_s_before`` (how long
+  before the failure it first overrode in that stretch; null: it never did).
 
 ``summary.json`` counts outcomes, partner types, open gates and late overrides over the records.
 A run without failures writes nothing.
@@ -160,11 +160,12 @@ class FailureRecorder:
         filtered = self._filtered(spec, e)
         gate = getattr(self.policy.params, "gate", None)
         gate = None if gate is None else float(gate)
+        skip = np.zeros(status.shape, bool)
         if gate is not None and not bool(getattr(self.policy.params, "gate_parked", True)):
-            parked = (status == REACHED) & bool(np.asarray(spec.stop_and_stay)[e])
-            gate_values = np.where(parked[:, None, :], np.inf, values)
-        else:
-            gate_values = values
+            skip |= (status == REACHED) & bool(np.asarray(spec.stop_and_stay)[e])
+        if gate is not None and not bool(getattr(self.policy.params, "gate_frozen", True)):
+            skip |= status == FROZEN
+        gate_values = np.where(skip[:, None, :], np.inf, values)
         window = max(1, round(LAST_S / sim.dt))
         out = []
         final = status[-1]

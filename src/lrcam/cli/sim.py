@@ -84,6 +84,10 @@ def add_policy_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--gate-parked", action="store_const", const=True, default=None,
                    help="lrcam: let parked robots (at their goal, staying) open the gate too, "
                    "as in training (default: only robots that may still move open it)")
+    g.add_argument("--static-obstacles", choices=("on", "off"), default=None,
+                   help="lrcam behind its shield: robots that will not move again (parked, "
+                   "frozen, wrecks) are the shield's obstacles, not air3d players, and frozen "
+                   "ones do not open the gate (default: on, behind the stop rule)")
     g.add_argument("--shield-rule", choices=("stop", "turn"), default=None,
                    help="lrcam behind its shield: stop (the default: the full-speed turns, or "
                    "stopped turning in place) or turn (the full-speed turns only, the rule the "
@@ -97,14 +101,18 @@ def _policy(name: str, sim: Any, args: argparse.Namespace) -> Any:
     from lrcam.policies import make_policy
 
     options: dict[str, Any] = {}
-    for opt in ("checkpoint", "top_k", "horizon", "gate", "gate_parked", "shield_rule", "tau"):
+    for opt in ("checkpoint", "top_k", "horizon", "gate", "gate_parked", "shield_rule", "tau",
+                "static_obstacles"):
         value = getattr(args, opt, None)
         if value is not None:
             options[opt] = value
-    lrcam_only = {"checkpoint", "top_k", "horizon", "gate", "gate_parked", "shield_rule"}
+    lrcam_only = {"checkpoint", "top_k", "horizon", "gate", "gate_parked", "shield_rule",
+                  "static_obstacles"}
     if name not in ("lrcam", "lrcam-shield") and lrcam_only & set(options):
         bad = sorted(lrcam_only & set(options))[0].replace("_", "-")
         raise CliError(f"--{bad} applies to --policy lrcam or lrcam-shield, not {name!r}")
+    if "static_obstacles" in options:
+        options["static_obstacles"] = options["static_obstacles"] == "on"
     if name != "hj-rule" and "tau" in options:
         raise CliError(f"--tau applies to --policy hj-rule, not {name!r}")
     if options.get("top_k", 1) < 1:

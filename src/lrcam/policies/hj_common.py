@@ -5,8 +5,9 @@ Conventions: V_ij = V(x_ij), x_ij = robot j as robot i sees it (its own true pos
 observed pose; see :func:`lrcam.env.observe`). Pairs with robots that are not in the arena
 (padding, robots that left after reaching their goal) and the diagonal get V = +inf. Stationary
 robots (frozen, collided, arrived) are still treated as players of the game, which assumes they
-move at v_max with the worst turn: conservative, and the only model the one table offers (LR-CAM's
-gate alone skips parked robots: :mod:`lrcam.policies.lrcam`).
+move at v_max with the worst turn: conservative, and the only model the one table offers. LR-CAM's
+shield can take them as obstacles instead (:func:`shield`, ``static``), and its gate skips parked
+robots (:mod:`lrcam.policies.lrcam`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from jax import Array
 from lrcam import env
 from lrcam import reachability as hj
 from lrcam.config import SimConfig
+from lrcam.dynamics import unicycle_step
 from lrcam.env import EnvState
 from lrcam.scenarios.base import EpisodeSpec
 
@@ -84,15 +86,39 @@ SHIELD_RULES: dict[str, Commands] = {
 }
 
 
+# Stationary neighbours as obstacles: the margin on the distance one step ahead, in standard
+# deviations of the observed position's noise (SimConfig.pos_noise): 4 sigma leaves a chance of
+# about 3e-5 per step at the boundary that the true distance is below d. Never less than one
+# period's travel at v_max (noise-free poses, as the control-step API has: a pose one period
+# old still clears d).
+STATIC_MARGIN_SIGMAS = 4.0
+
+
+def static_bound(sim: SimConfig) -> float:
+    """The distance the static shield keeps from stationary robots [m]: d plus the margin."""
+    p = sim.profile
+    return sim.danger_radius + max(STATIC_MARGIN_SIGMAS * sim.pos_noise, p.v_max * sim.dt)
+
+
 def shield(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: hj.ValueTable,
            eps: Array | float, command: Array, active: Array,
-           commands: Commands = hj.STOP_COMMANDS) -> tuple[Array, Array]:
+           commands: Commands = hj.STOP_COMMANDS, static: bool = False) -> tuple[Array, Array]:
     """The HJ shield behind a learned layer: ``(command [B, N, 2], guard [B, N])``. Wherever
     ``active`` and min_j V_ij <= eps it drives the candidate of ``commands`` (a rule of
     :data:`SHIELD_RULES`) with the best one-step worst-case V against the most critical
     neighbour (:func:`lrcam.reachability.command_worst_values`; ties: the earlier), else
     ``command`` unchanged. One home for ``lrcam-shield`` and shielded training (docs/lrcam.md,
-    "Training behind the shield")."""
+    "Training behind the shield").
+
+    ``static``: neighbours that will not move again (:func:`lrcam.env.stationary`) are obstacles,
+    not players: the air3d test covers the others, and against the stationary ones the shield
+    acts only when ``command`` would end the step within d + margin of one
+    (:func:`static_bound`). No candidate it drives ends there (where all would, it
+    stops); among the others it drives, under the mover's guard, the best against the mover,
+    else the one closest to ``command`` (:func:`_stop_away`) that keeps the mover's test too
+    (docs/lrcam.md, "Stationary neighbours"). ``static`` needs a rule with stops."""
+    if static:
+        return _shield_static(sim, spec, state, table, eps, command, active, commands)
     x, v = pair_states(sim, spec, state, table)
     _, v_min, x_j = most_critical(x, v)
     guard = (v_min <= eps) & active
@@ -100,3 +126,63 @@ def shield(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: hj.ValueTa
     c = jnp.asarray(commands, jnp.float32)[jnp.argmax(worst, axis=-1)]
     safe = c * jnp.asarray([sim.profile.v_max, sim.profile.w_max], jnp.float32)
     return jnp.where(guard[..., None], safe, command), guard
+
+
+def _shield_static(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: hj.ValueTable,
+                   eps: Array | float, command: Array, active: Array, commands: Commands
+                   ) -> tuple[Array, Array]:
+    """:func:`shield` with ``static``."""
+    nb = env.neighbours(sim, spec, state)
+    still = env.stationary(state.status, spec)[:, None, :] & nb.mask  # [B, N, N]
+    v = jnp.where(nb.mask & ~still, hj.values(table, nb.x), INF)  # the movers'
+    _, v_min, x_j = most_critical(nb.x, v)
+    guard_m = v_min <= eps
+    worst = hj.command_worst_values(table, x_j, sim.profile, sim.dt, commands)  # [B, N, K]
+    c = jnp.asarray(commands, jnp.float32)
+    scale = jnp.asarray([sim.profile.v_max, sim.profile.w_max], jnp.float32)
+    mover = jnp.where(jnp.isfinite(v_min)[..., None], worst - eps, INF)  # [B, N, K]
+    k = jnp.argmin(jnp.where(still, nb.dist, INF), axis=-1)
+    x_s = jnp.take_along_axis(nb.x, k[..., None, None], axis=-2)[..., 0, :]  # nearest [B, N, 3]
+    bound = static_bound(sim)
+    # The closest stationary neighbour one step ahead, of each candidate and of ``command``.
+    cand = _distance_after(sim, nb.x[..., None, :], c[:, 0] * scale[0], c[:, 1] * scale[1])
+    obstacle = jnp.min(jnp.where(still[..., None], cand, INF), axis=-2) - bound  # [B, N, K]
+    mine = _distance_after(sim, nb.x, command[..., None, 0], command[..., None, 1])
+    guard_s = jnp.min(jnp.where(still, mine, INF), axis=-1) < bound
+    # Hard: no candidate may end within d + margin of a stationary robot (where every one
+    # would, inside it already or by the noise, the stops: a stop never brings one closer).
+    # The mover's guard: the best worst case among those, ties as the rule lists them (a stop
+    # that turns away from the obstacle first); else the least detour among those that also
+    # keep the mover's test.
+    clear = obstacle >= 0
+    stop, away = _stop_away(c, x_s)
+    clear = jnp.where(jnp.any(clear, axis=-1, keepdims=True), clear, stop)
+    ok = clear & (mover >= 0)
+    m = jnp.where(clear, mover, -INF)
+    best = m >= jnp.max(m, axis=-1, keepdims=True) - 1e-6
+    order = jnp.arange(len(commands)) + len(commands) * (stop & ~away)
+    detour = jnp.sum(jnp.abs(c * scale - command[..., None, :]) / scale, axis=-1) + (
+        2.0 * stop + 2.0 * (stop & ~away))
+    allowed = jnp.where(guard_m[..., None], best,
+                        jnp.where(jnp.any(ok, axis=-1, keepdims=True), ok, clear))
+    cost = jnp.where(guard_m[..., None], order, detour)
+    pick = jnp.argmin(jnp.where(allowed, cost, INF), axis=-1)
+    guard = (guard_m | guard_s) & active
+    return jnp.where(guard[..., None], c[pick] * scale, command), guard
+
+
+def _stop_away(c: Array, x_s: Array) -> tuple[Array, Array]:
+    """Which candidates [K] stop, and which turn away from the obstacle at x_s [B, N, 3]
+    ([B, N, K]; straight ahead counts as on the left, so a robot facing it turns right). The
+    detour adds 2 for a stop and 2 more for one that does not turn away: moving candidates
+    first, so the robot slides along the obstacle, and a stop turns it towards the way round
+    instead of waiting in front of it for ever."""
+    side = jnp.where(x_s[..., 1] >= 0, 1.0, -1.0)[..., None]  # the obstacle's side: left > 0
+    return c[:, 0] == 0, c[:, 1] * side < 0
+
+
+def _distance_after(sim: SimConfig, x: Array, v: Array, w: Array) -> Array:
+    """Distance to a robot that stays at relative state x [..., 3] after one period of (v, w)."""
+    me = unicycle_step(jnp.zeros(jnp.broadcast_shapes(x.shape[:-1], jnp.shape(v)) + (3,)),
+                       v, w, sim.dt)
+    return jnp.hypot(x[..., 0] - me[..., 0], x[..., 1] - me[..., 1])

@@ -4,8 +4,10 @@ policy, and ``lrcam-shield``: LR-CAM with the HJ filter as a last line of defenc
 The acting core lives in :mod:`lrcam.learned.agent`; this adapter adds what deployment needs:
 the gate (the network may override only while min_j V_ij < ``gate``,
 :data:`~lrcam.learned.agent.DEFAULT_GATE`, over the neighbours that may still move: parked
-robots do not open it unless ``gate_parked``), the shield (its rule:
-:data:`~lrcam.policies.hj_common.SHIELD_RULES`, ``stop`` by default), and checkpoint loading.
+robots do not open it unless ``gate_parked``, nor, with ``static_obstacles``, frozen robots),
+the shield (its rule: :data:`~lrcam.policies.hj_common.SHIELD_RULES`, ``stop`` by
+default; with ``static_obstacles``, the default behind the stop rule, robots that will not move
+again are its obstacles, not air3d players), and checkpoint loading.
 Partial adoption is the scenario's ``filtered`` flags (``--filtered K``): the robots outside it
 follow their default, and their history records that.
 Reasons and measurements: docs/lrcam.md.
@@ -44,6 +46,7 @@ class AgentParams(NamedTuple):
     eps: Array  # HJ filter margin, used by lrcam-shield
     gate: Array  # overrides only while min_j V_ij < gate (inf: never gated)
     gate_parked: Array  # bool: parked robots (lrcam.env.parked) open the gate too
+    gate_frozen: Array  # bool: frozen robots open the gate (not with static_obstacles)
 
 
 def _init(agent: Agent, params: AgentParams, sim: SimConfig, spec: EpisodeSpec) -> GatedMemory:
@@ -51,8 +54,9 @@ def _init(agent: Agent, params: AgentParams, sim: SimConfig, spec: EpisodeSpec) 
                              agent.obs.slots(spec.num_agents))
 
 
-def _act(agent: Agent, shield: Commands | None, params: AgentParams, inp: PolicyInput,
-         memory: GatedMemory, key: Array) -> tuple[Array, Array, GatedMemory]:
+def _act(agent: Agent, shield: Commands | None, static: bool, params: AgentParams,
+         inp: PolicyInput, memory: GatedMemory, key: Array
+         ) -> tuple[Array, Array, GatedMemory]:
     sim, spec, state, default = inp
     slots = agent.obs.slots(spec.num_agents)
     x, v = pair_states(sim, spec, state, params.table)
@@ -64,14 +68,15 @@ def _act(agent: Agent, shield: Commands | None, params: AgentParams, inp: Policy
     # read "followed". A parked neighbour does not open the gate (unless gate_parked): it will
     # not move again, and the shield still guards against it (docs/lrcam.md, "Parked robots").
     uses = spec.filtered
-    skip = env.parked(state.status, spec) & ~params.gate_parked
+    skip = (env.parked(state.status, spec) & ~params.gate_parked) | (
+        (state.status == env.FROZEN) & ~params.gate_frozen)  # wrecks always open it
     gate_v = jnp.min(jnp.where(skip[:, None, :], jnp.inf, v), axis=-1)
     open_ = (gate_v < params.gate) & uses & travelling
     action, memory = act_gated(agent, params.net, fr, memory, open_)
     command, overriding = env.commands_from_actions(sim, default, action)
     if shield is not None:
         command, guard = hj_shield(sim, spec, state, params.table, params.eps, command,
-                                   travelling & uses, shield)
+                                   travelling & uses, shield, static=static)
         overriding = overriding | guard
     return command, overriding, memory
 
@@ -85,33 +90,43 @@ def make_policy(
     gate: float = DEFAULT_GATE,
     shield_rule: str = "stop",
     gate_parked: bool = False,
+    static_obstacles: bool = False,
 ) -> Policy:
     """A Policy from trained parameters. ``gate``: overrides only while min_j V_ij < gate
     (``math.inf`` = the bare network); ``shield_rule``: a name of
     :data:`~lrcam.policies.hj_common.SHIELD_RULES`, used when ``shield``; ``gate_parked``:
-    parked robots (:func:`lrcam.env.parked`) open the gate too, as in training."""
+    parked robots (:func:`lrcam.env.parked`) open the gate too, as in training;
+    ``static_obstacles``: the shield takes robots that will not move again as obstacles
+    (:func:`lrcam.policies.hj_common.shield`), and frozen robots do not open the gate."""
     if not gate > 0:  # also catches NaN
         raise ValueError(f"gate must be a positive safety value (or inf), got {gate!r}")
     boolean(gate_parked, "gate_parked")
+    boolean(static_obstacles, "static_obstacles")
     if shield_rule not in SHIELD_RULES:
         raise ValueError(f"shield_rule must be one of {', '.join(SHIELD_RULES)}, "
                          f"got {shield_rule!r}")
+    if static_obstacles and not shield:
+        raise ValueError("static_obstacles is the shield's: it needs the shield (shield = true)")
+    if static_obstacles and not any(v == 0 for v, _ in SHIELD_RULES[shield_rule]):
+        raise ValueError(f"static_obstacles needs the shield rule stop (it stops where no "
+                         f"move keeps clear), not {shield_rule!r}")
     table = hj.load_table(sim.profile, sim.danger_radius)
     eps = hj.filter_eps(table, sim.profile, sim.dt)
     params = AgentParams(net=net_params, table=table, eps=jnp.float32(eps),
-                         gate=jnp.float32(gate), gate_parked=jnp.bool_(gate_parked))
+                         gate=jnp.float32(gate), gate_parked=jnp.bool_(gate_parked),
+                         gate_frozen=jnp.bool_(not static_obstacles))
     return Policy(
         name or ("lrcam-shield" if shield else "lrcam"),
-        _act_fn(agent, SHIELD_RULES[shield_rule] if shield else None),
+        _act_fn(agent, SHIELD_RULES[shield_rule] if shield else None, static_obstacles),
         params,
         init=_init_fn(agent),
     )
 
 
 @functools.lru_cache(maxsize=64)
-def _act_fn(agent: Agent, shield: Commands | None) -> Any:
+def _act_fn(agent: Agent, shield: Commands | None, static: bool) -> Any:
     """One function object per configuration, so jit reuses its compilation across parameters."""
-    return partial(_act, agent, shield)
+    return partial(_act, agent, shield, static)
 
 
 @functools.lru_cache(maxsize=64)
@@ -144,6 +159,7 @@ def make(
     horizon: float | None = None,
     shield_rule: str = "stop",
     gate_parked: bool = False,
+    static_obstacles: bool | None = None,
     **options: Any,
 ) -> Policy:
     """Options: ``checkpoint`` (default: the policy shipped in the package), ``shield``
@@ -153,7 +169,10 @@ def make(
     :data:`DEFAULT_GATE`; ``math.inf`` turns it off), ``horizon`` (override the checkpoint's
     observation horizon, see ``ObservationConfig``; 0 = every neighbour), ``shield_rule``
     (``stop``, the default, or ``turn``: :data:`~lrcam.policies.hj_common.SHIELD_RULES`),
-    ``gate_parked`` (parked robots open the gate too, as in training; default: they do not).
+    ``gate_parked`` (parked robots open the gate too, as in training; default: they do not),
+    ``static_obstacles`` (robots that will not move again are the shield's obstacles, not
+    air3d players, and frozen robots do not open the gate; default: on behind the stop rule,
+    docs/lrcam.md, "Stationary neighbours").
     Partial adoption, once the option ``lrcam_agents``, is the scenario's ``num_filtered``
     (``--filtered K``) for every policy."""
     if "lrcam_agents" in options:
@@ -178,8 +197,11 @@ def make(
     if shield is None:
         shield = trained_behind_shield(meta)
     boolean(shield, "shield")
+    if static_obstacles is None:
+        static_obstacles = shield and shield_rule == "stop"
     return make_policy(agent, net_params, sim, shield, name=name, gate=gate,
-                       shield_rule=shield_rule, gate_parked=gate_parked)
+                       shield_rule=shield_rule, gate_parked=gate_parked,
+                       static_obstacles=static_obstacles)
 
 
 def make_shield(sim: SimConfig, **options: Any) -> Policy:

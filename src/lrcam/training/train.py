@@ -69,8 +69,10 @@ def validation_cells(counts: tuple[int, ...], cfg: TrainConfig | None = None
 def validate(agent: Agent, params: Any, sim: SimConfig, cfg: TrainConfig,
              counts: tuple[int, ...]) -> dict[str, float]:
     """Greedy policy on fixed validation episodes (:func:`validation_cells`), behind the shield
-    when the run trains behind it."""
-    policy = make_policy(agent, params, sim, shield=cfg.shield, gate=cfg.validation_gate)
+    when the run trains behind it, deployed as ``lrcam`` deploys it (the stop rule, stationary
+    robots as its obstacles)."""
+    policy = make_policy(agent, params, sim, shield=cfg.shield, gate=cfg.validation_gate,
+                         static_obstacles=cfg.shield)
     out: dict[str, float] = {}
     succ, restr = [], []
     for name, kind, sc in validation_cells(counts, cfg):

@@ -1,0 +1,104 @@
+"""The shield's stationary neighbours (``static_obstacles``): robots that will not move again
+are obstacles, not air3d players. It acts only when a command would touch one, it never lets a
+robot touch one, and it gets robots round them where the air3d model jams."""
+
+import jax
+import numpy as np
+import pytest
+
+from helpers import make_spec
+from lrcam import env, scenarios
+from lrcam.config import SimConfig
+from lrcam.dynamics import unicycle_step
+from lrcam.evaluation import run_policy
+from lrcam.policies import hj_common as H
+from lrcam.policies import make_policy
+
+SIM = SimConfig()
+QUIET = SimConfig(pos_noise=0.0, heading_noise=0.0)
+
+
+def _shield_one(sim, starts, command, static):
+    """The shield's (command, guard) for robot 0 of a pair whose robot 1 is frozen."""
+    spec = make_spec(sim, starts, [[3, 0], [0, 0]], frozen=[False, True])
+    state = env.reset(sim, spec, jax.random.key(0))
+    policy = make_policy("lrcam-shield", sim)
+    cmd = np.broadcast_to(np.asarray(command, np.float32), (1, 2, 2))
+    out, guard = H.shield(sim, spec, state, policy.params.table, policy.params.eps, cmd,
+                          state.status == env.TRAVELLING, static=static)
+    return np.asarray(out)[0, 0], bool(np.asarray(guard)[0, 0])
+
+
+def test_the_shield_acts_only_when_the_command_would_touch_a_stationary_robot():
+    v = QUIET.profile.v_max
+    d = QUIET.danger_radius
+    bound = H.static_bound(QUIET)  # noise-free: d and one step's travel (0.022 m)
+    assert bound == pytest.approx(d + v * QUIET.dt)
+    ahead = [[0, 0, 0], [d + 0.01, 0, 0]]  # one step at v_max would end 0.012 m inside d
+    out, guard = _shield_one(QUIET, ahead, [v, 0.0], static=True)
+    assert guard
+    step = unicycle_step(np.zeros(3, np.float32), out[0], out[1], QUIET.dt)
+    assert np.hypot(d + 0.01 - step[0], step[1]) >= d + 0.01  # it does not come closer
+    # Moving away from it, or past it at 0.5 m, is left alone; the air3d model, which lets
+    # the frozen robot chase at v_max, steps in at 0.5 m head on.
+    assert not _shield_one(QUIET, [[0, 0, 0], [-(d + 0.01), 0, 0]], [v, 0.0], static=True)[1]
+    head_on = [[0, 0, 0], [0.5, 0, np.pi]]
+    assert not _shield_one(QUIET, head_on, [v, 0.0], static=True)[1]
+    assert _shield_one(QUIET, head_on, [v, 0.0], static=False)[1]
+
+
+LAYOUTS = {  # robot 0 drives to its goal past frozen robots 1.. (starts, goal of robot 0)
+    "one ahead": ([[0, 0, 0], [1.5, 0, 0]], [3, 0]),
+    "a slanted gap": ([[0, 0, 0], [1.5, 0.37, 0], [1.5, -0.37, 0]], [2.5, 0.5]),
+    "a wall of two": ([[0, 0, 0], [1.5, 0.3, 0], [1.5, -0.3, 0]], [3, 0]),
+}
+
+
+@pytest.mark.parametrize("layout", sorted(LAYOUTS))
+def test_a_robot_gets_round_frozen_robots_in_its_way(layout):
+    starts, goal = LAYOUTS[layout]
+    n = len(starts)
+    spec = make_spec(SIM, starts, [goal] + [[0, 0]] * (n - 1), frozen=[False] + [True] * (n - 1))
+    status = {}
+    for static in (True, False):
+        state, traj = run_policy(make_policy("lrcam", SIM, static_obstacles=static), SIM, spec,
+                                 jax.random.key(0), record=True)
+        status[static] = int(state.status[0, 0])
+        pose = np.asarray(traj.pose)[:, 0]
+        if static:
+            gaps = np.linalg.norm(pose[:, 1:, :2] - pose[:, :1, :2], axis=-1)
+            assert gaps.min() >= SIM.danger_radius
+    assert status[True] == env.REACHED
+    if layout == "a wall of two":  # against two players it waits in front of the wall
+        assert status[False] == env.TIMEOUT
+
+
+@pytest.mark.parametrize(("scenario", "options"), [
+    ("random", {"num_agents": 12, "preset": "dense", "num_frozen": 4}),
+    ("moderate", {"num_agents": 8, "num_frozen": 2}),
+])
+def test_no_robot_ever_touches_a_stationary_one(scenario, options):
+    """Every step of 48 noisy episodes: a robot that travelled on the step ends it at least d
+    from every robot that stood (frozen, parked, or a wreck). The shield keeps 4 sigma of the
+    noise on top (:func:`lrcam.policies.hj_common.static_bound`)."""
+    assert H.static_bound(SIM) == pytest.approx(SIM.danger_radius + 4 * SIM.pos_noise)
+    cfg = scenarios.make_config(scenario, **options)
+    spec = scenarios.sample(jax.random.key(11), cfg, SIM, 48)
+    policy = make_policy("lrcam", SIM, static_obstacles=True)
+    _, traj = run_policy(policy, SIM, spec, jax.random.key(12), record=True)
+    status = np.asarray(traj.status)  # [T + 1, B, N]
+    pose = np.asarray(traj.pose)[..., :2]
+    arena = np.asarray(env.in_arena(traj.status, spec))
+    moved = status[:-1] == env.TRAVELLING
+    stood = arena[:-1] & ~moved
+    gap = np.linalg.norm(pose[1:, :, :, None] - pose[1:, :, None, :], axis=-1)
+    pairs = moved[..., :, None] & stood[..., None, :]
+    assert pairs.sum() > 10_000  # robots did pass stationary ones
+    assert gap[pairs].min() >= SIM.danger_radius
+
+
+def test_static_obstacles_are_checked():
+    with pytest.raises(ValueError, match="static_obstacles must be true or false, got 1"):
+        make_policy("lrcam", SIM, static_obstacles=1)
+    with pytest.raises(ValueError, match="static_obstacles needs the shield rule stop"):
+        make_policy("lrcam", SIM, static_obstacles=True, shield_rule="turn")
