@@ -59,12 +59,10 @@ NUM_ACTIONS = 3
 
 
 class EpisodeStats(NamedTuple):
-    """Running per-episode tallies for the metrics.
-
-    travel_steps [B, N]: steps a robot began while travelling; override_steps [B, N]: of those,
-    steps on which it did not follow its default controller; finish_time [B, N]: time it reached
-    its goal or collided [s] (NaN until then); min_separation [B]: closest centre distance of any
-    two robots in the arena so far [m].
+    """Running per-episode tallies for the metrics. travel_steps [B, N]: steps a robot began
+    while travelling; override_steps [B, N]: of those, steps on which it did not follow its
+    default controller; finish_time [B, N]: time it reached its goal or collided [s] (NaN until
+    then); min_separation [B]: closest centre distance of any two robots in the arena so far [m].
     """
 
     travel_steps: Array
@@ -110,14 +108,12 @@ def in_arena(status: Array, spec: EpisodeSpec) -> Array:
 
 
 def parked(status: Array, spec: EpisodeSpec) -> Array:
-    """Robots that reached their goal and stay there as obstacles (stop-and-stay) [B, N]: in the
-    arena, and they will not move again."""
+    """Robots at their goal that stay there (stop-and-stay) [B, N]: in the arena, for good."""
     return (status == REACHED) & spec.stop_and_stay[:, None]
 
 
 def stationary(status: Array, spec: EpisodeSpec) -> Array:
-    """Robots in the arena that will not move again [B, N]: parked, frozen, collided (the
-    simulator drives only travelling robots, :func:`step`)."""
+    """Robots in the arena that will not move again (parked, frozen, wrecks) [B, N]."""
     return in_arena(status, spec) & (status != TRAVELLING)
 
 
