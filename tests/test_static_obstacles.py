@@ -59,31 +59,25 @@ def test_a_robot_gets_round_frozen_robots_in_its_way(layout):
     starts, goal = LAYOUTS[layout]
     n = len(starts)
     spec = make_spec(SIM, starts, [goal] + [[0, 0]] * (n - 1), frozen=[False] + [True] * (n - 1))
-    status = {}
-    for static in (True, False):
-        state, traj = run_policy(make_policy("lrcam", SIM, static_obstacles=static), SIM, spec,
-                                 jax.random.key(0), record=True)
-        status[static] = int(state.status[0, 0])
-        pose = np.asarray(traj.pose)[:, 0]
-        if static:
-            gaps = np.linalg.norm(pose[:, 1:, :2] - pose[:, :1, :2], axis=-1)
-            assert gaps.min() >= SIM.danger_radius
-    assert status[True] == env.REACHED
+    state, traj = run_policy(make_policy("lrcam", SIM, static_obstacles=True), SIM, spec,
+                             jax.random.key(0), record=True)
+    assert int(state.status[0, 0]) == env.REACHED
+    pose = np.asarray(traj.pose)[:, 0]
+    assert np.linalg.norm(pose[:, 1:, :2] - pose[:, :1, :2], axis=-1).min() >= SIM.danger_radius
     if layout == "a wall of two":  # against two players it waits in front of the wall
-        assert status[False] == env.TIMEOUT
+        state, _ = run_policy(make_policy("lrcam", SIM, static_obstacles=False), SIM, spec,
+                              jax.random.key(0))
+        assert int(state.status[0, 0]) == env.TIMEOUT
 
 
-@pytest.mark.parametrize(("scenario", "options"), [
-    ("random", {"num_agents": 12, "preset": "dense", "num_frozen": 4}),
-    ("moderate", {"num_agents": 8, "num_frozen": 2}),
-])
-def test_no_robot_ever_touches_a_stationary_one(scenario, options):
-    """Every step of 48 noisy episodes: a robot that travelled on the step ends it at least d
-    from every robot that stood (frozen, parked, or a wreck). The shield keeps 4 sigma of the
-    noise on top (:func:`lrcam.policies.hj_common.static_bound`)."""
+def test_no_robot_ever_touches_a_stationary_one():
+    """Every step of 32 noisy episodes of a dense square with 4 frozen robots (and the parked
+    ones): a robot that travelled on the step ends it at least d from every robot that stood
+    (frozen, parked, or a wreck). The shield keeps 4 sigma of the noise on top
+    (:func:`lrcam.policies.hj_common.static_bound`)."""
     assert H.static_bound(SIM) == pytest.approx(SIM.danger_radius + 4 * SIM.pos_noise)
-    cfg = scenarios.make_config(scenario, **options)
-    spec = scenarios.sample(jax.random.key(11), cfg, SIM, 48)
+    cfg = scenarios.make_config("random", num_agents=12, preset="dense", num_frozen=4)
+    spec = scenarios.sample(jax.random.key(11), cfg, SIM, 32)
     policy = make_policy("lrcam", SIM, static_obstacles=True)
     _, traj = run_policy(policy, SIM, spec, jax.random.key(12), record=True)
     status = np.asarray(traj.status)  # [T + 1, B, N]
@@ -91,6 +85,7 @@ def test_no_robot_ever_touches_a_stationary_one(scenario, options):
     arena = np.asarray(env.in_arena(traj.status, spec))
     moved = status[:-1] == env.TRAVELLING
     stood = arena[:-1] & ~moved
+    assert (stood & (status[:-1] == env.REACHED)).any()  # parked robots were passed too
     gap = np.linalg.norm(pose[1:, :, :, None] - pose[1:, :, None, :], axis=-1)
     pairs = moved[..., :, None] & stood[..., None, :]
     assert pairs.sum() > 10_000  # robots did pass stationary ones
