@@ -70,6 +70,27 @@ def test_a_robot_gets_round_frozen_robots_in_its_way(layout):
         assert int(state.status[0, 0]) == env.TIMEOUT
 
 
+def test_a_gap_too_narrow_to_pass_is_a_wall_not_a_pocket():
+    """Two frozen robots 0.66 m apart: a gap the robot could squeeze through (more than 2 d)
+    but the shield never lets it (less than twice its bound). The robot goes round them, on
+    every noise draw, and never into the gap, where the goal's pull held it against both discs
+    until it timed out (docs/lrcam.md, "Stationary neighbours")."""
+    half = 0.33
+    assert SIM.danger_radius < half < H.static_bound(SIM)
+    starts = [[0, 0, 0], [1.5, half, 0], [1.5, -half, 0]]
+    spec = make_spec(SIM, starts, [[3, 0.6], [0, 0], [0, 0]], frozen=[False, True, True])
+    policy = make_policy("lrcam", SIM)
+    for seed in range(6):
+        state, traj = run_policy(policy, SIM, spec, jax.random.key(seed), record=True)
+        assert int(state.status[0, 0]) == env.REACHED, seed
+        xy = np.asarray(traj.pose)[:, 0, 0, :2]
+        # Between the two: the disc test alone led it to the gap's middle (0.00 to 0.04 m
+        # from the line through both, timing out on 3 of these 6 draws); the wall keeps it
+        # near its bound (0.31 to 0.33 m, the position noise on top).
+        between = (np.abs(xy[:, 0] - 1.5) < 0.2) & (np.abs(xy[:, 1]) < half)
+        assert not between.any(), seed
+
+
 def test_no_robot_ever_touches_a_stationary_one():
     """Every step of 32 noisy episodes of a dense square with 4 frozen robots (and the parked
     ones): a robot that travelled on the step ends it at least d from every robot that stood

@@ -14,7 +14,9 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from lrcam import env
@@ -113,7 +115,8 @@ def shield(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: hj.ValueTa
     ``static``: neighbours that will not move again (:func:`lrcam.env.stationary`) are obstacles,
     not players: the air3d test covers the others, and against the stationary ones the shield
     acts only when ``command`` would end the step within d + margin of one
-    (:func:`static_bound`). No candidate it drives ends there (where all would, it
+    (:func:`static_bound`), or would go into a gap between two of them that is narrower than
+    twice that (:func:`_wall_margin`). No candidate it drives ends there (where all would, it
     stops); among the others it drives, under the mover's guard, the best against the mover,
     else the one closest to ``command`` (:func:`_stop_away`) that keeps the mover's test too
     (docs/lrcam.md, "Stationary neighbours"). ``static`` needs a rule with stops."""
@@ -144,11 +147,16 @@ def _shield_static(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: hj
     k = jnp.argmin(jnp.where(still, nb.dist, INF), axis=-1)
     x_s = jnp.take_along_axis(nb.x, k[..., None, None], axis=-2)[..., 0, :]  # nearest [B, N, 3]
     bound = static_bound(sim)
-    # The closest stationary neighbour one step ahead, of each candidate and of ``command``.
-    cand = _distance_after(sim, nb.x[..., None, :], c[:, 0] * scale[0], c[:, 1] * scale[1])
-    obstacle = jnp.min(jnp.where(still[..., None], cand, INF), axis=-2) - bound  # [B, N, K]
-    mine = _distance_after(sim, nb.x, command[..., None, 0], command[..., None, 1])
-    guard_s = jnp.min(jnp.where(still, mine, INF), axis=-1) < bound
+    # Where each candidate and ``command`` end the step [B, N, K + 1, 2], in the robot's frame;
+    # their margin to the closest stationary neighbour, and to the walls between them.
+    ends = jnp.concatenate([jnp.broadcast_to(_end(sim, c[:, 0] * scale[0], c[:, 1] * scale[1]),
+                                             command.shape[:-1] + c.shape),
+                            _end(sim, command[..., 0], command[..., 1])[..., None, :]], axis=-2)
+    disc = jnp.hypot(nb.x[..., None, :, 0] - ends[..., :, None, 0],
+                     nb.x[..., None, :, 1] - ends[..., :, None, 1])  # [B, N, K + 1, N]
+    margin = jnp.minimum(jnp.min(jnp.where(still[..., None, :], disc, INF), axis=-1) - bound,
+                         _wall_margin(nb, still, bound, ends))
+    obstacle, guard_s = margin[..., :-1], margin[..., -1] < 0
     # Hard: no candidate may end within d + margin of a stationary robot (where every one
     # would, inside it already or by the noise, the stops: a stop never brings one closer).
     # The mover's guard: the best worst case among those, ties as the rule lists them (a stop
@@ -181,8 +189,44 @@ def _stop_away(c: Array, x_s: Array) -> tuple[Array, Array]:
     return c[:, 0] == 0, c[:, 1] * side < 0
 
 
-def _distance_after(sim: SimConfig, x: Array, v: Array, w: Array) -> Array:
-    """Distance to a robot that stays at relative state x [..., 3] after one period of (v, w)."""
-    me = unicycle_step(jnp.zeros(jnp.broadcast_shapes(x.shape[:-1], jnp.shape(v)) + (3,)),
-                       v, w, sim.dt)
-    return jnp.hypot(x[..., 0] - me[..., 0], x[..., 1] - me[..., 1])
+# Walls: the gaps the static shield closes are looked for among this many of a robot's nearest
+# stationary neighbours (their pairs: 6 segments).
+WALL_NEIGHBOURS = 4
+
+
+def _end(sim: SimConfig, v: Array, w: Array) -> Array:
+    """Where a robot at the origin of its own frame ends one period of (v, w) [..., 2]."""
+    return unicycle_step(jnp.zeros(jnp.shape(v) + (3,)), v, w, sim.dt)[..., :2]
+
+
+def _wall_margin(nb: env.Neighbours, still: Array, bound: float, ends: Array) -> Array:
+    """Margin [B, N, E] of the end points ``ends`` [B, N, E, 2] to the walls: the segments
+    between two of a robot's :data:`WALL_NEIGHBOURS` nearest stationary neighbours whose centres
+    are less than 2 ``bound`` apart, a gap the disc test would never let it through. An end
+    point clears a wall when it is at least ``bound`` from it, or no closer than the robot is
+    now (a robot already inside, when the wall formed round it, may leave but not go in
+    deeper); +inf without walls. Closing the gaps keeps robots out of the pockets between
+    stationary robots, where the goal's pull and the disc test hold them for ever
+    (docs/lrcam.md, "Stationary neighbours")."""
+    m = min(WALL_NEIGHBOURS, nb.dist.shape[-1] - 1)
+    if m < 2:
+        return jnp.full(ends.shape[:-1], INF)
+    near, idx = jax.lax.top_k(-jnp.where(still, nb.dist, INF), m)  # [B, N, m]
+    p = jnp.take_along_axis(nb.x[..., :2], idx[..., None], axis=-2)  # [B, N, m, 2]
+    a, b = np.triu_indices(m, 1)
+    start, stop = p[..., a, :], p[..., b, :]  # [B, N, W, 2]
+    wall = (jnp.isfinite(near[..., a]) & jnp.isfinite(near[..., b])
+            & (jnp.hypot(*jnp.moveaxis(stop - start, -1, 0)) < 2 * bound))
+    now = _segment_distance(jnp.zeros(2), start, stop)  # [B, N, W]
+    after = _segment_distance(ends[..., None, :], start[..., None, :, :], stop[..., None, :, :])
+    clear = after - jnp.minimum(bound, now)[..., None, :] + 1e-6  # [B, N, E, W]
+    return jnp.min(jnp.where(wall[..., None, :], clear, INF), axis=-1)
+
+
+def _segment_distance(x: Array, start: Array, stop: Array) -> Array:
+    """Distance of points x [..., 2] to the segments start-stop [..., 2]."""
+    d = stop - start
+    t = jnp.clip(jnp.sum((x - start) * d, axis=-1) / jnp.maximum(jnp.sum(d * d, axis=-1), 1e-12),
+                 0.0, 1.0)
+    r = x - start - t[..., None] * d
+    return jnp.hypot(r[..., 0], r[..., 1])
