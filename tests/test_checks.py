@@ -92,12 +92,12 @@ def test_the_command_line_and_the_ros_settings_share_the_checks(cli_type, ros_pa
 
 def test_command_line_types():
     assert cli.positive_int("3") == 3 and cli.positive_float("0.5") == 0.5
-    assert cli.gate_value("inf") == math.inf
+    assert cli.positive_float_or_inf("inf") == math.inf
     for typ, text, message in [
         (cli.positive_int, "0", "must be >= 1, got 0"),
         (cli.positive_int, "2.5", "expected an integer, got '2.5'"),
-        (cli.gate_value, "0", "must be a positive number or inf, got 0"),
-        (cli.gate_value, "soon", "expected a number or inf, got 'soon'"),
+        (cli.positive_float_or_inf, "0", "must be a positive number or inf, got 0"),
+        (cli.positive_float_or_inf, "soon", "expected a number or inf, got 'soon'"),
     ]:
         with pytest.raises(argparse.ArgumentTypeError) as err:
             typ(text)

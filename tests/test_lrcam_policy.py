@@ -210,3 +210,41 @@ def test_bad_gate_or_horizon_is_a_one_line_error(args, message, capsys):
     assert main(["evaluate", *args, "--trials", "2", "--repeats", "1", "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) <= 2
+
+
+def test_a_network_that_circles_hands_the_robot_to_its_default_for_a_while():
+    """Fed the same near miss step after step, the network overrides; once it has turned
+    its robot circle_turns full turns without a break, its gate stays shut for CIRCLE_PAUSE_S
+    (the actions it remembers read "followed"), then opens again. The rule is replayed here
+    from the remembered actions alone."""
+    from lrcam import env
+    from lrcam.env import PolicyInput
+    from lrcam.policies.lrcam import CIRCLE_PAUSE_S
+
+    turns = 0.5
+    policy = make_policy("lrcam", SIM, circle_turns=turns)
+    spec = make_spec(SIM, [[0, 0, 0], [0.7, 0.2, np.pi]], [[3, 0], [-3, 0]])
+    state = env.reset(SIM, spec, jax.random.key(0))
+    default = np.tile(np.float32([SIM.profile.v_max, 0.0]), (1, 2, 1))
+    inp = PolicyInput(SIM, spec, state, default)
+    act = jax.jit(lambda m: policy.act(policy.params, inp, m, jax.random.key(1)))
+    memory = policy.init(policy.params, SIM, spec)
+    acted = []
+    for _ in range(60):
+        _, _, memory = act(memory)
+        acted.append(int(memory.gated.actions[0, 0, 0]) != env.FOLLOW)
+    per_step = SIM.profile.w_max * SIM.dt  # both overrides turn at full rate
+    pause, turned, shut, shut_steps = round(CIRCLE_PAUSE_S / SIM.dt), 0.0, 0, 0
+    for a in acted:
+        if shut:
+            assert not a
+            shut, shut_steps = shut - 1, shut_steps + 1
+            continue
+        turned = turned + per_step if a else 0.0
+        if turned >= 2 * np.pi * turns - 1e-6:
+            turned, shut = 0.0, pause
+    assert shut_steps >= pause and sum(acted) > 2 * np.pi * turns / per_step
+    with pytest.raises(ValueError, match="circle_turns must be a positive number of turns"):
+        make_policy("lrcam", SIM, circle_turns=0)
+    with pytest.raises(ValueError, match="circle_turns .* needs the shield"):
+        make_policy("lrcam", SIM, shield=False, circle_turns=2)

@@ -64,8 +64,8 @@ def non_negative_float(text: str) -> float:
     return _argument(lambda t: checks.non_negative_float(checks.read_number(t)), text)
 
 
-def gate_value(text: str) -> float:
-    """A positive number or inf (the LR-CAM gate: inf turns it off)."""
+def positive_float_or_inf(text: str) -> float:
+    """A positive number or inf (the LR-CAM gate, --circle-turns: inf turns it off)."""
     return _argument(
         lambda t: checks.positive_or_inf(checks.read_number(t, "a number or inf")), text
     )

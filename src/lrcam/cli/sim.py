@@ -19,9 +19,9 @@ from lrcam.cli.common import (
     check_custom,
     check_output,
     check_team,
-    gate_value,
     non_negative_float,
     positive_float,
+    positive_float_or_inf,
     positive_int,
     scenario_config,
     sim_config,
@@ -78,7 +78,7 @@ def add_policy_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--horizon", type=non_negative_float, default=None,
                    help="lrcam: observe only neighbours whose safety value is at most this "
                    "(0 = every neighbour; default: the checkpoint's)")
-    g.add_argument("--gate", type=gate_value, default=None,
+    g.add_argument("--gate", type=positive_float_or_inf, default=None,
                    help="lrcam: override only while the smallest safety value is below this "
                    "(0.3; inf = the bare network)")
     g.add_argument("--gate-parked", action="store_const", const=True, default=None,
@@ -88,6 +88,10 @@ def add_policy_args(p: argparse.ArgumentParser) -> None:
                    help="lrcam behind its shield: robots that will not move again (parked, "
                    "frozen, wrecks) are the shield's obstacles, not air3d players, and frozen "
                    "ones do not open the gate (default: on, behind the stop rule)")
+    g.add_argument("--circle-turns", type=positive_float_or_inf, default=None,
+                   help="lrcam behind its shield: a robot its network has turned this many "
+                   "full turns without a break is driven by its default, behind the shield, "
+                   "for 2 s (default: 2; inf = never)")
     g.add_argument("--shield-rule", choices=("stop", "turn"), default=None,
                    help="lrcam behind its shield: stop (the default: the full-speed turns, or "
                    "stopped turning in place) or turn (the full-speed turns only, the rule the "
@@ -102,12 +106,12 @@ def _policy(name: str, sim: Any, args: argparse.Namespace) -> Any:
 
     options: dict[str, Any] = {}
     for opt in ("checkpoint", "top_k", "horizon", "gate", "gate_parked", "shield_rule", "tau",
-                "static_obstacles"):
+                "static_obstacles", "circle_turns"):
         value = getattr(args, opt, None)
         if value is not None:
             options[opt] = value
     lrcam_only = {"checkpoint", "top_k", "horizon", "gate", "gate_parked", "shield_rule",
-                  "static_obstacles"}
+                  "static_obstacles", "circle_turns"}
     if name not in ("lrcam", "lrcam-shield") and lrcam_only & set(options):
         bad = sorted(lrcam_only & set(options))[0].replace("_", "-")
         raise CliError(f"--{bad} applies to --policy lrcam or lrcam-shield, not {name!r}")

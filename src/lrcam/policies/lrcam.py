@@ -16,6 +16,7 @@ Reasons and measurements: docs/lrcam.md.
 from __future__ import annotations
 
 import functools
+import math
 from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -47,16 +48,33 @@ class AgentParams(NamedTuple):
     gate: Array  # overrides only while min_j V_ij < gate (inf: never gated)
     gate_parked: Array  # bool: parked robots (lrcam.env.parked) open the gate too
     gate_frozen: Array  # bool: frozen robots open the gate (not with static_obstacles)
+    circle_limit: Array  # the network's turning in one override streak that shuts the gate [rad]
 
 
-def _init(agent: Agent, params: AgentParams, sim: SimConfig, spec: EpisodeSpec) -> GatedMemory:
-    return init_gated_memory(agent, params.net, spec.num_envs, spec.num_agents,
-                             agent.obs.slots(spec.num_agents))
+# How long the gate stays shut for a robot whose network circled (``circle_limit``) [s]: the
+# default drives it, behind the shield (docs/lrcam.md, "Circling").
+CIRCLE_PAUSE_S = 2.0
+DEFAULT_CIRCLE_TURNS = 2.0  # circle_limit = 2 full turns (4 pi rad) without a break
+
+
+class Memory(NamedTuple):
+    """Deployed LR-CAM's memory: the network's, and each robot's circling count [B, N]."""
+
+    gated: GatedMemory
+    turned: Array  # heading the network has turned the robot by in its current override [rad]
+    shut: Array  # int32: control steps the robot's gate stays shut for
+
+
+def _init(agent: Agent, params: AgentParams, sim: SimConfig, spec: EpisodeSpec) -> Memory:
+    shape = (spec.num_envs, spec.num_agents)
+    return Memory(init_gated_memory(agent, params.net, spec.num_envs, spec.num_agents,
+                                    agent.obs.slots(spec.num_agents)),
+                  jnp.zeros(shape, jnp.float32), jnp.zeros(shape, jnp.int32))
 
 
 def _act(agent: Agent, shield: Commands | None, static: bool, params: AgentParams,
-         inp: PolicyInput, memory: GatedMemory, key: Array
-         ) -> tuple[Array, Array, GatedMemory]:
+         inp: PolicyInput, memory: Memory, key: Array
+         ) -> tuple[Array, Array, Memory]:
     sim, spec, state, default = inp
     slots = agent.obs.slots(spec.num_agents)
     x, v = pair_states(sim, spec, state, params.table)
@@ -71,9 +89,16 @@ def _act(agent: Agent, shield: Commands | None, static: bool, params: AgentParam
     skip = (env.parked(state.status, spec) & ~params.gate_parked) | (
         (state.status == env.FROZEN) & ~params.gate_frozen)  # wrecks always open it
     gate_v = jnp.min(jnp.where(skip[:, None, :], jnp.inf, v), axis=-1)
-    open_ = (gate_v < params.gate) & uses & travelling
-    action, memory = act_gated(agent, params.net, fr, memory, open_)
+    open_ = (gate_v < params.gate) & uses & travelling & (memory.shut == 0)
+    action, gated = act_gated(agent, params.net, fr, memory.gated, open_)
     command, overriding = env.commands_from_actions(sim, default, action)
+    # Circling: a network that has turned its robot by circle_limit in one override without a
+    # break hands it to its default (behind the shield) for CIRCLE_PAUSE_S.
+    turned = jnp.where(overriding, memory.turned + jnp.abs(command[..., 1]) * sim.dt, 0.0)
+    circling = turned >= params.circle_limit
+    pause = round(CIRCLE_PAUSE_S / sim.dt)
+    memory = Memory(gated, jnp.where(circling, 0.0, turned),
+                    jnp.where(circling, pause, jnp.maximum(memory.shut - 1, 0)))
     if shield is not None:
         command, guard = hj_shield(sim, spec, state, params.table, params.eps, command,
                                    travelling & uses, shield, static=static)
@@ -91,13 +116,17 @@ def make_policy(
     shield_rule: str = "stop",
     gate_parked: bool = False,
     static_obstacles: bool = False,
+    circle_turns: float = math.inf,
 ) -> Policy:
     """A Policy from trained parameters. ``gate``: overrides only while min_j V_ij < gate
     (``math.inf`` = the bare network); ``shield_rule``: a name of
     :data:`~lrcam.policies.hj_common.SHIELD_RULES`, used when ``shield``; ``gate_parked``:
     parked robots (:func:`lrcam.env.parked`) open the gate too, as in training;
     ``static_obstacles``: the shield takes robots that will not move again as obstacles
-    (:func:`lrcam.policies.hj_common.shield`), and frozen robots do not open the gate."""
+    (:func:`lrcam.policies.hj_common.shield`), and frozen robots do not open the gate;
+    ``circle_turns``: a robot whose network has turned it this many full turns in one override
+    without a break is driven by its default, behind the shield, for :data:`CIRCLE_PAUSE_S`
+    (inf: never)."""
     if not gate > 0:  # also catches NaN
         raise ValueError(f"gate must be a positive safety value (or inf), got {gate!r}")
     boolean(gate_parked, "gate_parked")
@@ -105,6 +134,12 @@ def make_policy(
     if shield_rule not in SHIELD_RULES:
         raise ValueError(f"shield_rule must be one of {', '.join(SHIELD_RULES)}, "
                          f"got {shield_rule!r}")
+    if not (isinstance(circle_turns, (int, float)) and circle_turns > 0):
+        raise ValueError(f"circle_turns must be a positive number of turns (or inf), "
+                         f"got {circle_turns!r}")
+    if math.isfinite(circle_turns) and not shield:
+        raise ValueError("circle_turns hands a circling robot to its default behind the "
+                         "shield: it needs the shield (shield = true)")
     if static_obstacles and not shield:
         raise ValueError("static_obstacles is the shield's: it needs the shield (shield = true)")
     if static_obstacles and not any(v == 0 for v, _ in SHIELD_RULES[shield_rule]):
@@ -114,7 +149,8 @@ def make_policy(
     eps = hj.filter_eps(table, sim.profile, sim.dt)
     params = AgentParams(net=net_params, table=table, eps=jnp.float32(eps),
                          gate=jnp.float32(gate), gate_parked=jnp.bool_(gate_parked),
-                         gate_frozen=jnp.bool_(not static_obstacles))
+                         gate_frozen=jnp.bool_(not static_obstacles),
+                         circle_limit=jnp.float32(2 * np.pi * circle_turns))
     return Policy(
         name or ("lrcam-shield" if shield else "lrcam"),
         _act_fn(agent, SHIELD_RULES[shield_rule] if shield else None, static_obstacles),
@@ -160,6 +196,7 @@ def make(
     shield_rule: str = "stop",
     gate_parked: bool = False,
     static_obstacles: bool | None = None,
+    circle_turns: float | None = None,
     **options: Any,
 ) -> Policy:
     """Options: ``checkpoint`` (default: the policy shipped in the package), ``shield``
@@ -172,7 +209,8 @@ def make(
     ``gate_parked`` (parked robots open the gate too, as in training; default: they do not),
     ``static_obstacles`` (robots that will not move again are the shield's obstacles, not
     air3d players, and frozen robots do not open the gate; default: on behind the stop rule,
-    docs/lrcam.md, "Stationary neighbours").
+    docs/lrcam.md, "Stationary neighbours"), ``circle_turns`` (see :func:`make_policy`;
+    default: :data:`DEFAULT_CIRCLE_TURNS` behind the shield, else never).
     Partial adoption, once the option ``lrcam_agents``, is the scenario's ``num_filtered``
     (``--filtered K``) for every policy."""
     if "lrcam_agents" in options:
@@ -199,9 +237,11 @@ def make(
     boolean(shield, "shield")
     if static_obstacles is None:
         static_obstacles = shield and shield_rule == "stop"
+    if circle_turns is None:
+        circle_turns = DEFAULT_CIRCLE_TURNS if shield else math.inf
     return make_policy(agent, net_params, sim, shield, name=name, gate=gate,
                        shield_rule=shield_rule, gate_parked=gate_parked,
-                       static_obstacles=static_obstacles)
+                       static_obstacles=static_obstacles, circle_turns=circle_turns)
 
 
 def make_shield(sim: SimConfig, **options: Any) -> Policy:

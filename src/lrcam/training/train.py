@@ -31,7 +31,7 @@ from lrcam.evaluation import evaluate
 from lrcam.io import atomic_write_text, read_jsonl
 from lrcam.learned.agent import Agent
 from lrcam.learned.checkpoint import save_policy
-from lrcam.policies.lrcam import make_policy
+from lrcam.policies.lrcam import DEFAULT_CIRCLE_TURNS, make_policy
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import EXTENDABLE, TrainConfig, differences, load_config
 from lrcam.training.loop import Run, batch_stats, carry_state, new_run, resume_run, run_iteration
@@ -70,9 +70,10 @@ def validate(agent: Agent, params: Any, sim: SimConfig, cfg: TrainConfig,
              counts: tuple[int, ...]) -> dict[str, float]:
     """Greedy policy on fixed validation episodes (:func:`validation_cells`), behind the shield
     when the run trains behind it, deployed as ``lrcam`` deploys it (the stop rule, stationary
-    robots as its obstacles)."""
+    robots as its obstacles, circling handed to the default)."""
     policy = make_policy(agent, params, sim, shield=cfg.shield, gate=cfg.validation_gate,
-                         static_obstacles=cfg.shield)
+                         static_obstacles=cfg.shield,
+                         circle_turns=DEFAULT_CIRCLE_TURNS if cfg.shield else math.inf)
     out: dict[str, float] = {}
     succ, restr = [], []
     for name, kind, sc in validation_cells(counts, cfg):
