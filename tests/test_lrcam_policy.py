@@ -13,6 +13,7 @@ from lrcam import scenarios
 from lrcam.cli import main
 from lrcam.config import SimConfig
 from lrcam.evaluation import evaluate, run_policy
+from lrcam.io import data_path
 from lrcam.policies import make_policy
 from lrcam.policies.lrcam import shipped_checkpoint
 
@@ -205,6 +206,10 @@ def test_parked_robots_do_not_open_the_gate_unless_asked():
     (["--policy", "lrcam", "--static-obstacles", "yes"], "invalid choice: 'yes'"),
     (["--policy", "lrcam", "--static-obstacles", "on", "--shield-rule", "turn"],
      "static_obstacles needs the shield rule stop"),
+    (["--policy", "lrcam", "--circle-turns", "0"], "must be a positive number or inf, got 0"),
+    (["--policy", "hj-rule", "--circle-turns", "2"], "--circle-turns applies to --policy lrcam"),
+    (["--policy", "lrcam", "--checkpoint", str(data_path("lrcam_burger_paper.msgpack")),
+      "--circle-turns", "2"], "circle_turns hands a circling robot to its default behind"),
 ])
 def test_bad_gate_or_horizon_is_a_one_line_error(args, message, capsys):
     assert main(["evaluate", *args, "--trials", "2", "--repeats", "1", "--quiet"]) == 2
