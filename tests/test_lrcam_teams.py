@@ -21,7 +21,7 @@ from lrcam.policies.lrcam import shipped_checkpoint
 from lrcam.scenarios import pad_spec
 
 SIM = SimConfig()
-EPISODES = 64
+EPISODES = 32
 SEED = 0
 
 

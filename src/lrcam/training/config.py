@@ -98,6 +98,9 @@ class TrainConfig:
         eval_every, eval_trials: validation on fixed seeds (not the evaluation seeds) every
             ``eval_every`` iterations and after the last, keeping the best in best.msgpack;
             ``eval_every = 0``: no validation and no best.msgpack (a run validated elsewhere).
+            ``eval_trials``: episodes per validation cell, 64 by default (issue 14: more than
+            32; the shipped runs were validated at 32 and their configs pin it; docs/lrcam.md,
+            "Training").
         validation_gate: the deployed policy's gate used in validation (see
             ``lrcam.policies.lrcam.DEFAULT_GATE``), so the checkpoint kept is the best policy as
             it will run; inf validates the bare network (runs made before the gate existed).
@@ -152,7 +155,7 @@ class TrainConfig:
     iterations: int = 400
     time_budget_min: float = 0.0
     eval_every: int = 20
-    eval_trials: int = 32
+    eval_trials: int = 64
     validation_gate: float = DEFAULT_GATE
     checkpoint_every: int = 10
     seed: int = 0
