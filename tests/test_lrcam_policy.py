@@ -48,8 +48,9 @@ def test_shield_overrides_whenever_the_hj_value_is_low(rule):
     state = env.reset(SIM, spec, jax.random.key(0))
     default = env.default_commands(SIM, spec, state)
     memory = policy.init(policy.params, SIM, spec)
-    cmd, over, _ = policy.act(policy.params, env.PolicyInput(SIM, spec, state, default), memory,
-                              jax.random.key(1))
+    # One step, compiled as the rollout compiles it (op by op it takes several times longer).
+    act = jax.jit(lambda p, s, d, m, k: policy.act(p, env.PolicyInput(SIM, spec, s, d), m, k))
+    cmd, over, _ = act(policy.params, state, default, memory, jax.random.key(1))
     assert np.asarray(over).tolist() == [[True, True]]
     speed = np.asarray(cmd[..., 0])
     if rule == "turn":
@@ -75,16 +76,23 @@ def test_the_turn_rule_is_hj_pairwise_avoidance_and_the_stop_rule_is_never_worse
 
     spec, state, table, default = _shield_inputs()
     active = np.ones(default.shape[:2], bool)
-    x, v = H.pair_states(SIM, spec, state, table)
-    _, _, x_j = H.most_critical(x, v)
-    turn, guard = H.shield(SIM, spec, state, table, np.inf, default, active,
-                           H.SHIELD_RULES["turn"])
+
+    @jax.jit  # one program, as the rollout runs it (op by op it takes several times longer)
+    def rules(spec, state, table, default, active):
+        x, v = H.pair_states(SIM, spec, state, table)
+        _, _, x_j = H.most_critical(x, v)
+        turn, guard = H.shield(SIM, spec, state, table, np.inf, default, active,
+                               H.SHIELD_RULES["turn"])
+        stop, _ = H.shield(SIM, spec, state, table, np.inf, default, active)
+        return (turn, guard, stop, H.avoid_command(SIM, table, x_j),
+                hj.command_worst_values(table, x_j, SIM.profile))
+
+    turn, guard, stop, avoid, every = rules(spec, state, table, default, active)
     assert np.asarray(guard).all()  # eps = inf: the shield drives every robot
-    np.testing.assert_array_equal(np.asarray(turn), np.asarray(H.avoid_command(SIM, table, x_j)))
-    stop, _ = H.shield(SIM, spec, state, table, np.inf, default, active)
+    np.testing.assert_array_equal(np.asarray(turn), np.asarray(avoid))
     # Each robot's one-step worst case of every candidate against its most critical neighbour,
     # then of the command each rule drove (found among the candidates by its value).
-    every = np.asarray(hj.command_worst_values(table, x_j, SIM.profile))  # [B, N, 10]
+    every = np.asarray(every)  # [B, N, 10]
     cands = np.asarray(hj.STOP_COMMANDS) * np.array([SIM.profile.v_max, SIM.profile.w_max])
 
     def worst(cmd):

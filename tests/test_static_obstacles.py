@@ -18,14 +18,18 @@ SIM = SimConfig()
 QUIET = SimConfig(pos_noise=0.0, heading_noise=0.0)
 
 
+# Compiled once per configuration, as the rollout runs it (op by op it takes several times longer).
+_SHIELD = jax.jit(H.shield, static_argnums=0, static_argnames="static")
+
+
 def _shield_one(sim, starts, command, static):
     """The shield's (command, guard) for robot 0 of a pair whose robot 1 is frozen."""
     spec = make_spec(sim, starts, [[3, 0], [0, 0]], frozen=[False, True])
     state = env.reset(sim, spec, jax.random.key(0))
     policy = make_policy("lrcam-shield", sim)
     cmd = np.broadcast_to(np.asarray(command, np.float32), (1, 2, 2))
-    out, guard = H.shield(sim, spec, state, policy.params.table, policy.params.eps, cmd,
-                          state.status == env.TRAVELLING, static=static)
+    out, guard = _SHIELD(sim, spec, state, policy.params.table, policy.params.eps, cmd,
+                         state.status == env.TRAVELLING, static=static)
     return np.asarray(out)[0, 0], bool(np.asarray(guard)[0, 0])
 
 
