@@ -5,11 +5,21 @@ The cache is a fresh temporary folder made by the process that starts the run (p
 controller under xdist, whose workers and every ``lrcam`` subprocess inherit the variable) and
 removed when that process ends: a program compiled once (the same shapes in several files, a
 CLI run in a subprocess) is loaded, not compiled again, and no run sees an earlier run's cache.
-A ``JAX_COMPILATION_CACHE_DIR`` set by the caller is used as it is and kept."""
+A ``JAX_COMPILATION_CACHE_DIR`` set by the caller is used as it is and kept.
+
+XLA's optimizations are off (``JAX_DISABLE_MOST_OPTIMIZATIONS``, inherited by every ``lrcam``
+subprocess too): the suite is compile-bound (backend compilation was 800 of its 1390 worker-seconds
+with them on), and most programs it compiles run a few steps. Tests marked ``optimized`` (the HJ
+solves and the long rollouts, which run longer than they compile) turn them back on, fixtures
+included. Measured on this 2-core machine, whole suite: 698 s with optimizations everywhere,
+544 s with none (docs/performance.md, "The test suite"). The CLI and the library keep XLA's
+defaults; a caller's own setting of the variable is kept."""
 
 import os
 import shutil
 import tempfile
+
+import pytest
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault(
@@ -21,6 +31,8 @@ if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
     # Most of the suite's programs compile in well under JAX's default threshold of 1 s.
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+_NO_OPT = os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"].lower() in ("1", "true", "yes", "on")
 
 
 def pytest_unconfigure(config):
@@ -30,13 +42,35 @@ def pytest_unconfigure(config):
 
 
 # The files that keep a worker longest, longest first (seconds of one worker in a full run with
-# nothing else on the machine, `pytest --durations=80`: reproduce's quick run 210, then 140 down
-# to 50). They are handed out first (addopts' --no-loadscope-reorder keeps this order; xdist's
-# own order is by test count), so that none of them starts near the end and holds the run up.
+# nothing else on the machine, `pytest --durations=80`, XLA's optimizations on: reproduce's quick
+# run 210, then 140 down to 50; with them off, 120, then 58 down to 30). They are handed out
+# first (addopts' --no-loadscope-reorder keeps this order; xdist's own order is by test count),
+# so that none of them starts near the end and holds the run up.
 FIRST = ("test_reproduce.py", "test_training_scenes.py", "test_training.py",
          "test_lrcam_policy.py", "test_lrcam_teams.py", "test_training_shield.py",
          "test_training_groups.py", "test_lrcam_general.py", "test_env.py", "test_cluster.py",
          "test_suites.py", "test_scenes.py", "test_lrcam_gated.py")
+
+
+@pytest.hookimpl(wrapper=True, tryfirst=True)
+def pytest_runtest_setup(item):
+    """A test marked ``optimized`` (and the fixtures it sets up) compiles with XLA's
+    optimizations on; every other test as the run was started."""
+    import jax
+
+    if item.get_closest_marker("optimized") is not None:
+        jax.config.update("jax_disable_most_optimizations", False)
+    return (yield)
+
+
+@pytest.hookimpl(wrapper=True, trylast=True)
+def pytest_runtest_teardown(item, nextitem):
+    import jax
+
+    try:
+        return (yield)
+    finally:
+        jax.config.update("jax_disable_most_optimizations", _NO_OPT)
 
 
 def pytest_collection_modifyitems(config, items):

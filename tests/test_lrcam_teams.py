@@ -55,6 +55,7 @@ def _run_cells(policy, max_n: int) -> dict[str, tuple[float, float]]:
 # 3 could lock side by side until the time limit (docs/lrcam.md, "Training behind the shield":
 # v1 scored 0.994 on the scoreboard's circle of 3, v3 0.999; behind the shield's stop, 1.000),
 # so its success floor is 0.98.
+@pytest.mark.optimized  # runs longer than it compiles (tests/conftest.py)
 @pytest.mark.parametrize("checkpoint,floor", [
     (None, 0.98), ("lrcam_burger_circle.msgpack", 0.99), ("lrcam_burger_paper.msgpack", 0.99)],
     ids=["default", "circle", "paper"])

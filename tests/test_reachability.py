@@ -394,6 +394,7 @@ def closed_loop(table, safe_starts):
             "bang": (mind[n + k:], minv[n + k:])}
 
 
+@pytest.mark.optimized  # runs longer than it compiles (tests/conftest.py)
 def test_guarantee_no_collision_from_any_safe_start(closed_loop, safe_starts):
     assert len(safe_starts) >= 10_000
     for opponent in ("grad", "knows"):

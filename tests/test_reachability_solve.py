@@ -56,6 +56,7 @@ def no_warnings():
 # solving
 
 
+@pytest.mark.optimized  # runs longer than it compiles (tests/conftest.py)
 def test_51_and_101_solutions_agree(table51, cache):
     """Stated tolerance: max |V51 - V101| <= 0.03 over the box, mean <= 0.002, and the same
     sign wherever |V101| > 0.03. The 51^3 grid spacing is 0.06 m; the largest differences sit at
@@ -127,6 +128,7 @@ def test_solve_config_validation(kwargs, match):
         R.SolveConfig(**kwargs)
 
 
+@pytest.mark.optimized  # runs longer than it compiles (tests/conftest.py)
 def test_checkpoint_resumes_a_finished_solve(tmp_path):
     cfg = R.SolveConfig(shape=(SMALL,) * 3)
     ckpt = tmp_path / "ckpt.npz"
