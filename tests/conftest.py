@@ -1,5 +1,5 @@
-"""Test settings: JAX on the CPU with one XLA thread (as the CLI uses), set before JAX loads,
-and one persistent JAX compilation cache for the whole run.
+"""Test settings: JAX on the CPU with one XLA thread and the older CPU runtime (as the CLI
+uses), set before JAX loads, and one persistent JAX compilation cache for the whole run.
 
 The cache is a fresh temporary folder made by the process that starts the run (pytest's
 controller under xdist, whose workers and every ``lrcam`` subprocess inherit the variable) and
@@ -23,7 +23,8 @@ import pytest
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault(
-    "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+    "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1 "
+    "--xla_cpu_use_thunk_runtime=false"
 )
 _CACHE: str | None = None
 if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):

@@ -282,8 +282,7 @@ class Ros:
         self.env = dict(os.environ, ROS_MASTER_URI=f"http://localhost:{self.port}",
                         ROS_HOSTNAME="localhost", ROS_HOME=str(tmp / "home"),
                         ROS_LOG_DIR=str(tmp / "log"), PYTHONUNBUFFERED="1",
-                        JAX_PLATFORMS="cpu", XLA_FLAGS="--xla_cpu_multi_thread_eigen=false "
-                        "intra_op_parallelism_threads=1")
+                        JAX_PLATFORMS="cpu")  # XLA_FLAGS: the suite's (tests/conftest.py)
         self.env.pop("ROS_IP", None)
         self.procs: list[subprocess.Popen] = []
         self.logs: dict[str, Path] = {}

@@ -213,9 +213,7 @@ class Dds:
 
         self.tmp = tmp
         self.env = dict(os.environ, CYCLONEDDS_URI=LOOPBACK_CONFIG.as_uri(), ROS_DOMAIN_ID="7",
-                        PYTHONUNBUFFERED="1", JAX_PLATFORMS="cpu",
-                        XLA_FLAGS="--xla_cpu_multi_thread_eigen=false "
-                        "intra_op_parallelism_threads=1")
+                        PYTHONUNBUFFERED="1", JAX_PLATFORMS="cpu")  # XLA_FLAGS: the suite's
         os.environ["CYCLONEDDS_URI"] = self.env["CYCLONEDDS_URI"]
         self.wire = Wire(7)
         self.procs: dict[str, subprocess.Popen] = {}

@@ -9,12 +9,17 @@ from __future__ import annotations
 
 import os
 
-# Before JAX is imported: CPU only (no probing for accelerators), and one XLA CPU thread unless
-# the user says otherwise. On this class of machine (2 busy cores) one thread measured as fast as
-# the default for the simulator (see docs/performance.md), and it leaves a core for the rest.
+# Before JAX is imported: CPU only (no probing for accelerators), one XLA CPU thread and XLA's
+# older CPU runtime unless the user says otherwise. On this class of machine (2 busy cores) one
+# thread measured as fast as the default for the simulator, and it leaves a core for the rest;
+# the older runtime (instead of the thunk runtime) trains 1.4x faster and looks up HJ values
+# 1.4x faster, with the simulator, evaluations and the control step as fast as before and the
+# same results (docs/performance.md, "The machine"). jax is pinned: re-measure on an upgrade.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault(
-    "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+    "XLA_FLAGS",
+    "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1 "
+    "--xla_cpu_use_thunk_runtime=false",
 )
 
 import argparse  # noqa: E402
