@@ -11,9 +11,9 @@ XLA's optimizations are off (``JAX_DISABLE_MOST_OPTIMIZATIONS``, inherited by ev
 subprocess too): the suite is compile-bound (backend compilation was 800 of its 1390 worker-seconds
 with them on), and most programs it compiles run a few steps. Tests marked ``optimized`` (the HJ
 solves and the long rollouts, which run longer than they compile) turn them back on, fixtures
-included. Measured on this 2-core machine, whole suite: 698 s with optimizations everywhere,
-544 s with none (docs/performance.md, "The test suite"). The CLI and the library keep XLA's
-defaults; a caller's own setting of the variable is kept."""
+included. Measured on this 2-core machine, whole suite: 688 s with optimizations everywhere,
+544 s with none, 516 s with the marked tests on (docs/performance.md, "The test suite"). The CLI
+and the library keep XLA's optimizations; a caller's own setting of the variable is kept."""
 
 import os
 import shutil
