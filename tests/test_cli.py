@@ -87,19 +87,19 @@ def test_bench_sim_json(capsys):
 @pytest.mark.parametrize("given", [None, "--xla_cpu_enable_fast_math=false"])
 def test_the_cli_sets_its_xla_flags_only_where_the_user_has_none(given):
     """Unset: one XLA thread and the older CPU runtime (docs/performance.md, "XLA's CPU
-    runtime"), as the JSON of a benchmark records them; a user's own XLA_FLAGS are kept."""
+    runtime"), set when the command line loads (before it loads JAX); a user's own XLA_FLAGS
+    are kept."""
     import os
 
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     if given is not None:
         env["XLA_FLAGS"] = given
     proc = subprocess.run(
-        [sys.executable, "-m", "lrcam", "bench", "sim", "--agents", "2", "--envs", "4",
-         "--steps", "2", "--repeats", "1", "--no-vmas", "--json"],
+        [sys.executable, "-c", "import os; import lrcam.cli; print(os.environ['XLA_FLAGS'])"],
         capture_output=True, text=True, timeout=120, env=env,
     )
     assert proc.returncode == 0, proc.stderr
-    flags = json.loads(proc.stdout)["machine"]["xla_flags"]
+    flags = proc.stdout.strip()
     if given is None:
         assert flags.split() == ["--xla_cpu_multi_thread_eigen=false",
                                  "intra_op_parallelism_threads=1",
