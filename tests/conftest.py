@@ -21,11 +21,10 @@ import tempfile
 
 import pytest
 
+from lrcam import XLA_FLAGS  # imports nothing, so JAX is not loaded yet
+
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
-os.environ.setdefault(
-    "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1 "
-    "--xla_cpu_use_thunk_runtime=false"
-)
+os.environ.setdefault("XLA_FLAGS", XLA_FLAGS)
 _CACHE: str | None = None
 if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
     _CACHE = tempfile.mkdtemp(prefix="lrcam-tests-jax-")
@@ -33,7 +32,7 @@ if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
     # Most of the suite's programs compile in well under JAX's default threshold of 1 s.
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
-_NO_OPT = os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"].lower() in ("1", "true", "yes", "on")
+_RUN_SETTING = pytest.StashKey[bool]()
 
 
 def pytest_unconfigure(config):
@@ -56,22 +55,25 @@ FIRST = ("test_reproduce.py", "test_training_scenes.py", "test_training.py",
 @pytest.hookimpl(wrapper=True, tryfirst=True)
 def pytest_runtest_setup(item):
     """A test marked ``optimized`` (and the fixtures it sets up) compiles with XLA's
-    optimizations on; every other test as the run was started."""
+    optimizations on, until its teardown puts back the run's setting; every other test runs
+    with the run's setting."""
     import jax
 
     if item.get_closest_marker("optimized") is not None:
+        item.stash[_RUN_SETTING] = jax.config.read("jax_disable_most_optimizations")
         jax.config.update("jax_disable_most_optimizations", False)
     return (yield)
 
 
 @pytest.hookimpl(wrapper=True, trylast=True)
 def pytest_runtest_teardown(item, nextitem):
-    import jax
-
     try:
         return (yield)
     finally:
-        jax.config.update("jax_disable_most_optimizations", _NO_OPT)
+        if _RUN_SETTING in item.stash:
+            import jax
+
+            jax.config.update("jax_disable_most_optimizations", item.stash[_RUN_SETTING])
 
 
 def pytest_collection_modifyitems(config, items):

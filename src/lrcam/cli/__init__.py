@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import os
 
+from lrcam import XLA_FLAGS
+
 # Before JAX is imported: CPU only (no probing for accelerators), one XLA CPU thread and XLA's
 # older CPU runtime unless the user says otherwise. On this class of machine (2 busy cores) one
 # thread measured as fast as the default for the simulator, and it leaves a core for the rest;
@@ -16,11 +18,7 @@ import os
 # 1.4x faster, with the simulator, evaluations and the control step as fast as before and the
 # same results (docs/performance.md, "The machine"). jax is pinned: re-measure on an upgrade.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
-os.environ.setdefault(
-    "XLA_FLAGS",
-    "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1 "
-    "--xla_cpu_use_thunk_runtime=false",
-)
+os.environ.setdefault("XLA_FLAGS", XLA_FLAGS)
 
 import argparse  # noqa: E402
 import signal  # noqa: E402
