@@ -2,7 +2,8 @@
 
 A check of generality on scenes no training, validation or scoreboard row holds: eight layout
 families, 2 to 20 robots, starts and goals at least `--spacing` apart, some robots frozen, some
-following a path through one waypoint. The families (docs/lrcam.md, "A suite of layouts"):
+following a path through one waypoint. The families (docs/results/lrcam-history.md, "A suite
+of layouts"):
 
 - square: starts and goals uniform in a square (0.1 to 0.3 robots per m^2), facing the goal or not
 - swap: two facing lines exchange sides (goals mirrored, possibly shuffled along the line)

@@ -121,6 +121,9 @@ def loopback_netns(seconds: int = 600):
 
 
 ROOT = Path(__file__).resolve().parents[1]
+# Checkpoints only the tests use (the package ships the policies a user gets): the circle-trained
+# policy (the default before issue 14) and v3, the shipped default's starting point.
+FIXTURES = ROOT / "tests" / "fixtures"
 # Every test that starts Ray runs its Ray part through this script: a loopback-only network
 # namespace (and a PID namespace, so killing it ends every Ray process); see docs/cluster.md.
 LOOPBACK_NS = ROOT / "scripts" / "loopback-ns"

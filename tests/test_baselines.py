@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from helpers import make_spec
-from lrcam import env, scenarios
+from lrcam import env, protocol, scenarios
 from lrcam.config import SimConfig
 from lrcam.evaluation import evaluate, run_policy
 from lrcam.metrics import summarise
@@ -49,15 +49,14 @@ def test_none_collides_on_the_crossings(crossing):
     assert summarise(crossing, state).collision_rate > 0.5
 
 
-def test_one_step_rule_never_collides_where_bang_bang_does(crossing):
-    key = jax.random.key(0)
-    safe, _ = run_policy(make_policy("hj-pairwise", SIM), SIM, crossing, key)
-    chatter, _ = run_policy(make_policy("hj-pairwise", SIM, bang_bang=True), SIM, crossing, key)
-    s_safe, s_chatter = summarise(crossing, safe), summarise(crossing, chatter)
+def test_the_one_step_rule_never_collides_on_the_crossings(crossing):
+    """hj-pairwise's one-step rule keeps every crossing pair apart (the textbook law
+    w_max sign(...), which collides there at 10 Hz, is contrasted with it in
+    tests/test_reachability.py's closed loop)."""
+    safe, _ = run_policy(make_policy("hj-pairwise", SIM), SIM, crossing, jax.random.key(0))
+    s_safe = summarise(crossing, safe)
     assert s_safe.collision_rate == 0.0
     assert s_safe.min_separation_m > SIM.danger_radius
-    assert s_chatter.collision_rate > 0.0  # the textbook law at 10 Hz lets V drift into the tube
-    assert s_chatter.min_separation_m < SIM.danger_radius
 
 
 def test_pairwise_follows_the_default_exactly_when_everyone_is_far():
@@ -83,7 +82,7 @@ def test_hj_rule_turns_clockwise_at_full_rate_when_triggered():
     policy = make_policy("hj-rule", SIM)
     state = env.reset(SIM, spec, jax.random.key(0))
     default = env.default_commands(SIM, spec, state)
-    cmd, over, _ = policy.act(policy.params, env.PolicyInput(SIM, spec, state, default), (),
+    cmd, over, _ = policy.act(policy.params, protocol.PolicyInput(SIM, spec, state, default), (),
                               jax.random.key(1))
     assert np.asarray(over).tolist() == [[True, True]]
     assert np.allclose(np.asarray(cmd[0]), [[0.22, -2.84], [0.22, -2.84]])

@@ -113,7 +113,8 @@ def test_ros_settings_refuse_booleans_and_keep_typed_values():
         ros.non_negative("-1")
     with pytest.raises(ValueError, match="^must be a finite number, got nan$"):
         ros.number("nan")
-    assert ros.optional_gate("inf") == math.inf and ros.optional_gate("none") is None
+    gate = next(o for o in ros.TEAM if o.name == "gate").parse  # from lrcam.policy_options
+    assert gate("inf") == math.inf and gate("none") is None and gate("auto") is None
 
 
 def test_configs_use_the_checks():

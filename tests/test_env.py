@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from helpers import make_spec
-from lrcam import env, scenarios
+from lrcam import env, episodes, protocol, scenarios
 from lrcam.config import SimConfig
 from lrcam.env import ABSENT, COLLIDED, FROZEN, REACHED, SURVIVED, TIMEOUT, TRAVELLING
 from lrcam.metrics import summarise
@@ -20,8 +20,8 @@ KEY = jax.random.key(0)
 step = jax.jit(env.step, static_argnums=0)
 
 
-def run(spec, sim=SIM, record=True, policy=env.follow_default):
-    return env.run_episodes(sim, spec, KEY, policy=policy, record=record)
+def run(spec, sim=SIM, record=True, policy=protocol.follow_default):
+    return episodes.run_episodes(sim, spec, KEY, policy=policy, record=record)
 
 
 def test_head_on_collision_happens_on_the_step_the_gap_drops_below_d():
@@ -178,7 +178,7 @@ def test_a_batch_equals_its_episodes_run_alone():
     together, _ = run(spec, record=False)
     for k in (0, 3, 5):
         one = jax.tree_util.tree_map(lambda a, k=k: a[k : k + 1], spec)
-        alone, _ = env.rollout(SIM, one, KEY, num_steps=env.max_steps(SIM, spec))
+        alone, _ = episodes.rollout(SIM, one, KEY, num_steps=env.max_steps(SIM, spec))
         assert np.array_equal(np.asarray(alone.status[0]), np.asarray(together.status[k]))
         assert np.allclose(np.asarray(alone.pose[0]), np.asarray(together.pose[k]), atol=1e-5)
 
@@ -254,7 +254,7 @@ def test_six_robots_on_the_difficult_scenario_collide_with_default_controllers()
 def test_large_batches_and_teams_step():
     cfg = scenarios.make_config("difficult", num_agents=16, radius=3.0)
     spec = scenarios.sample(KEY, cfg, SIM, 4096)
-    state, _ = env.rollout(SIM, spec, KEY, num_steps=3)
+    state, _ = episodes.rollout(SIM, spec, KEY, num_steps=3)
     assert state.pose.shape == (4096, 16, 3)
     assert np.all(np.asarray(state.step) == 3)
 
@@ -269,11 +269,11 @@ def test_chunked_run_equals_one_scan_of_the_exact_length_for_a_stateful_policy()
     cfg = scenarios.make_config("moderate", num_agents=4)
     spec = scenarios.sample(KEY, cfg, SIM, 5)
     n_steps = env.max_steps(SIM, spec)
-    assert n_steps % env.ROLLOUT_CHUNK  # the last chunk runs past the limit
+    assert n_steps % episodes.ROLLOUT_CHUNK  # the last chunk runs past the limit
     pol = make_policy("lrcam", SIM)
-    a, ta = env.run_episodes(SIM, spec, KEY, policy=pol.act, record=True, params=pol.params,
+    a, ta = episodes.run_episodes(SIM, spec, KEY, policy=pol.act, record=True, params=pol.params,
                              policy_init=pol.init)
-    b, tb = env.rollout(SIM, spec, KEY, policy=pol.act, num_steps=n_steps, record=True,
+    b, tb = episodes.rollout(SIM, spec, KEY, policy=pol.act, num_steps=n_steps, record=True,
                         params=pol.params, policy_init=pol.init)
     assert ta.pose.shape == tb.pose.shape == (n_steps + 1, 5, 4, 3)
     assert np.array_equal(np.asarray(a.status), np.asarray(b.status))

@@ -1,9 +1,12 @@
-"""The package's layout stays as docs/architecture describes it: imports point down (no import
-circle, counting imports inside functions too), the learned agent sits below both its users,
-and no module or function grows past the size a reader can hold."""
+"""The package's layout stays as the README's "The pieces" draws it: imports point down (no import
+circle, counting imports inside functions too), the learned agent and the shield sit below both
+their users (the policies and training), and no module or function grows past the size a reader
+can hold."""
 
 import ast
 from pathlib import Path
+
+import pytest
 
 import lrcam
 
@@ -78,12 +81,15 @@ def test_the_circle_finder_finds_a_circle():
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == [["a", "b", "c", "a"]]
 
 
-def test_the_learned_agent_imports_neither_policies_nor_training():
+@pytest.mark.parametrize("package", ["lrcam.learned", "lrcam.shield"])
+def test_the_learned_agent_and_the_shield_import_neither_policies_nor_training(package):
     mods = _modules()
+    assert any(m.startswith(package + ".") for m in mods)
     for m, p in mods.items():
-        if m.startswith("lrcam.learned"):
+        if m.startswith(package):
             bad = {i for i in _imports(m, p, mods)
-                   if i.startswith(("lrcam.policies", "lrcam.training", "lrcam.cli"))}
+                   if i.startswith(("lrcam.policies", "lrcam.training", "lrcam.cli",
+                                    "lrcam.policy_options"))}
             assert not bad, f"{m} imports {sorted(bad)}"
 
 

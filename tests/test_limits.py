@@ -13,7 +13,7 @@ import jax
 import pytest
 
 from helpers import make_spec, read_until, start_lrcam
-from lrcam import env, scenarios
+from lrcam import env, episodes, scenarios
 from lrcam.cli import WATCHDOG_S, main
 from lrcam.config import SimConfig
 from lrcam.limits import MAX_AGENTS, MAX_EPISODE_STEPS
@@ -83,8 +83,8 @@ def test_a_recording_beyond_memory_is_refused_with_the_figure():
     steps = 10**13  # what a bound-free time limit asked for: 17 bytes a robot-step, twice
     with pytest.raises(ValueError, match=r"recording 1 episodes x 2 robots x 10,000,000,000,000 "
                        r"steps would need ~633,[0-9]{3}\.[0-9] GiB of memory, more than the"):
-        env.check_recording(spec, steps)
-    env.check_recording(spec, MAX_EPISODE_STEPS)  # 6.8 MB
+        episodes.check_recording(spec, steps)
+    episodes.check_recording(spec, MAX_EPISODE_STEPS)  # 6.8 MB
 
 
 

@@ -17,7 +17,8 @@ from lrcam.learned.checkpoint import load_policy_checkpoint
 from lrcam.learned.gated import block_rows, compacted
 from lrcam.learned.observation import frame
 from lrcam.policies import Policy
-from lrcam.policies.lrcam import make_policy, shipped_checkpoint
+from lrcam.policies.lrcam import from_network, shipped_checkpoint
+from lrcam.policy_options import LrcamOptions
 
 SIM = SimConfig()
 
@@ -27,7 +28,7 @@ def _reference_act(agent, params, inp, memory, key):
     sim, spec, state, default = inp
     fr = frame(agent.obs, sim, spec, state, params.table, agent.obs.slots(spec.num_agents))
     action, memory, _ = act_step(agent, params.net, fr, memory, key, greedy=True)
-    open_ = (fr.min_value < params.gate) & spec.filtered & (state.status == env.TRAVELLING)
+    open_ = (fr.min_value < params.gate.gate) & spec.filtered & (state.status == env.TRAVELLING)
     action = jnp.where(open_, action, env.FOLLOW)
     memory = memory._replace(actions=memory.actions.at[..., 0].set(action))
     command, overriding = env.commands_from_actions(sim, default, action)
@@ -38,7 +39,7 @@ def _reference_act(agent, params, inp, memory, key):
 def policies():
     agent, net, _ = load_policy_checkpoint(shipped_checkpoint())
     # Parked robots open both gates (the reference's gate reads every neighbour).
-    gated = make_policy(agent, net, SIM, gate_parked=True)
+    gated = from_network(agent, net, SIM, LrcamOptions(gate_parked=True).resolve({}))
 
     def init(params, sim, spec):
         return init_memory(agent, params.net, spec.num_envs, spec.num_agents)

@@ -33,8 +33,8 @@ def test_the_default_beats_none_and_meets_a_floor_off_the_circle(scenario, optio
 def test_the_shields_stop_keeps_a_robot_clear_of_five_that_do_not_cooperate():
     """The mixed-team cell: K = 1 on the circle of 6, the five others drive through the centre
     (`none`: the filtered robot always collides). The full-speed turns alone cannot always get
-    out of their way; with the stop the filtered robot never collides (docs/lrcam.md, "The
-    shield's stop")."""
+    out of their way; with the stop the filtered robot never collides
+    (docs/results/lrcam-history.md, "The shield's stop")."""
     cfg = scenarios.make_config("difficult", num_agents=6, num_filtered=1, filtered_random=True)
     rates = {}
     for rule in ("stop", "turn"):

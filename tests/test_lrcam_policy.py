@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from helpers import make_spec
-from lrcam import scenarios
+from lrcam import protocol, scenarios
 from lrcam.cli import main
 from lrcam.config import SimConfig
 from lrcam.evaluation import evaluate, run_policy
@@ -49,7 +49,7 @@ def test_shield_overrides_whenever_the_hj_value_is_low(rule):
     default = env.default_commands(SIM, spec, state)
     memory = policy.init(policy.params, SIM, spec)
     # One step, compiled as the rollout compiles it (op by op it takes several times longer).
-    act = jax.jit(lambda p, s, d, m, k: policy.act(p, env.PolicyInput(SIM, spec, s, d), m, k))
+    act = jax.jit(lambda p, s, d, m, k: policy.act(p, protocol.PolicyInput(SIM, spec, s, d), m, k))
     cmd, over, _ = act(policy.params, state, default, memory, jax.random.key(1))
     assert np.asarray(over).tolist() == [[True, True]]
     speed = np.asarray(cmd[..., 0])
@@ -72,28 +72,34 @@ def _shield_inputs(n=12, envs=8):
 
 def test_the_turn_rule_is_hj_pairwise_avoidance_and_the_stop_rule_is_never_worse():
     from lrcam import reachability as hj
-    from lrcam.policies import hj_common as H
+    from lrcam.policies.hj_common import avoid_command
+    from lrcam.shield import guard
+    from lrcam.shield.config import ShieldConfig
+    from lrcam.shield.frame import most_critical, pair_states
 
     spec, state, table, default = _shield_inputs()
     active = np.ones(default.shape[:2], bool)
 
     @jax.jit  # one program, as the rollout runs it (op by op it takes several times longer)
     def rules(spec, state, table, default, active):
-        x, v = H.pair_states(SIM, spec, state, table)
-        _, _, x_j = H.most_critical(x, v)
-        turn, guard = H.shield(SIM, spec, state, table, np.inf, default, active,
-                               H.SHIELD_RULES["turn"])
-        stop, _ = H.shield(SIM, spec, state, table, np.inf, default, active)
-        return (turn, guard, stop, H.avoid_command(SIM, table, x_j),
-                hj.command_worst_values(table, x_j, SIM.profile))
+        x, v = pair_states(SIM, spec, state, table)
+        _, _, x_j = most_critical(x, v)
+        turn, guarded = guard.apply(ShieldConfig("turn"), SIM, spec, state, table, np.inf,
+                                    default, active)
+        stop, _ = guard.apply(ShieldConfig("stop", static_obstacles=False), SIM, spec, state,
+                              table, np.inf, default, active)
+        return (turn, guarded, stop, avoid_command(SIM, table, x_j),
+                hj.command_worst_values(table, x_j, SIM.profile, SIM.dt,
+                                        guard.rule_commands("stop")))
 
-    turn, guard, stop, avoid, every = rules(spec, state, table, default, active)
-    assert np.asarray(guard).all()  # eps = inf: the shield drives every robot
+    turn, guarded, stop, avoid, every = rules(spec, state, table, default, active)
+    assert np.asarray(guarded).all()  # eps = inf: the shield drives every robot
     np.testing.assert_array_equal(np.asarray(turn), np.asarray(avoid))
     # Each robot's one-step worst case of every candidate against its most critical neighbour,
     # then of the command each rule drove (found among the candidates by its value).
     every = np.asarray(every)  # [B, N, 10]
-    cands = np.asarray(hj.STOP_COMMANDS) * np.array([SIM.profile.v_max, SIM.profile.w_max])
+    scale = np.array([SIM.profile.v_max, SIM.profile.w_max])
+    cands = np.asarray(guard.rule_commands("stop")) * scale
 
     def worst(cmd):
         match = np.all(np.isclose(np.asarray(cmd)[..., None, :], cands), axis=-1)
@@ -121,9 +127,12 @@ def test_partial_adoption_reports_both_groups(tmp_path, capsys):
     assert np.asarray(traj.overriding)[..., :2].any()
 
 
-def test_the_old_partial_adoption_option_is_refused_with_its_new_name():
-    with pytest.raises(ValueError, match="now the scenario option num_filtered"):
-        make_policy("lrcam", SIM, lrcam_agents=2)
+def test_a_misspelled_or_unknown_option_is_refused_with_its_name():
+    with pytest.raises(ValueError, match=r"unknown option 'gat' for policy 'lrcam' \(known: "
+                       r"checkpoint, shield, top_k,"):
+        make_policy("lrcam", SIM, gat=0.2)
+    with pytest.raises(ValueError, match="unknown option 'lrcam_agents' for policy 'lrcam'"):
+        make_policy("lrcam", SIM, lrcam_agents=2)  # now the scenario's num_filtered
     with pytest.raises(ValueError, match="shield_rule must be one of stop, turn, got 'brake'"):
         make_policy("lrcam", SIM, shield_rule="brake")
 
@@ -231,8 +240,8 @@ def test_a_network_that_circles_hands_the_robot_to_its_default_for_a_while():
     (the actions it remembers read "followed"), then opens again. The rule is replayed here
     from the remembered actions alone."""
     from lrcam import env
-    from lrcam.env import PolicyInput
-    from lrcam.policies.lrcam import CIRCLE_PAUSE_S
+    from lrcam.protocol import PolicyInput
+    from lrcam.shield.gate import CIRCLE_PAUSE_S
 
     turns = 0.5
     policy = make_policy("lrcam", SIM, circle_turns=turns)

@@ -10,9 +10,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from helpers import FIXTURES
 from lrcam import scenarios
 from lrcam.config import SimConfig
 from lrcam.evaluation import run_policy
+from lrcam.io import data_path
 from lrcam.learned.agent import max_team_size
 from lrcam.learned.checkpoint import load_policy_checkpoint
 from lrcam.metrics import summarise
@@ -52,16 +54,17 @@ def _run_cells(policy, max_n: int) -> dict[str, tuple[float, float]]:
 
 
 # The default (trained behind the shield) never collides here, but two robots of a circle of
-# 3 could lock side by side until the time limit (docs/lrcam.md, "Training behind the shield":
+# 3 could lock side by side until the time limit (docs/results/lrcam-history.md, "Training
+# behind the shield":
 # v1 scored 0.994 on the scoreboard's circle of 3, v3 0.999; behind the shield's stop, 1.000),
 # so its success floor is 0.98.
 @pytest.mark.optimized  # runs longer than it compiles (tests/conftest.py)
 @pytest.mark.parametrize("checkpoint,floor", [
-    (None, 0.98), ("lrcam_burger_circle.msgpack", 0.99), ("lrcam_burger_paper.msgpack", 0.99)],
+    (None, 0.98), (FIXTURES / "lrcam_burger_circle.msgpack", 0.99),
+    (data_path("lrcam_burger_paper.msgpack"), 0.99)],
     ids=["default", "circle", "paper"])
 def test_shipped_policy_avoids_at_every_team_size_from_a_pair(checkpoint, floor):
-    path = shipped_checkpoint() if checkpoint is None else shipped_checkpoint().with_name(
-        checkpoint)
+    path = shipped_checkpoint() if checkpoint is None else checkpoint
     policy = make_policy("lrcam", SIM, checkpoint=str(path))
     max_n = max_team_size(load_policy_checkpoint(path)[0])
     assert max_n >= 6

@@ -9,20 +9,21 @@ import numpy as np
 import pytest
 
 from helpers import make_spec
-from lrcam import env, scenarios
+from lrcam import env, protocol, scenarios
 from lrcam.config import PROFILES, SimConfig
 from lrcam.env import COLLIDED, FROZEN, REACHED, TIMEOUT, TRAVELLING
 from lrcam.evaluation import run_policy
 from lrcam.metrics import summarise
 from lrcam.policies import make_policy, register_policy
-from lrcam.policies.orca import OrcaConfig, make_orca, make_orca_full_speed
+from lrcam.policies.orca import make_orca, make_orca_full_speed
+from lrcam.policy_options import OrcaConfig, OrcaFullSpeedConfig
 
 SIM = SimConfig()
 KEY = jax.random.key(0)
 B_RANDOM, N_RANDOM = 64, 6
 
-register_policy("orca", make_orca)
-register_policy("orca-full-speed", make_orca_full_speed)
+register_policy("orca", make_orca, OrcaConfig)
+register_policy("orca-full-speed", make_orca_full_speed, OrcaFullSpeedConfig)
 
 
 def run(name, spec, sim=SIM, record=False, **options):
@@ -75,7 +76,7 @@ def test_commands_respect_the_profile_over_many_random_states():
             state = state._replace(pose=jnp.asarray(pose, jnp.float32),
                                    status=jnp.asarray(status, jnp.int32),
                                    key=jax.random.fold_in(KEY, t))
-            inp = env.PolicyInput(sim, spec, state, jnp.asarray(default, jnp.float32))
+            inp = protocol.PolicyInput(sim, spec, state, jnp.asarray(default, jnp.float32))
             command, overriding, _ = policy.act(None, inp, (), KEY)
             command, overriding = np.asarray(command), np.asarray(overriding)
             assert command.shape == (b, n, 2) and overriding.shape == (b, n)
@@ -127,7 +128,7 @@ def test_four_robots_crossing_a_circle_collide_less_than_without_orca():
 
 def test_bad_options_are_one_line_value_errors():
     with pytest.raises(ValueError, match="unknown option"):
-        make_orca(SIM, horizon=2.0)
+        make_policy("orca", SIM, horizon=2.0)
     with pytest.raises(ValueError, match="time_horizon"):
         OrcaConfig(time_horizon=0.0)
     with pytest.raises(ValueError, match="static_as"):

@@ -14,6 +14,7 @@ from pettingzoo.test import parallel_api_test
 
 from helpers import make_spec
 from lrcam import env as lenv
+from lrcam import episodes
 from lrcam.config import SimConfig
 from lrcam.dynamics import relative_state
 from lrcam.interfaces import LrcamParallelEnv
@@ -130,7 +131,7 @@ def test_zero_actions_reproduce_the_batched_simulator() -> None:
         _, _, term, trunc, _ = env.step({a: 0 for a in env.agents})
         steps += 1
         finished_at.update({a: steps for a in term if term[a] or trunc[a]})
-    ref, _ = lenv.run_episodes(env.sim, spec, jax.random.key(0))
+    ref, _ = episodes.run_episodes(env.sim, spec, jax.random.key(0))
     ours = env.sim_state
     np.testing.assert_array_equal(np.asarray(ours.status), np.asarray(ref.status))
     np.testing.assert_allclose(np.asarray(ours.pose), np.asarray(ref.pose), atol=1e-5)

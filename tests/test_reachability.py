@@ -284,7 +284,7 @@ def test_command_worst_values_of_a_stop_against_closed_form_arcs(table):
     rng = np.random.default_rng(19)
     x = box_states(rng, 400, e=1.2).astype(np.float64)
     commands = ((0.0, 0.0), (0.0, 1.0), (0.0, -1.0))
-    got = np.asarray(R.command_worst_values(table, jnp.asarray(x, jnp.float32), BURGER,
+    got = np.asarray(R.command_worst_values(table, jnp.asarray(x, jnp.float32), BURGER, DT_S,
                                             commands=commands))
     want = np.full((len(x), len(commands)), np.inf)
     for b in (-W, 0.0, W):  # j's arc, closed form (b = 0: a straight line)
@@ -302,21 +302,6 @@ def test_command_worst_values_of_a_stop_against_closed_form_arcs(table):
             v = np.asarray(R.values(table, jnp.asarray(rel, jnp.float32)))
             want[:, k] = np.minimum(want[:, k], v)
     np.testing.assert_allclose(got, want, atol=2e-5)
-
-
-def test_filter_is_least_restrictive_and_batched_over_pairs(table):
-    rng = np.random.default_rng(10)
-    x = jnp.asarray(box_states(rng, 6 * 4 * 4).reshape(6, 4, 4, 3))
-    default = jnp.asarray(rng.uniform(-1, 1, (6, 4, 4, 2)), jnp.float32)
-    cmd, over = R.hj_filter(table, x, default, BURGER, table.eps)
-    assert cmd.shape == (6, 4, 4, 2) and over.shape == (6, 4, 4)
-    v = np.asarray(R.values(table, x))
-    over = np.asarray(over)
-    assert np.array_equal(over, v <= table.eps) and over.any() and (~over).any()
-    np.testing.assert_array_equal(np.asarray(cmd)[~over], np.asarray(default)[~over])
-    np.testing.assert_allclose(np.asarray(cmd)[over][:, 0], V)
-    np.testing.assert_allclose(np.asarray(cmd)[over][:, 1],
-                               np.asarray(R.avoid_turn(table, x, BURGER))[over])
 
 
 # ------------------------------------------------------------------------------------------------
@@ -349,10 +334,8 @@ def pair_rollout(table, x0, bang_bang, knows, steps):
         x = relative_state(pi, pj)
         v = R.values(table, x)
         w_default = jnp.clip(4.0 * jnp.arctan2(x[:, 1], x[:, 0]), -W, W)
-        cmd, _ = R.hj_filter(table, x, jnp.stack([jnp.full_like(v, V), w_default], -1), BURGER,
-                             eps)
-        wi = jnp.where(bang_bang, jnp.where(v <= eps, R.optimal_turn(table, x, W), w_default),
-                       cmd[:, 1])
+        avoid = jnp.where(bang_bang, R.optimal_turn(table, x, W), R.avoid_turn(table, x, BURGER))
+        wi = jnp.where(v <= eps, avoid, w_default)  # the filter: least restrictive above eps
         nxt = R.relative_step(x[:, None, :], wi[:, None], OPP[None, :], V, DT_S)
         wj = jnp.where(knows, OPP[jnp.argmin(R.values(table, nxt), -1)],
                        R.worst_case_turn(table, x, W))

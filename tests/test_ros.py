@@ -113,7 +113,7 @@ def test_settings_flag_beats_parameter_beats_default():
     assert settings.resolve(settings.TEAM, {})["shield_rule"] is None
     with pytest.raises(ValueError, match=r"--shield-rule: must be one of stop, turn, got 'brake'"):
         settings.resolve(settings.TEAM, {"shield_rule": "brake"})
-    with pytest.raises(ValueError, match=r"--gate: expected a positive number or inf, got '0'"):
+    with pytest.raises(ValueError, match=r"--gate: must be a positive number or inf, got 0"):
         settings.resolve(settings.TEAM, {"gate": "0"})
     with pytest.raises(ValueError, match=r"--tau: must be a positive number, got -1"):
         settings.resolve(settings.TEAM, {"tau": "-1"})  # hj-rule would never act in time

@@ -271,12 +271,13 @@ def test_a_resume_uses_the_runs_own_config_and_refuses_another(saved_run, tmp_pa
 def test_a_boolean_is_never_a_number_in_the_ros_settings():
     from lrcam.ros import settings as S
 
-    numeric = (S.positive, S.non_negative, S.number, S.optional_positive,
-               S.optional_gate)
+    numeric = (S.positive, S.non_negative, S.number, S.optional_positive)
+    policy_numeric = {"eps", "tau", "top_k", "horizon", "gate", "circle_turns"}
+    assert policy_numeric <= {o.name for o in S.POLICY}
     checked = 0
     for table in (S.TEAM, S.GOALS, S.SIM):
-        for opt in (o for o in table if o.parse in numeric):
-            with pytest.raises(ValueError, match=rf"^ROS parameter ~{opt.name}: expected a .*"
+        for opt in (o for o in table if o.parse in numeric or o.name in policy_numeric):
+            with pytest.raises(ValueError, match=rf"^ROS parameter ~{opt.name}: expected an? .*"
                                                  "got True$"):
                 S.resolve(table, {}, lambda name, o=opt: True if name == o.name else S.MISSING)
             checked += 1

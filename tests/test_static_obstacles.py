@@ -11,15 +11,17 @@ from lrcam import env, scenarios
 from lrcam.config import SimConfig
 from lrcam.dynamics import unicycle_step
 from lrcam.evaluation import run_policy
-from lrcam.policies import hj_common as H
 from lrcam.policies import make_policy
+from lrcam.shield import guard
+from lrcam.shield.config import ShieldConfig
+from lrcam.shield.static import static_bound
 
 SIM = SimConfig()
 QUIET = SimConfig(pos_noise=0.0, heading_noise=0.0)
 
 
 # Compiled once per configuration, as the rollout runs it (op by op it takes several times longer).
-_SHIELD = jax.jit(H.shield, static_argnums=0, static_argnames="static")
+_SHIELD = jax.jit(guard.apply, static_argnums=(0, 1))
 
 
 def _shield_one(sim, starts, command, static):
@@ -28,15 +30,15 @@ def _shield_one(sim, starts, command, static):
     state = env.reset(sim, spec, jax.random.key(0))
     policy = make_policy("lrcam-shield", sim)
     cmd = np.broadcast_to(np.asarray(command, np.float32), (1, 2, 2))
-    out, guard = _SHIELD(sim, spec, state, policy.params.table, policy.params.eps, cmd,
-                         state.status == env.TRAVELLING, static=static)
-    return np.asarray(out)[0, 0], bool(np.asarray(guard)[0, 0])
+    out, guarded = _SHIELD(ShieldConfig("stop", static), sim, spec, state, policy.params.table,
+                           policy.params.eps, cmd, state.status == env.TRAVELLING)
+    return np.asarray(out)[0, 0], bool(np.asarray(guarded)[0, 0])
 
 
 def test_the_shield_acts_only_when_the_command_would_touch_a_stationary_robot():
     v = QUIET.profile.v_max
     d = QUIET.danger_radius
-    bound = H.static_bound(QUIET)  # noise-free: d and one step's travel (0.022 m)
+    bound = static_bound(QUIET)  # noise-free: d and one step's travel (0.022 m)
     assert bound == pytest.approx(d + v * QUIET.dt)
     ahead = [[0, 0, 0], [d + 0.01, 0, 0]]  # one step at v_max would end 0.012 m inside d
     out, guard = _shield_one(QUIET, ahead, [v, 0.0], static=True)
@@ -78,9 +80,9 @@ def test_a_gap_too_narrow_to_pass_is_a_wall_not_a_pocket():
     """Two frozen robots 0.66 m apart: a gap the robot could squeeze through (more than 2 d)
     but the shield never lets it (less than twice its bound). The robot goes round them, on
     every noise draw, and never into the gap, where the goal's pull held it against both discs
-    until it timed out (docs/lrcam.md, "Stationary neighbours")."""
+    until it timed out (docs/results/lrcam-history.md, "Stationary neighbours")."""
     half = 0.33
-    assert SIM.danger_radius < half < H.static_bound(SIM)
+    assert SIM.danger_radius < half < static_bound(SIM)
     starts = [[0, 0, 0], [1.5, half, 0], [1.5, -half, 0]]
     spec = make_spec(SIM, starts, [[3, 0.6], [0, 0], [0, 0]], frozen=[False, True, True])
     policy = make_policy("lrcam", SIM)
@@ -99,8 +101,8 @@ def test_no_robot_ever_touches_a_stationary_one():
     """Every step of 32 noisy episodes of a dense square with 4 frozen robots (and the parked
     ones): a robot that travelled on the step ends it at least d from every robot that stood
     (frozen, parked, or a wreck). The shield keeps 4 sigma of the noise on top
-    (:func:`lrcam.policies.hj_common.static_bound`)."""
-    assert H.static_bound(SIM) == pytest.approx(SIM.danger_radius + 4 * SIM.pos_noise)
+    (:func:`lrcam.shield.static.static_bound`)."""
+    assert static_bound(SIM) == pytest.approx(SIM.danger_radius + 4 * SIM.pos_noise)
     cfg = scenarios.make_config("random", num_agents=12, preset="dense", num_frozen=4)
     spec = scenarios.sample(jax.random.key(11), cfg, SIM, 32)
     policy = make_policy("lrcam", SIM, static_obstacles=True)

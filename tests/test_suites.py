@@ -4,7 +4,6 @@ change nothing; and the failure records of ``--failures DIR``."""
 
 import json
 import math
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -16,11 +15,12 @@ from lrcam import reachability as hj
 from lrcam.cli import main
 from lrcam.config import SimConfig
 from lrcam.controllers import controller_id
-from lrcam.env import follow_default
 from lrcam.failures import FailureRecorder
 from lrcam.policies import Policy, hj_pairwise
-from lrcam.policies.hj_common import load_hj
+from lrcam.policy_options import LrcamOptions
+from lrcam.protocol import follow_default
 from lrcam.scenarios.base import finish_spec, pad_waypoints
+from lrcam.shield.frame import load_hj
 from lrcam.suites import evaluate_suite, find_files
 
 SIM = SimConfig()
@@ -225,19 +225,16 @@ def test_failures_name_the_robots_partners_and_outcomes_of_a_crash(tmp_path, cap
     assert not quiet.exists() or not list(quiet.iterdir())
 
 
-class GatedParams(NamedTuple):
-    gate: jax.Array
-
-
 def test_gate_and_mixed_team_fields_against_the_value_along_the_path(tmp_path):
-    """A policy whose params carry LR-CAM's gate (the default controllers act), in a suite of a
+    """A policy with LR-CAM's gate in its options (the default controllers act), in a suite of a
     mixed team: robot 2's approach of the frozen robot is a straight line, so when its value
     fell below the gate follows from V along that line; only robot 0 runs the safety layer
     (--filtered 1), so robot 0's partner is 'not filtered' and robot 1's is 'travelling'."""
     crash = tmp_path / "crash.toml"
     crash.write_text(CRASH)
     gate = 0.3
-    policy = Policy("none-gated", follow_default, GatedParams(jnp.float32(gate)))
+    policy = Policy("none-gated", follow_default,
+                    options=LrcamOptions(gate=gate, gate_parked=True).resolve({}))
     recorder = FailureRecorder(policy, SIM, tmp_path / "fail", max_records=1)
     evaluate_suite(policy, [crash], SIM, trials=2, repeats=1, progress=False, num_filtered=1,
                    on_batch=recorder)
@@ -266,19 +263,14 @@ def test_gate_and_mixed_team_fields_against_the_value_along_the_path(tmp_path):
     assert by[2]["turn_rate_last_1s"] == pytest.approx([0.0] * 10, abs=1e-3)
 
 
-class ParkedGateParams(NamedTuple):
-    gate: jax.Array
-    gate_parked: jax.Array
-
-
 @pytest.mark.parametrize("gate_parked", [True, False])
 def test_the_gate_fields_skip_parked_robots_as_the_policy_does(tmp_path, gate_parked):
     """Robot 5 drives into robot 4, parked at its goal, with every other robot 3 m away or
     more: its gate opens before the crash only where parked robots open it."""
     crash = tmp_path / "crash.toml"
     crash.write_text(CRASH)
-    params = ParkedGateParams(jnp.float32(0.3), jnp.bool_(gate_parked))
-    recorder = FailureRecorder(Policy("none-gated", follow_default, params), SIM,
+    opts = LrcamOptions(gate=0.3, gate_parked=gate_parked).resolve({})
+    recorder = FailureRecorder(Policy("none-gated", follow_default, options=opts), SIM,
                                tmp_path / "fail", max_records=1)
     evaluate_suite(recorder.policy, [crash], SIM, trials=1, repeats=1, progress=False,
                    on_batch=recorder)

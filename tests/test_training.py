@@ -106,7 +106,8 @@ def test_a_short_training_run_on_three_robots_raises_the_success_rate(tmp_path):
     from lrcam import scenarios
     from lrcam.config import SimConfig
     from lrcam.evaluation import evaluate
-    from lrcam.policies.lrcam import make_policy
+    from lrcam.policies.lrcam import from_network
+    from lrcam.policy_options import LrcamOptions
 
     sim = SimConfig()
     cfg = dataclasses.replace(TINY, scenarios=("moderate",), iterations=20,
@@ -122,8 +123,9 @@ def test_a_short_training_run_on_three_robots_raises_the_success_rate(tmp_path):
     episodes = scenarios.make_config("moderate", num_agents=3)
 
     def success(params):
-        r = evaluate(make_policy(agent, params, sim, gate=math.inf), "moderate", episodes, sim,
-                     trials=64, repeats=1, seed=123, progress=False)
+        policy = from_network(agent, params, sim, LrcamOptions(gate=math.inf).resolve({}))
+        r = evaluate(policy, "moderate", episodes, sim, trials=64, repeats=1, seed=123,
+                     progress=False)
         return r.stat("success_rate")["mean"]
 
     before, after = success(untrained), success(trained)

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from lrcam.config import SimConfig
-from lrcam.policies.hj_common import load_hj
 from lrcam.rewards import RewardConfig
+from lrcam.shield.frame import load_hj
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.loop import sample_tasks, tasks_of, team_groups
 from lrcam.training.ppo import MiniBatch, gae, mean_task_loss, split_tasks

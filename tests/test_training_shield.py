@@ -10,18 +10,20 @@ import jax
 import numpy as np
 import pytest
 
-from helpers import ROOT
+from helpers import FIXTURES, ROOT
 from lrcam import env, scenarios
 from lrcam import reachability as hj
 from lrcam.config import SimConfig
 from lrcam.evaluation import run_policy
 from lrcam.learned.checkpoint import load_policy_checkpoint, save_policy
-from lrcam.policies.lrcam import make, shipped_checkpoint, trained_behind_shield
+from lrcam.policies import make_policy
+from lrcam.policies.lrcam import shipped_checkpoint
+from lrcam.policy_options import trained_behind_shield
 from lrcam.rewards import RewardConfig
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import TrainConfig, differences, load_config
 from lrcam.training.ppo import MiniBatch, loss_fn
-from lrcam.training.rollout import Shield, collect, start
+from lrcam.training.rollout import TrainingShield, collect, start
 
 PAIRS = TrainConfig(agents=(2,), scenarios=("crossing",), shield=True)
 
@@ -44,7 +46,7 @@ def head_on():
                            jax.random.key(2), 200, shield=shield)
         return jax.tree_util.tree_map(np.asarray, batch)
 
-    return eps, run(None), run(Shield(eps, 0.0)), run(Shield(eps, -3.0))
+    return eps, run(None), run(TrainingShield(eps, 0.0)), run(TrainingShield(eps, -3.0))
 
 
 def test_behind_the_shield_head_on_pairs_never_collide(head_on):
@@ -110,7 +112,7 @@ def test_shielded_steps_train_the_actor_only_with_shield_actor(head_on):
 
 def test_a_network_trained_behind_the_shield_is_deployed_behind_it(tmp_path):
     sim = SimConfig()
-    circle = str(shipped_checkpoint().with_name("lrcam_burger_circle.msgpack"))
+    circle = str(FIXTURES / "lrcam_burger_circle.msgpack")
     agent, params, meta = load_policy_checkpoint(circle)
     shielded = tmp_path / "shielded.msgpack"
     save_policy(shielded, agent, params, meta["profile"], {**meta["info"], "shield": True})
@@ -123,6 +125,9 @@ def test_a_network_trained_behind_the_shield_is_deployed_behind_it(tmp_path):
         state, _ = run_policy(policy, sim, spec, jax.random.key(8))
         return np.asarray(state.stats.override_steps)
 
+    def make(sim, **options):
+        return make_policy("lrcam", sim, **options)
+
     as_trained = make(sim, checkpoint=str(shielded))
     assert as_trained.name == "lrcam"
     assert (overrides(as_trained) == overrides(make(sim, checkpoint=circle, shield=True))).all()
@@ -131,7 +136,7 @@ def test_a_network_trained_behind_the_shield_is_deployed_behind_it(tmp_path):
     # The shipped default is such a network.
     assert trained_behind_shield(load_policy_checkpoint(shipped_checkpoint())[2])
     with pytest.raises(ValueError, match="shield must be true or false, got 'yes'"):
-        make(sim, shield="yes")
+        make_policy("lrcam", sim, shield="yes")
 
 
 def test_the_shipped_recipe_is_the_config_the_default_was_trained_with():
@@ -142,8 +147,8 @@ def test_the_shipped_recipe_is_the_config_the_default_was_trained_with():
     assert Path(trained_with).name == "v4_config.toml"
     finetune = load_config(ROOT / "configs" / "general_shield_finetune.toml")
     assert finetune == load_config(ROOT / trained_with)
-    assert Path(init).name == "lrcam_burger_v3.msgpack"
-    first = load_policy_checkpoint(ROOT / init)[2]["info"]["run"].split(",")[0]
+    assert Path(init).name == "lrcam_burger_v3.msgpack"  # kept with the tests' fixtures
+    first = load_policy_checkpoint(FIXTURES / Path(init).name)[2]["info"]["run"].split(",")[0]
     assert Path(first).name == "v3_config.toml"
     recipe = load_config(ROOT / "configs" / "general_shield.toml")
     assert recipe == load_config(ROOT / first)

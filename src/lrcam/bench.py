@@ -22,7 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lrcam import env, reachability, scenarios
+from lrcam import episodes, reachability, scenarios
+from lrcam.angles import wrap_angle
 from lrcam.checks import positive_int
 from lrcam.config import PROFILES, SimConfig
 from lrcam.control import ControlStep
@@ -107,7 +108,7 @@ def bench_sim(
     key = jax.random.key(1)
 
     def run() -> None:
-        state, _ = env.rollout(sim, spec, key, num_steps=num_steps)
+        state, _ = episodes.rollout(sim, spec, key, num_steps=num_steps)
         jax.block_until_ready(state.pose)
 
     timing = time_calls(run, repeats)  # the warm-up call compiles
@@ -333,7 +334,7 @@ def bench_ticks(sim: SimConfig, policy: str, robots: int, ticks: int = 300,
     team = TeamFilter(sim, names, policy, policy_options=policy_options)
     ang = 2 * np.pi * np.arange(robots) / robots
     pose = np.stack([radius * np.cos(ang), radius * np.sin(ang), ang + np.pi], axis=1)
-    pose[:, 2] = (pose[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    pose[:, 2] = wrap_angle(pose[:, 2])
     dt = sim.dt
     t = 0.0
     results: list[TickResult] = []

@@ -25,8 +25,9 @@ import numpy as np
 from lrcam import reachability as hj
 from lrcam.checks import positive_int
 from lrcam.config import SimConfig
-from lrcam.env import FROZEN, TRAVELLING, EnvState, EpisodeStats, PolicyInput
+from lrcam.env import FROZEN, TRAVELLING, EnvState, EpisodeStats
 from lrcam.policies import make_policy
+from lrcam.protocol import PolicyInput
 from lrcam.scenarios.base import finish_spec
 
 

@@ -23,10 +23,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import Array
 
-
-def wrap_angle(angle: Array) -> Array:
-    """Wrap angles to [-pi, pi)."""
-    return (angle + jnp.pi) % (2 * jnp.pi) - jnp.pi
+from lrcam.angles import wrap_angle
 
 
 def unicycle_step(pose: Array, v: Array, w: Array, dt: float) -> Array:

@@ -19,9 +19,10 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from lrcam import env, scenarios
+from lrcam import env, episodes, protocol, scenarios
 from lrcam.config import SimConfig
-from lrcam.env import EnvState, Trajectory
+from lrcam.env import EnvState
+from lrcam.episodes import Trajectory
 from lrcam.limits import MAX_AGENTS
 from lrcam.metrics import Summary, summarise
 from lrcam.policies import Policy
@@ -40,7 +41,7 @@ __all__ = ["MAX_AGENTS", "METRICS", "EvalResult", "evaluate", "format_markdown",
            "repeat_keys", "run_policy"]
 
 
-class Batch(NamedTuple):
+class EvaluatedBatch(NamedTuple):
     """One batch an evaluation ran, with what it takes to run any of its episodes again: the
     same spec rows and rollout key (and, where the batch has them, the same per-episode noise
     keys) give the same episodes.
@@ -63,7 +64,7 @@ class Batch(NamedTuple):
     labels: list[dict[str, Any]] | None = None
 
 
-BatchHook = Callable[[Batch], None]
+BatchHook = Callable[[EvaluatedBatch], None]
 
 
 def run_policy(
@@ -76,9 +77,9 @@ def run_policy(
     noise_keys: jax.Array | None = None,
 ) -> tuple[EnvState, Trajectory | None]:
     """Run every episode of ``spec`` to its time limit under ``policy``; ``noise_keys`` [B]: one
-    observation-noise key per episode (see :func:`lrcam.env.run_episodes`)."""
+    observation-noise key per episode (see :func:`lrcam.episodes.run_episodes`)."""
     if policy.jittable:
-        return env.run_episodes(sim, spec, key, policy=policy.act, record=record,
+        return episodes.run_episodes(sim, spec, key, policy=policy.act, record=record,
                                 params=policy.params, policy_init=policy.init,
                                 noise_keys=noise_keys)
     return _run_host(policy, sim, spec, key, record, progress, noise_keys)
@@ -95,21 +96,22 @@ def _run_host(
 ) -> tuple[EnvState, Trajectory | None]:
     """A Python loop over steps for policies that call out of JAX (HiGHS, ORCA): each step is
     waited for (Ctrl-C acts between steps), and the loop stops once no robot travels, with the
-    recording padded as :func:`lrcam.env.run_episodes` pads it."""
+    recording padded as :func:`lrcam.episodes.run_episodes` pads it."""
     if policy.reset is not None:
         policy.reset(sim, spec)
     key, reset_key = jax.random.split(key)
     state = env.reset(sim, spec, reset_key if noise_keys is None else noise_keys)
     total = env.max_steps(sim, spec)
     if record:
-        env.check_recording(spec, total)
+        episodes.check_recording(spec, total)
     memory = policy.init(policy.params, sim, spec)
     poses, overs, statuses = [np.asarray(state.pose)], [], [np.asarray(state.status)]
     for t in range(total):
         key, sub = jax.random.split(key)
         default = env.default_commands_jit(sim, spec, state)
-        inp = env.PolicyInput(sim, spec, state, default)
-        command, overriding, memory = env.policy_step(policy.act, policy.params, inp, memory, sub)
+        inp = protocol.PolicyInput(sim, spec, state, default)
+        command, overriding, memory = protocol.policy_step(policy.act, policy.params, inp,
+                                                           memory, sub)
         travelling = np.asarray(state.status) == env.TRAVELLING
         state, info = env.step_jit(sim, spec, state, command, overriding)
         if record:
@@ -126,7 +128,7 @@ def _run_host(
         overs.append(np.zeros(spec.present.shape, bool))
         poses.append(poses[-1])
         statuses.append(statuses[-1])
-    pose, over, status = env.pad_trajectory((np.stack(poses), np.stack(overs),
+    pose, over, status = episodes.pad_trajectory((np.stack(poses), np.stack(overs),
                                              np.stack(statuses)), total)
     return state, Trajectory(jnp.asarray(pose), jnp.asarray(over), jnp.asarray(status))
 
@@ -237,7 +239,7 @@ def evaluate(
             state, _ = run_policy(policy, sim, spec, k_run)
             summaries.append(summarise(spec, state))
             if on_batch is not None:
-                on_batch(Batch(r, spec, state, k_run))
+                on_batch(EvaluatedBatch(r, spec, state, k_run))
             if mixed:
                 filtered = np.asarray(spec.filtered)
                 groups["filtered"].append(summarise(spec, state, filtered))

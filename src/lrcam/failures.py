@@ -42,10 +42,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from lrcam import reachability as hj
+from lrcam.angles import wrap_angle
 from lrcam.config import SimConfig
 from lrcam.dynamics import pairwise_relative_states
 from lrcam.env import (
-    ABSENT,
     COLLIDED,
     FROZEN,
     REACHED,
@@ -53,12 +53,16 @@ from lrcam.env import (
     TIMEOUT,
     TRAVELLING,
     EnvState,
-    Trajectory,
+    arena_of,
+    neighbour_mask,
 )
-from lrcam.evaluation import Batch, run_policy
+from lrcam.episodes import Trajectory
+from lrcam.evaluation import EvaluatedBatch, run_policy
 from lrcam.io import atomic_write_json as write_json
 from lrcam.policies import Policy
+from lrcam.policy_options import LrcamOptions
 from lrcam.scenarios.base import EpisodeSpec
+from lrcam.shield.gate import gate_value
 
 DEFAULT_MAX = 20
 LAST_S = 1.0  # the window before a failure that a record describes [s]
@@ -89,7 +93,7 @@ class FailureRecorder:
         self.failing = 0  # failing episodes seen, recorded or not
         self._table: hj.ValueTable | None = None
 
-    def __call__(self, batch: Batch) -> None:
+    def __call__(self, batch: EvaluatedBatch) -> None:
         rows = np.flatnonzero(failing_episodes(batch.state))
         self.failing += len(rows)
         rows = rows[: self.max_records - len(self.records)]
@@ -100,7 +104,7 @@ class FailureRecorder:
             reproduced = _same_outcome(batch.state, np.array([row]), state, np.array([p]))
             self._write(batch, int(row), spec, traj, int(p), reproduced)
 
-    def _rerun(self, batch: Batch, rows: np.ndarray
+    def _rerun(self, batch: EvaluatedBatch, rows: np.ndarray
                ) -> tuple[EpisodeSpec, EnvState, Trajectory, np.ndarray]:
         """(spec, final state, trajectory, where ``rows`` are in them) of the recorded rerun."""
         if batch.noise_keys is not None:
@@ -115,7 +119,7 @@ class FailureRecorder:
         assert traj is not None
         return sub, state, traj, pos
 
-    def _write(self, batch: Batch, row: int, spec: EpisodeSpec, traj: Trajectory, e: int,
+    def _write(self, batch: EvaluatedBatch, row: int, spec: EpisodeSpec, traj: Trajectory, e: int,
                reproduced: bool) -> None:
         from lrcam import plotting
 
@@ -156,16 +160,15 @@ class FailureRecorder:
         pose = np.asarray(traj.pose[:, e], np.float64)  # [T+1, N, 3]
         status = np.asarray(traj.status[:, e])  # [T+1, N]
         over = np.asarray(traj.overriding[:, e])  # [T, N]
-        values = self._values(pose, status, bool(np.asarray(spec.stop_and_stay)[e]))
+        stay = np.asarray(spec.stop_and_stay)[e]  # a numpy bool
+        values = self._values(pose, status, stay)
         filtered = self._filtered(spec, e)
-        gate = getattr(self.policy.params, "gate", None)
-        gate = None if gate is None else float(gate)
-        skip = np.zeros(status.shape, bool)
-        if gate is not None and not bool(getattr(self.policy.params, "gate_parked", True)):
-            skip |= (status == REACHED) & bool(np.asarray(spec.stop_and_stay)[e])
-        if gate is not None and not bool(getattr(self.policy.params, "gate_frozen", True)):
-            skip |= status == FROZEN
-        gate_values = np.where(skip[:, None, :], np.inf, values)
+        opts = self.policy.options
+        gate = float(np.float32(opts.gate)) if isinstance(opts, LrcamOptions) else None
+        if gate is not None:  # who opens the gate: its one home, lrcam.shield.gate
+            parked = (status == REACHED) & stay
+            gate_v = np.asarray(gate_value(values, status, parked, opts.gate_parked,
+                                           opts.gate_frozen()), np.float64)
         window = max(1, round(LAST_S / sim.dt))
         out = []
         final = status[-1]
@@ -183,7 +186,7 @@ class FailureRecorder:
                 "value_at_last_decision": _num(v_i[k - 1]),
                 "overriding_last_1s": [bool(x) for x in over[lo:k, i]],
                 "turn_rate_last_1s": [round(float(w), 4)
-                                      for w in _wrap(heading) / sim.dt],
+                                      for w in wrap_angle(heading) / sim.dt],
             }
             if final[i] == COLLIDED:
                 rec["partners"] = self._partners(pose, status, over, values, filtered, i, k, lo)
@@ -191,7 +194,7 @@ class FailureRecorder:
                 rec["distance_to_goal_m"] = _num(
                     np.linalg.norm(pose[k, i, :2] - np.asarray(spec.goal[e, i], np.float64)))
             if gate is not None:
-                rec.update(_gate(gate_values[:, i].min(axis=-1), over[:, i], gate, lo, k, sim.dt))
+                rec.update(_gate(gate_v[:, i], over[:, i], gate, lo, k, sim.dt))
             out.append(rec)
         return out
 
@@ -218,18 +221,16 @@ class FailureRecorder:
             })
         return out
 
-    def _values(self, pose: np.ndarray, status: np.ndarray, stop_and_stay: bool) -> np.ndarray:
+    def _values(self, pose: np.ndarray, status: np.ndarray, stop_and_stay: np.bool_
+                ) -> np.ndarray:
         """V_ij [T+1, N, N] on true poses, +inf where j is not an obstacle in the arena for i
-        (env.in_arena) and on the diagonal."""
+        (:func:`lrcam.env.arena_of`) and on the diagonal."""
         if self._table is None:
             self._table = hj.load_table(self.sim.profile, self.sim.danger_radius)
         p32 = jnp.asarray(pose, jnp.float32)
         x = pairwise_relative_states(p32, p32)
         v = np.asarray(hj.values(self._table, x), np.float64)
-        left = (status == REACHED) & (not stop_and_stay)
-        arena = (status != ABSENT) & ~left
-        n = pose.shape[1]
-        mask = arena[:, None, :] & ~np.eye(n, dtype=bool)
+        mask = neighbour_mask(arena_of(status, stop_and_stay))
         return np.where(mask, v, np.inf)
 
     def finish(self) -> dict[str, Any] | None:
@@ -273,11 +274,6 @@ def _gate(v_i: np.ndarray, over_i: np.ndarray, gate: float, lo: int, k: int, dt:
         "first_override_s_before": (round((k - start - int(overrides[0])) * dt, 6)
                                     if overrides.size else None),
     }
-
-
-def _wrap(angle: np.ndarray) -> np.ndarray:
-    """Angles into [-pi, pi)."""
-    return (angle + np.pi) % (2 * np.pi) - np.pi
 
 
 def _num(x: Any) -> float | None:

@@ -18,7 +18,8 @@ from matplotlib.colors import to_rgba  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
 from lrcam.config import SimConfig  # noqa: E402
-from lrcam.env import ABSENT, COLLIDED, FROZEN, Trajectory  # noqa: E402
+from lrcam.env import ABSENT, COLLIDED, FROZEN  # noqa: E402
+from lrcam.episodes import Trajectory
 from lrcam.io import atomic_write, read_jsonl  # noqa: E402
 from lrcam.scenarios.base import EpisodeSpec  # noqa: E402
 

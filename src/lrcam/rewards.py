@@ -44,7 +44,7 @@ class RewardConfig:
     scale: float = 0.01
     # Beyond the paper: added to every step that does not follow the default, whatever is near
     # (0 = the paper's reward). Without it, circling next to a neighbour until the time limit
-    # costs nothing (docs/lrcam.md, "Training behind the shield").
+    # costs nothing (docs/results/lrcam-history.md, "Training behind the shield").
     override_cost: float = 0.0
 
 

@@ -35,8 +35,8 @@ from lrcam.config import SimConfig
 from lrcam.controllers import WANDERER
 from lrcam.evaluation import (
     METRICS,
-    Batch,
     BatchHook,
+    EvaluatedBatch,
     cell,
     metric_block,
     repeat_keys,
@@ -264,7 +264,7 @@ def evaluate_suite(
                 for g, mask in _group_masks(spec, groups):
                     _add(totals, g, tally(spec, state, mask))
                 if on_batch is not None:
-                    on_batch(Batch(r, spec, state, k_run, keys, b.labels()))
+                    on_batch(EvaluatedBatch(r, spec, state, k_run, keys, b.labels()))
                 bar.update(1)
             pooled.append(totals["all"].summary())
             for g in groups:

@@ -39,7 +39,7 @@ class Parser(argparse.ArgumentParser):
 # argument types
 
 
-def _argument(parse: Callable[[str], T], text: str) -> T:
+def argument(parse: Callable[[str], T], text: str) -> T:
     """``parse(text)`` with its ValueError as argparse's usage error (argparse would otherwise
     replace the message with "invalid ... value")."""
     try:
@@ -49,24 +49,24 @@ def _argument(parse: Callable[[str], T], text: str) -> T:
 
 
 def positive_int(text: str) -> int:
-    return _argument(lambda t: checks.positive_int(checks.read_int(t)), text)
+    return argument(lambda t: checks.positive_int(checks.read_int(t)), text)
 
 
 def seed_value(text: str) -> int:
-    return _argument(lambda t: checks.seed(checks.read_int(t)), text)
+    return argument(lambda t: checks.seed(checks.read_int(t)), text)
 
 
 def positive_float(text: str) -> float:
-    return _argument(lambda t: checks.positive_float(checks.read_number(t)), text)
+    return argument(lambda t: checks.positive_float(checks.read_number(t)), text)
 
 
 def non_negative_float(text: str) -> float:
-    return _argument(lambda t: checks.non_negative_float(checks.read_number(t)), text)
+    return argument(lambda t: checks.non_negative_float(checks.read_number(t)), text)
 
 
 def positive_float_or_inf(text: str) -> float:
     """A positive number or inf (the LR-CAM gate, --circle-turns: inf turns it off)."""
-    return _argument(
+    return argument(
         lambda t: checks.positive_or_inf(checks.read_number(t, "a number or inf")), text
     )
 
@@ -129,11 +129,10 @@ def add_scenario_args(p: argparse.ArgumentParser, team_sizes: bool = False) -> N
                    help="random: default controllers drawn per robot and episode from "
                    "goal,path,wanderer (goal)")
     g.add_argument("--frozen", type=int, default=0, help="robots that never move (0)")
-    g.add_argument("--filtered", "--lrcam-agents", dest="filtered", type=int, default=None,
+    g.add_argument("--filtered", dest="filtered", type=int, default=None,
                    help="mixed team: only K of the moving robots run the safety layer (robots "
                    "0..K-1 unless --filtered-random), the others follow their default "
-                   "controller and do not cooperate; any policy (default: all robots; "
-                   "--lrcam-agents is its old name)")
+                   "controller and do not cooperate; any policy (default: all robots)")
     g.add_argument("--filtered-random", action="store_true",
                    help="draw the K filtered robots at random per episode")
     g.add_argument("--no-stop-and-stay", action="store_true",

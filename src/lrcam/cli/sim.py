@@ -19,9 +19,6 @@ from lrcam.cli.common import (
     check_custom,
     check_output,
     check_team,
-    non_negative_float,
-    positive_float,
-    positive_float_or_inf,
     positive_int,
     scenario_config,
     sim_config,
@@ -69,58 +66,59 @@ def register(sub: Any) -> None:
     p.set_defaults(func=cmd_compare)
 
 
+def _policy_options() -> list[tuple[Any, Any, list[str]]]:
+    """(field, OptionSpec, the policies that take it) of every policy option with a flag, in
+    the order of :data:`lrcam.policy_options.OPTIONS` (one flag per name)."""
+    from lrcam.options import option_fields
+    from lrcam.policy_options import OPTIONS
+
+    found: dict[str, tuple[Any, Any, list[str]]] = {}
+    for policy, cls in OPTIONS.items():
+        for f, spec in option_fields(cls):
+            found.setdefault(f.name, (f, spec, []))[2].append(policy)
+    return list(found.values())
+
+
 def add_policy_args(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("policy options")
-    g.add_argument("--checkpoint", help="lrcam / lrcam-shield: policy checkpoint (default: the "
-                   "one shipped in the package)")
-    g.add_argument("--top-k", type=int, default=None,
-                   help="lrcam: observe only the K most critical neighbours")
-    g.add_argument("--horizon", type=non_negative_float, default=None,
-                   help="lrcam: observe only neighbours whose safety value is at most this "
-                   "(0 = every neighbour; default: the checkpoint's)")
-    g.add_argument("--gate", type=positive_float_or_inf, default=None,
-                   help="lrcam: override only while the smallest safety value is below this "
-                   "(0.3; inf = the bare network)")
-    g.add_argument("--gate-parked", action="store_const", const=True, default=None,
-                   help="lrcam: let parked robots (at their goal, staying) open the gate too, "
-                   "as in training (default: only robots that may still move open it)")
-    g.add_argument("--static-obstacles", choices=("on", "off"), default=None,
-                   help="lrcam behind its shield: robots that will not move again (parked, "
-                   "frozen, wrecks) are the shield's obstacles, not air3d players, and frozen "
-                   "ones do not open the gate (default: on, behind the stop rule)")
-    g.add_argument("--circle-turns", type=positive_float_or_inf, default=None,
-                   help="lrcam behind its shield: a robot its network has turned this many "
-                   "full turns without a break is driven by its default, behind the shield, "
-                   "for 2 s (default: 2; inf = never)")
-    g.add_argument("--shield-rule", choices=("stop", "turn"), default=None,
-                   help="lrcam behind its shield: stop (the default: the full-speed turns, or "
-                   "stopped turning in place) or turn (the full-speed turns only, the rule the "
-                   "default was trained behind)")
-    g.add_argument("--tau", type=positive_float, default=None,
-                   help="hj-rule: turn while the smallest safety value is at or below this "
-                   "(a positive number; 0.3)")
+    """One flag per policy option (:mod:`lrcam.policy_options`), its help from the field."""
+    from lrcam.options import flag
+
+    g = p.add_argument_group("policy options (docs/lrcam.md has the table)")
+    for f, spec, _ in _policy_options():
+        default = "" if f.default in (None, False) else f" (default: {f.default})"
+        kwargs: dict[str, Any] = {"dest": f.name, "default": None, "help": spec.help + default}
+        if f.default is False and spec.choices is None:
+            kwargs.update(action="store_const", const=True)
+        elif spec.choices is not None:
+            kwargs["choices"] = spec.choices
+        else:
+            kwargs["type"] = _reader(spec.read)
+        g.add_argument(flag(f.name), **kwargs)
+
+
+def _reader(read: Any) -> Any:
+    """An argparse type from an option's reader (its ValueError as argparse's usage error)."""
+    from lrcam.cli.common import argument
+
+    return lambda text: argument(read, text)
 
 
 def _policy(name: str, sim: Any, args: argparse.Namespace) -> Any:
+    """The policy ``--policy NAME`` with the policy options given; an option of another policy
+    is one line naming the policies that take it."""
+    from lrcam.options import flag
     from lrcam.policies import make_policy
+    from lrcam.policy_options import OPTIONS
 
     options: dict[str, Any] = {}
-    for opt in ("checkpoint", "top_k", "horizon", "gate", "gate_parked", "shield_rule", "tau",
-                "static_obstacles", "circle_turns"):
-        value = getattr(args, opt, None)
-        if value is not None:
-            options[opt] = value
-    lrcam_only = {"checkpoint", "top_k", "horizon", "gate", "gate_parked", "shield_rule",
-                  "static_obstacles", "circle_turns"}
-    if name not in ("lrcam", "lrcam-shield") and lrcam_only & set(options):
-        bad = sorted(lrcam_only & set(options))[0].replace("_", "-")
-        raise CliError(f"--{bad} applies to --policy lrcam or lrcam-shield, not {name!r}")
-    if "static_obstacles" in options:
-        options["static_obstacles"] = options["static_obstacles"] == "on"
-    if name != "hj-rule" and "tau" in options:
-        raise CliError(f"--tau applies to --policy hj-rule, not {name!r}")
-    if options.get("top_k", 1) < 1:
-        raise CliError(f"--top-k must be >= 1, got {options['top_k']}")
+    for f, spec, users in _policy_options():
+        value = getattr(args, f.name, None)
+        if value is None:
+            continue
+        if name in OPTIONS and name not in users:
+            raise CliError(f"{flag(f.name)} applies to --policy {' or '.join(users)}, "
+                           f"not {name!r}")
+        options[f.name] = spec.read(value) if spec.choices is not None else value
     return make_policy(name, sim, **options)
 
 

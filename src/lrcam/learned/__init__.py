@@ -6,5 +6,5 @@
 - :mod:`~lrcam.learned.agent`: the acting core (memory of latents and actions, one decision);
 - :mod:`~lrcam.learned.checkpoint`: policy checkpoints (msgpack, validated on read).
 
-Reasons and measurements: docs/lrcam.md.
+Reasons and measurements: docs/results/lrcam-history.md.
 """

@@ -3,7 +3,7 @@
 Per robot and step: encode the frame to z, keep the last ``history`` latents and
 ``action_history`` actions (the :class:`Memory`), form Z (paper eq. for Z), and pick 0 (follow
 the default controller), 1 (turn left) or 2 (turn right). :func:`act_step` samples while
-training and acts greedily when deployed. Reasons: docs/lrcam.md.
+training and acts greedily when deployed. Reasons: docs/results/lrcam-history.md.
 """
 
 from __future__ import annotations
@@ -17,10 +17,6 @@ from jax import Array
 from lrcam import rng
 from lrcam.learned.model import Networks, Params, augment
 from lrcam.learned.observation import NUM_FEATURES, Frame, ObservationConfig
-
-# Deployed, the network may override only while min_j V_ij < DEFAULT_GATE. Chosen on the
-# validation seeds (10007), never on the evaluation seeds: see docs/lrcam.md.
-DEFAULT_GATE = 0.3
 
 
 class Memory(NamedTuple):

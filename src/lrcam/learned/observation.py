@@ -13,7 +13,7 @@ skips them without touching its state, so padding never changes the encoding of 
 A frame has at least two slots, and a robot with a *single* neighbour in view (a pair, or a team
 whose others have left) lists that neighbour twice, so the LSTM never reads a lone neighbour
 from its zero state, an input no training with 2+ neighbours covers (the cause, the fix and the
-measurements: docs/lrcam.md, "A single neighbour").
+measurements: docs/results/lrcam-history.md, "A single neighbour").
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Every policy has one call, so they are interchangeable in simulate, evaluate, compare and the
 ROS node: ``act(params, inp, memory, key) -> (command [B, N, 2], overriding [B, N], memory)``
-with ``inp`` a :class:`lrcam.env.PolicyInput` (sim, spec, state, default commands) and
+with ``inp`` a :class:`lrcam.protocol.PolicyInput` (sim, spec, state, default commands) and
 ``memory`` made by ``init(params, sim, spec)`` (``()`` for a policy that keeps nothing).
 
 - A *jittable* policy is a pure JAX function; the rollout runs it inside one ``lax.scan`` with
@@ -13,12 +13,15 @@ with ``inp`` a :class:`lrcam.env.PolicyInput` (sim, spec, state, default command
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 from lrcam.config import SimConfig
-from lrcam.env import PolicyFn, PolicyInit, follow_default, no_memory
+from lrcam.options import build
+from lrcam.policy_options import OPTIONS, NoOptions
+from lrcam.protocol import PolicyFn, PolicyInit, follow_default, no_memory
 from lrcam.scenarios.base import EpisodeSpec
 
 
@@ -29,11 +32,13 @@ class Policy:
     Attributes:
         name: registry name (shown in tables).
         act: ``(params, inp, memory, key) -> (command [B,N,2], overriding [B,N], memory)``
-            (:data:`lrcam.env.PolicyFn`); host policies may return numpy arrays.
+            (:data:`lrcam.protocol.PolicyFn`); host policies may return numpy arrays.
         params: pytree handed to ``act`` (None for parameter-free policies).
         jittable: ``act`` is pure JAX and may be compiled into the rollout.
         reset: host policies only: called with ``(sim, spec)`` before each batch of episodes.
         init: ``(params, sim, spec) -> memory`` before the first step (default: no memory).
+        options: the options it was made with, every default filled in (an instance of its
+            class in :data:`lrcam.policy_options.OPTIONS`; None where a factory gives none).
     """
 
     name: str
@@ -42,23 +47,25 @@ class Policy:
     jittable: bool = True
     reset: Callable[[SimConfig, EpisodeSpec], None] | None = None
     init: PolicyInit = no_memory
+    options: Any = None
 
 
-PolicyFactory = Callable[..., Policy]
+# A factory: (simulator settings, the policy's options: an instance of its OPTIONS class) -> Policy.
+PolicyFactory = Callable[[SimConfig, Any], Policy]
 
 
-def _none(sim: SimConfig, **options: Any) -> Policy:
+def _none(sim: SimConfig, opts: NoOptions) -> Policy:
     return Policy("none", follow_default)
 
 
 def _lazy(module: str, factory_name: str = "make") -> PolicyFactory:
     """A factory that imports its policy module on first use (keeps `lrcam --help` fast)."""
 
-    def factory(sim: SimConfig, **options: Any) -> Policy:
+    def factory(sim: SimConfig, opts: Any) -> Policy:
         import importlib
 
         mod = importlib.import_module(f"lrcam.policies.{module}")
-        made: Policy = getattr(mod, factory_name)(sim, **options)
+        made: Policy = getattr(mod, factory_name)(sim, opts)
         return made
 
     return factory
@@ -76,8 +83,11 @@ REGISTRY: dict[str, PolicyFactory] = {
 }
 
 
-def register_policy(name: str, factory: PolicyFactory) -> None:
+def register_policy(name: str, factory: PolicyFactory, options: type = NoOptions) -> None:
+    """Add a policy: ``factory(sim, opts)`` with ``opts`` an instance of the frozen dataclass
+    ``options`` (its fields are the policy's keyword options)."""
     REGISTRY[name] = factory
+    OPTIONS[name] = options
 
 
 def policy_names() -> list[str]:
@@ -85,7 +95,11 @@ def policy_names() -> list[str]:
 
 
 def make_policy(name: str, sim: SimConfig, **options: Any) -> Policy:
-    """Build a policy by name for the given simulator settings (options: policy-specific)."""
+    """Build a policy by name for the given simulator settings. ``options`` are the fields of
+    its options class (:data:`lrcam.policy_options.OPTIONS`); any other name is refused with one
+    line naming it."""
     if name not in REGISTRY:
         raise ValueError(f"unknown policy {name!r} (known: {', '.join(REGISTRY)})")
-    return REGISTRY[name](sim, **options)
+    opts = build(OPTIONS[name], options, f"policy {name!r}")
+    made = REGISTRY[name](sim, opts)
+    return made if made.options is not None else dataclasses.replace(made, options=opts)

@@ -27,10 +27,13 @@ from jax import Array
 
 from lrcam import reachability as hj
 from lrcam.config import SimConfig
-from lrcam.env import TRAVELLING, EnvState, PolicyInput
+from lrcam.env import TRAVELLING, EnvState
 from lrcam.policies import Policy
-from lrcam.policies.hj_common import HJParams, load_hj, pair_states
+from lrcam.policies.hj_common import HJParams
+from lrcam.policy_options import HJOptions
+from lrcam.protocol import PolicyInput
 from lrcam.scenarios.base import EpisodeSpec
+from lrcam.shield.frame import load_hj, pair_states
 
 NO_ASSIGNMENT = -1
 
@@ -205,11 +208,9 @@ class MipPolicy:
         return np.where((assign < 0) & c.any(axis=1), nearest, assign)
 
 
-def make(sim: SimConfig, eps: float | None = None, **_: Any) -> Policy:
-    """Options: ``eps`` (default: the table's one-step margin for sim.dt)."""
+def make(sim: SimConfig, opts: HJOptions) -> Policy:
+    """``opts.eps``: default, the table's one-step margin for sim.dt."""
     table, eps0 = load_hj(sim)
     host = MipPolicy()
-    params = HJParams(table, eps0 if eps is None else float(eps))
+    params = HJParams(table, eps0 if opts.eps is None else opts.eps)
     return Policy("hj-mip", host.act, params, jittable=False)
-
-

@@ -8,29 +8,30 @@ robot avoiding one neighbour may turn into another.
 
 from __future__ import annotations
 
-from functools import partial
 from typing import Any
 
 import jax.numpy as jnp
 from jax import Array
 
 from lrcam.config import SimConfig
-from lrcam.env import TRAVELLING, PolicyInput
+from lrcam.env import TRAVELLING
 from lrcam.policies import Policy
-from lrcam.policies.hj_common import HJParams, avoid_command, load_hj, most_critical, pair_states
+from lrcam.policies.hj_common import HJParams, avoid_command
+from lrcam.policy_options import HJOptions
+from lrcam.protocol import PolicyInput
+from lrcam.shield.frame import load_hj, most_critical, pair_states
 
 
-def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array, bang_bang: bool = False
+def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
         ) -> tuple[Array, Array, Any]:
     x, v = pair_states(inp.sim, inp.spec, inp.state, params.table)
     _, v_min, x_j = most_critical(x, v)
     overriding = (v_min <= params.eps) & (inp.state.status == TRAVELLING)
-    safe = avoid_command(inp.sim, params.table, x_j, bang_bang)
+    safe = avoid_command(inp.sim, params.table, x_j)
     return jnp.where(overriding[..., None], safe, inp.default), overriding, memory
 
 
-def make(sim: SimConfig, eps: float | None = None, bang_bang: bool = False, **_: Any) -> Policy:
-    """Options: ``eps`` (default: the table's one-step margin for sim.dt), ``bang_bang``."""
+def make(sim: SimConfig, opts: HJOptions) -> Policy:
+    """``opts.eps``: default, the table's one-step margin for sim.dt."""
     table, eps0 = load_hj(sim)
-    fn = partial(act, bang_bang=True) if bang_bang else act
-    return Policy("hj-pairwise", fn, HJParams(table, eps0 if eps is None else float(eps)))
+    return Policy("hj-pairwise", act, HJParams(table, eps0 if opts.eps is None else opts.eps))

@@ -6,7 +6,8 @@ Because everyone turns the same way, two robots in conflict rotate around each o
 mirroring each other into a deadlock. It is the simple answer a reviewer will ask LR-CAM to beat.
 
 tau trades safety for restrictiveness; the default comes from the sweep reported in
-docs/baselines.md (``lrcam evaluate --policy hj-rule --tau ...``).
+docs/baselines.md (``lrcam evaluate --policy hj-rule --tau ...``;
+:class:`lrcam.policy_options.HJRuleOptions`).
 """
 
 from __future__ import annotations
@@ -16,15 +17,13 @@ from typing import Any
 import jax.numpy as jnp
 from jax import Array
 
-from lrcam.checks import positive_float
 from lrcam.config import SimConfig
-from lrcam.env import TRAVELLING, PolicyInput
+from lrcam.env import TRAVELLING
 from lrcam.policies import Policy
-from lrcam.policies.hj_common import HJParams, load_hj, pair_states
-
-# Value units [m]. Swept over 0.1..0.5 on the tuning seed 777 (100 trials x 2 repeats): 0.3 had
-# the highest mean success over difficult N = 6 and 8 (0.985, 0.777); see docs/baselines.md.
-DEFAULT_TAU = 0.3
+from lrcam.policies.hj_common import HJParams
+from lrcam.policy_options import HJRuleOptions
+from lrcam.protocol import PolicyInput
+from lrcam.shield.frame import load_hj, pair_states
 
 
 def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
@@ -36,10 +35,7 @@ def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
     return jnp.where(overriding[..., None], turn, default), overriding, memory
 
 
-def make(sim: SimConfig, tau: float | None = None, **_: Any) -> Policy:
-    """Options: ``tau``, the value at or below which the robot turns (default DEFAULT_TAU): a
-    finite number > 0 (at tau <= 0 the rule would act only once the pair is already inside the
-    danger set, i.e. never in time)."""
-    tau = DEFAULT_TAU if tau is None else positive_float(tau, "tau")
+def make(sim: SimConfig, opts: HJRuleOptions) -> Policy:
+    """``opts.tau``: the value at or below which the robot turns (:class:`HJRuleOptions`)."""
     table, _eps = load_hj(sim)
-    return Policy("hj-rule", act, HJParams(table, tau))
+    return Policy("hj-rule", act, HJParams(table, opts.tau))

@@ -7,7 +7,7 @@ agents whose preferred velocity is what their default command implies, the other
 (zero-velocity agents, or polygons with ``static_as="obstacle"``). ORCA's velocity becomes
 ``(v, w)`` within the profile's limits; a robot overrides only when that differs from its default
 by more than ``tol_v`` / ``tol_w``, and a robot with nobody within ORCA's reach gets its default
-without a call into ORCA. :class:`OrcaConfig` holds the options and their defaults.
+without a call into ORCA. Its options and their defaults: :class:`lrcam.policy_options.OrcaConfig`.
 
 The unicycle conversion, the reasons for each default (sweeps on seeds 777/778), the speed-up of
 keeping one ``RVOSimulator`` per episode and the caveats of a holonomic method on Dubins cars are
@@ -17,7 +17,6 @@ in docs/baselines.md ("`orca`: how it is built and why").
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
 from functools import partial
 from typing import Any
 
@@ -27,16 +26,16 @@ import numpy as np
 import pyrvo
 
 from lrcam import env
-from lrcam.checks import boolean
+from lrcam.angles import wrap_angle
 from lrcam.config import SimConfig
-from lrcam.env import TRAVELLING, PolicyInput
+from lrcam.env import TRAVELLING
 from lrcam.policies import Policy
+from lrcam.policy_options import OrcaConfig, OrcaFullSpeedConfig
+from lrcam.protocol import PolicyInput
 from lrcam.scenarios.base import EpisodeSpec
 
-_STATIC_AS = ("obstacle", "agent")
 # ORCA velocities shorter than this count as "stop" (no direction to turn to) [m/s].
 _MIN_SPEED = 1e-6
-
 
 
 @partial(jax.jit, static_argnums=0)
@@ -45,61 +44,6 @@ def _view(sim: SimConfig, spec: EpisodeSpec, state: env.EnvState) -> tuple[jax.A
     in the arena [B, N]. Whom a robot counts as a neighbour then follows env.neighbour_mask on
     the host, where the distances stay in float64 beside ORCA's own geometry."""
     return env.observe(sim, state), env.in_arena(state.status, spec)
-
-
-@dataclass(frozen=True)
-class OrcaConfig:
-    """Options of the ``orca`` policy.
-
-    Attributes:
-        neighbor_dist: ORCA considers other agents within this centre distance [m].
-        max_neighbors: ... and at most this many of them, the nearest first.
-        time_horizon: ORCA keeps agents collision-free for this long [s].
-        time_horizon_obst: same against static robots (obstacles) [s].
-        radius_margin: ORCA radius = d/2 + this [m] (a pair keeps d + 2 * margin apart), for the
-            unicycle's lag behind ORCA's velocity and the observation noise.
-        turn_fraction: w = turn_fraction * heading error / dt, clipped to w_max (1: turn as far
-            as one step allows towards ORCA's velocity).
-        tol_v: a command within this of the default's v [m/s] ...
-        tol_w: ... and this of its w [rad/s] is the default (not overriding).
-        static_as: robots that are not travelling enter ORCA as ``"obstacle"`` (polygons, full
-            responsibility) or ``"agent"`` (zero-velocity agents, half responsibility).
-        obstacle_sides: sides of the regular polygon circumscribing a static robot's ORCA disc.
-        full_speed: drive at v_max always and take only ORCA's direction (the HJ methods' and
-            the paper's constant-speed robots); off by default: ORCA may slow down and stop.
-    """
-
-    neighbor_dist: float = 1.0
-    max_neighbors: int = 10
-    time_horizon: float = 0.25
-    time_horizon_obst: float = 1.0
-    radius_margin: float = 0.05
-    turn_fraction: float = 1.0
-    tol_v: float = 1e-3
-    tol_w: float = 1e-3
-    static_as: str = "agent"
-    obstacle_sides: int = 8
-    full_speed: bool = False
-
-    def __post_init__(self) -> None:
-        for name in ("neighbor_dist", "time_horizon", "time_horizon_obst", "turn_fraction",
-                     "tol_v", "tol_w"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(f"orca: {name} must be a positive number, got {value!r}")
-        m = self.radius_margin
-        if not (isinstance(m, int | float) and math.isfinite(m) and m >= 0):
-            raise ValueError(f"orca: radius_margin must be a number >= 0, got {m!r}")
-        if not isinstance(self.max_neighbors, int) or self.max_neighbors < 1:
-            raise ValueError(f"orca: max_neighbors must be an integer >= 1, "
-                             f"got {self.max_neighbors!r}")
-        if not isinstance(self.obstacle_sides, int) or self.obstacle_sides < 3:
-            raise ValueError(f"orca: obstacle_sides must be an integer >= 3, "
-                             f"got {self.obstacle_sides!r}")
-        boolean(self.full_speed, "orca: full_speed")
-        if self.static_as not in _STATIC_AS:
-            raise ValueError(f"orca: static_as must be one of {_STATIC_AS}, "
-                             f"got {self.static_as!r}")
 
 
 class _Episode:
@@ -275,7 +219,7 @@ class OrcaPolicy:
         moving = mag > _MIN_SPEED
         # No direction to go: stop, and turn as the default would.
         err = np.where(moving, np.arctan2(u[..., 1], u[..., 0]) - theta, w_d * dt)
-        err = (err + np.pi) % (2 * np.pi) - np.pi
+        err = wrap_angle(err)
         w = np.clip(self.cfg.turn_fraction * err / dt, -p.w_max, p.w_max)
         if self.cfg.full_speed:
             return np.stack([np.full_like(w, p.v_max), w], axis=-1)
@@ -283,21 +227,14 @@ class OrcaPolicy:
         return np.stack([np.where(moving, v, 0.0), w], axis=-1)
 
 
-def make_orca(sim: SimConfig, **options: Any) -> Policy:
-    """The ``orca`` policy; ``options`` are :class:`OrcaConfig` fields."""
-    known = {f.name for f in fields(OrcaConfig)}
-    unknown = sorted(set(options) - known)
-    if unknown:
-        raise ValueError(f"orca: unknown option(s) {', '.join(unknown)} "
-                         f"(known: {', '.join(sorted(known))})")
-    runner = OrcaPolicy(sim, OrcaConfig(**options))
+def make_orca(sim: SimConfig, opts: OrcaConfig) -> Policy:
+    """The ``orca`` policy."""
+    runner = OrcaPolicy(sim, opts)
     return Policy("orca", runner.act, params=None, jittable=False, reset=runner.reset)
 
 
-def make_orca_full_speed(sim: SimConfig, **options: Any) -> Policy:
-    """The ``orca-full-speed`` variant: moving robots always drive at v_max (as the HJ methods
-    assume) and only steer by ORCA. It needs a longer horizon (default 3 s) to stay safe."""
-    options = {"full_speed": True, "time_horizon": 3.0, **options}
-    policy = make_orca(sim, **options)
-    return Policy("orca-full-speed", policy.act, params=None, jittable=False,
-                  reset=policy.reset)
+def make_orca_full_speed(sim: SimConfig, opts: OrcaFullSpeedConfig) -> Policy:
+    """The ``orca-full-speed`` variant (:class:`OrcaFullSpeedConfig`)."""
+    runner = OrcaPolicy(sim, opts)
+    return Policy("orca-full-speed", runner.act, params=None, jittable=False,
+                  reset=runner.reset)

@@ -1,5 +1,5 @@
 """HJ reachability for the relative Dubins game: the pairwise safety value V(x_ij) (the paper's
-R_ij), its fast lookup, the optimal avoidance controls and the least-restrictive HJ filter.
+R_ij), its fast lookup, the optimal avoidance controls and the HJ filter's margin eps.
 
 Typical use::
 
@@ -8,7 +8,7 @@ Typical use::
 
     table = hj.load_table(PROFILES["burger"])          # shipped 101^3 table, no solve
     v, g = hj.value_and_grad(table, x_ij)               # x_ij [..., 3] -> [...], [..., 3]
-    cmd, overriding = hj.hj_filter(table, x_ij, default_cmd, PROFILES["burger"], table.eps)
+    w = hj.avoid_turn(table, x_ij, PROFILES["burger"])  # the one-step-optimal avoidance turn
 
 See docs/hj.md for the conventions, the grid, the eps choice and the discrete-time rule.
 """
@@ -16,14 +16,11 @@ See docs/hj.md for the conventions, the grid, the eps choice and the discrete-ti
 from lrcam.reachability.filter import (
     DROP_LEVELS,
     OPPONENT_LEVELS,
-    STOP_COMMANDS,
-    TURN_COMMANDS,
     TURN_LEVELS,
     avoid_turn,
     command_worst_values,
     eps_from_drop,
     filter_eps,
-    hj_filter,
     max_one_step_drop,
     one_step_worst_values,
     optimal_turn,
@@ -77,8 +74,6 @@ __all__ = [
     "FORMAT_VERSION",
     "MAX_RELATIVE_M",
     "OPPONENT_LEVELS",
-    "STOP_COMMANDS",
-    "TURN_COMMANDS",
     "TURN_LEVELS",
     "CacheWarning",
     "ConvergenceError",
@@ -98,7 +93,6 @@ __all__ = [
     "compute_table",
     "eps_from_drop",
     "filter_eps",
-    "hj_filter",
     "interpolate",
     "is_shipped",
     "load_table",

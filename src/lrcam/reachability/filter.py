@@ -1,9 +1,10 @@
-"""Avoidance controls from the value function and the least-restrictive two-agent HJ filter.
+"""Avoidance controls from the value function, and the margin of the least-restrictive HJ filter.
 
 Pure, jit-compiled and batched over any leading axes of relative states ``x [..., 3]`` (agent j
 seen from agent i, :mod:`lrcam.dynamics`), so the baselines call them on all pairs at once.
-:func:`hj_filter` passes the default command while V > eps, else applies :func:`avoid_turn`: the
-turn rate in ``w_max * TURN_LEVELS`` with the best worst-case V one step ahead. eps is
+The filter (hj-pairwise, the shield) passes the default command while V > eps, else applies
+:func:`avoid_turn`: the turn rate in ``w_max * TURN_LEVELS`` with the best worst-case V one step
+ahead, or the best of a rule's commands (:func:`command_worst_values`). eps is
 :func:`max_one_step_drop` rounded up (0.087 for burger at 10 Hz), so that no step from V > eps
 enters the tube. Why this discrete rule, these levels and this eps, with the measurements:
 docs/hj.md, "Controls and the filter".
@@ -32,13 +33,6 @@ OPPONENT_LEVELS: tuple[float, ...] = (-1.0, 0.0, 1.0)
 # Controls tried by max_one_step_drop: a finer set than the filter's, since the drop bound must
 # hold for every command a default controller may send, not only the extremes.
 DROP_LEVELS: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0)
-# Commands of agent i as fractions (of v_max, of w_max), in tie-break order. TURN_COMMANDS: the
-# filter's five turns at full speed. STOP_COMMANDS, what the shield of lrcam chooses from by
-# default: those, then the same turns stopped, i.e. in place (a differential-drive robot can).
-# Why a stop, and why turning in place with it: docs/hj.md, "The shield's stop".
-TURN_COMMANDS: tuple[tuple[float, float], ...] = tuple((1.0, w) for w in TURN_LEVELS)
-STOP_COMMANDS: tuple[tuple[float, float], ...] = TURN_COMMANDS + tuple(
-    (0.0, w) for w in TURN_LEVELS)
 
 
 def relative_step(x: Array, w_i: Array, w_j: Array, v: float, dt: float,
@@ -100,8 +94,8 @@ def command_worst_values(
     table: ValueTable,
     x: Array,
     profile: RobotProfile,
-    dt: float = DT_S,
-    commands: tuple[tuple[float, float], ...] = STOP_COMMANDS,
+    dt: float,
+    commands: tuple[tuple[float, float], ...],
     opponent_levels: tuple[float, ...] = OPPONENT_LEVELS,
 ) -> Array:
     """``[..., K]``: for each candidate command ``(v_max * s, w_max * w) = commands[k]`` of agent
@@ -129,38 +123,6 @@ def avoid_turn(
     worst = one_step_worst_values(table, x, profile, dt, levels)
     best = jnp.argmax(worst, axis=-1)  # first maximum: ties go to the earlier level
     return jnp.asarray(levels, jnp.float32)[best] * profile.w_max
-
-
-@functools.partial(jax.jit, static_argnames=("profile", "dt", "levels"))
-def hj_filter(
-    table: ValueTable,
-    x: Array,
-    command: Array,
-    profile: RobotProfile,
-    eps: float,
-    dt: float = DT_S,
-    levels: tuple[float, ...] = TURN_LEVELS,
-) -> tuple[Array, Array]:
-    """Two-agent least-restrictive filter.
-
-    Args:
-        table: value table of the pair's profile and danger radius.
-        x: relative state of the other robot ``[..., 3]``.
-        command: agent i's default command ``(v, w) [..., 2]``.
-        profile: robot model (speed the avoidance command drives at, turn-rate limit).
-        eps: filter margin, normally ``table.eps`` (computed for ``table.meta.eps_dt``).
-        dt: control period [s].
-
-    Returns:
-        ``(command [..., 2], overriding [...])``: the default where V > eps, else
-        ``(v_max, avoid_turn(...))``, and whether the default was overridden.
-    """
-    v = values(table, x)
-    override = v <= eps
-    w_avoid = avoid_turn(table, x, profile, dt, levels)
-    command = jnp.asarray(command, jnp.float32)
-    safe = jnp.stack([jnp.full_like(w_avoid, profile.v_max), w_avoid], axis=-1)
-    return jnp.where(override[..., None], safe, command), override
 
 
 @functools.partial(jax.jit, static_argnames=("profile", "dt", "levels"))

@@ -2,8 +2,8 @@
 a :class:`~lrcam.reproduce.lab.Lab` and returning a plain record of what it measured.
 
 The records (``lrcam.reproduce.records``) hold results, recorded episodes and parsed training
-logs, never text: ``claims``, ``sections`` and ``figures`` present them. docs/lrcam.md says why
-each experiment is set up as it is.
+logs, never text: ``claims``, ``sections`` and ``figures`` present them.
+docs/results/lrcam-history.md says why each experiment is set up as it is.
 """
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ from typing import Any
 import numpy as np
 
 from lrcam import scenarios
-from lrcam.env import TRAVELLING, Trajectory
+from lrcam.env import TRAVELLING
+from lrcam.episodes import Trajectory
 from lrcam.evaluation import repeat_keys, run_policy
 from lrcam.io import read_jsonl
 from lrcam.metrics import summarise

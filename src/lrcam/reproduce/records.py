@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from lrcam.config import SimConfig
-from lrcam.env import Trajectory
+from lrcam.episodes import Trajectory
 from lrcam.evaluation import EvalResult
 from lrcam.metrics import Summary
 from lrcam.scenarios.base import EpisodeSpec

@@ -127,7 +127,8 @@ def table1(rec: records.UnseenTeam, plan: Plan) -> Section:
         "success rate per row and does not say at which radius; it is set beside both. "
         "'differs' = |ours - paper| exceeds our std over repeats. Where ours differ, the likely "
         "reasons: the deployed policy overrides only near the tube (the gate, not in the "
-        "paper; docs/lrcam.md has the bare network's figures), and our training keeps "
+        "paper; docs/results/lrcam-history.md has the bare network's figures), and our "
+        "training keeps "
         "episodes running across iterations, which gave far more data per second than the "
         "paper's per-task buffers.\n\n"
         + table(["observation", "adapted", "success r=1.7", "paper", "differs",

@@ -7,13 +7,10 @@ import math
 
 import numpy as np
 
+from lrcam.angles import wrap_angle
+
 # A quaternion whose norm is below this is not a rotation (all zeros is a common "unset" value).
 MIN_QUATERNION_NORM = 1e-3
-
-
-def wrap_angle(a: float) -> float:
-    """An angle in [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
@@ -60,7 +57,7 @@ def arc_step(pose: np.ndarray, v: np.ndarray, w: np.ndarray, dt: np.ndarray | fl
     out = np.empty(np.broadcast_shapes(pose.shape, np.shape(chord) + (3,)))
     out[..., 0] = pose[..., 0] + chord * np.cos(mid)
     out[..., 1] = pose[..., 1] + chord * np.sin(mid)
-    out[..., 2] = (theta + w * dt + np.pi) % (2.0 * np.pi) - np.pi
+    out[..., 2] = wrap_angle(theta + w * dt)
     return out
 
 

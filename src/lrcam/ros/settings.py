@@ -16,20 +16,17 @@ from dataclasses import dataclass
 from typing import Any
 
 from lrcam import checks
+from lrcam.options import read_choice, read_on_off, read_text
 
 # A ROS 1 graph name without a leading slash: segments of [A-Za-z][A-Za-z0-9_]* joined by '/'.
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*$")
 MISSING = object()
 
 
-def _text(value: Any) -> str:
-    return value.strip() if isinstance(value, str) else str(value)
-
-
 def robot_list(value: Any) -> tuple[str, ...]:
     """``"tb3_0,tb3_1"`` or a list -> namespaces (a leading '/' is dropped)."""
     items = value.split(",") if isinstance(value, str) else list(value)
-    names = tuple(_text(v).strip("/") for v in items if _text(v))
+    names = tuple(read_text(v).strip("/") for v in items if read_text(v))
     if not names:
         raise ValueError("needs at least one robot namespace")
     for n in names:
@@ -42,7 +39,7 @@ def robot_list(value: Any) -> tuple[str, ...]:
 
 
 def topic_name(value: Any) -> str:
-    name = _text(value)
+    name = read_text(value)
     if not _NAME.match(name):
         raise ValueError(f"{name!r} is not a legal ROS name relative to the robot namespace "
                          "(no leading '/')")
@@ -62,49 +59,7 @@ def non_negative(value: Any) -> float:
 
 
 def optional_positive(value: Any) -> float | None:
-    return None if value is None or _text(value).lower() in ("", "none") else positive(value)
-
-
-def optional_gate(value: Any) -> float | None:
-    """A positive number or inf (the LR-CAM gate; None = the policy's default)."""
-    if value is None or _text(value).lower() in ("", "none"):
-        return None
-    try:
-        return checks.positive_or_inf(checks.read_number(value))
-    except ValueError:  # one message for "not a number" and "not positive"
-        raise ValueError(f"expected a positive number or inf, got {value!r}") from None
-
-
-def optional_shield_rule(value: Any) -> str | None:
-    """stop or turn (the rule of the HJ shield behind LR-CAM; None = the policy's default)."""
-    if value is None or _text(value).lower() in ("", "none"):
-        return None
-    return choice("stop", "turn")(value)
-
-
-def optional_text(value: Any) -> str | None:
-    return None if value is None or _text(value).lower() in ("", "none") else _text(value)
-
-
-def boolean(value: Any) -> bool:
-    if isinstance(value, bool):
-        return value
-    text = _text(value).lower()
-    if text in ("1", "true", "yes", "on"):
-        return True
-    if text in ("0", "false", "no", "off"):
-        return False
-    raise ValueError(f"expected true or false, got {value!r}")
-
-
-def choice(*names: str) -> Callable[[Any], str]:
-    def parse(value: Any) -> str:
-        text = _text(value)
-        if text not in names:
-            raise ValueError(f"must be one of {', '.join(names)}, got {text!r}")
-        return text
-
-    return parse
+    return None if value is None or read_text(value).lower() in ("", "none") else positive(value)
 
 
 def _floats(text: Any, n: int, what: str) -> tuple[float, ...]:
@@ -117,9 +72,9 @@ def _floats(text: Any, n: int, what: str) -> tuple[float, ...]:
 def _per_robot(value: Any) -> dict[str, Any]:
     """``"ns=...;ns=..."`` or a dict -> {namespace: raw value}."""
     if isinstance(value, dict):
-        return {_text(k).strip("/"): v for k, v in value.items()}
+        return {read_text(k).strip("/"): v for k, v in value.items()}
     out: dict[str, Any] = {}
-    for part in _text(value).split(";"):
+    for part in read_text(value).split(";"):
         if not part.strip():
             continue
         if "=" not in part:
@@ -167,15 +122,42 @@ class Option:
         return "--" + self.name.replace("_", "-")
 
 
+def _policy_options() -> list[Option]:
+    """One setting per policy option (:mod:`lrcam.policy_options`, its reader and help); unset
+    (None, "", "none" or "auto"), the policy's own default holds."""
+    from lrcam.options import option_fields
+    from lrcam.policy_options import OPTIONS
+
+    out: dict[str, Option] = {}
+    for cls in OPTIONS.values():
+        for f, spec in option_fields(cls):
+            if f.name not in out:
+                default = "" if f.default in (None, False) else f" (default: {f.default})"
+                out[f.name] = Option(f.name, None, _unless_unset(spec.read), spec.help + default)
+    return list(out.values())
+
+
+def _unless_unset(read: Callable[[Any], Any]) -> Callable[[Any], Any]:
+    def parse(value: Any) -> Any:
+        if value is None or read_text(value).lower() in ("", "none", "auto"):
+            return None
+        return read(value)
+
+    return parse
+
+
+# The policies' options, as settings of the team node (the policy refuses one it does not take).
+POLICY: list[Option] = _policy_options()
+
 _PROFILE = [
-    Option("profile", "burger", _text, "robot profile: burger, waffle_pi or a TOML file"),
+    Option("profile", "burger", read_text, "robot profile: burger, waffle_pi or a TOML file"),
     Option("v_max", None, optional_positive, "override the profile's forward speed [m/s]"),
     Option("w_max", None, optional_positive, "override the profile's largest turn rate [rad/s]"),
 ]
 
 TEAM: list[Option] = [
     Option("robots", None, robot_list, "comma-separated robot namespaces (required)"),
-    Option("policy", "lrcam", _text,
+    Option("policy", "lrcam", read_text,
            "lrcam, lrcam-shield, hj-pairwise, hj-mip, hj-rule, orca or none"),
     Option("rate", 10.0, positive, "control rate [Hz]"),
     *_PROFILE,
@@ -183,10 +165,10 @@ TEAM: list[Option] = [
            "odometry older than this [s] stops the robot (zero command)"),
     Option("default_timeout", 0.5, non_negative,
            "a default command older than this [s] stops the robot (0: never expires)"),
-    Option("stamp_source", "receipt", choice("receipt", "header"),
+    Option("stamp_source", "receipt", read_choice("receipt", "header"),
            "odometry age from its arrival time (receipt) or its header stamp (header; needs "
            "synchronised clocks)"),
-    Option("extrapolate", True, boolean,
+    Option("extrapolate", True, read_on_off,
            "move each pose along the last command sent over its age (+ latency) before the "
            "policy sees it"),
     Option("latency", 0.0, non_negative, "extra prediction time for extrapolate [s]"),
@@ -203,12 +185,7 @@ TEAM: list[Option] = [
     Option("safety_topic", "lrcam/safety_value", topic_name,
            "smallest pairwise safety value (std_msgs/Float32)"),
     Option("status_topic", "lrcam/status", topic_name, "'ok' or the fault (std_msgs/String)"),
-    Option("checkpoint", None, optional_text, "lrcam, lrcam-shield: policy checkpoint"),
-    Option("tau", None, optional_positive, "hj-rule: trigger value (a positive number)"),
-    Option("gate", None, optional_gate, "lrcam, lrcam-shield: override only while the "
-           "smallest safety value is below this (default 0.3; inf: never gated)"),
-    Option("shield_rule", None, optional_shield_rule, "lrcam behind its shield, lrcam-shield: "
-           "stop (default: full-speed turns, or stopped turning in place) or turn"),
+    *POLICY,
 ]
 
 GOALS: list[Option] = [
@@ -216,7 +193,7 @@ GOALS: list[Option] = [
            "--goals)"),
     Option("goals", None, waypoints,
            "goals per robot in the shared frame, visited in order: NS=X,Y[:X,Y...];... (required)"),
-    Option("cycle", False, boolean, "start again at the first goal after the last"),
+    Option("cycle", False, read_on_off, "start again at the first goal after the last"),
     Option("rate", 10.0, positive, "control rate [Hz]"),
     *_PROFILE,
     Option("gain", 4.0, positive, "steering gain k of w = k sin(bearing error)"),

@@ -307,8 +307,9 @@ def build_team(cfg: dict[str, Any]) -> TeamFilter:
     from lrcam.config import load_profile
 
     sim = SimConfig(profile=load_profile(cfg["profile"], cfg["v_max"], cfg["w_max"]))
-    options = {"checkpoint": cfg["checkpoint"], "tau": cfg["tau"], "gate": cfg["gate"],
-               "shield_rule": cfg["shield_rule"]}
+    from lrcam.ros.settings import POLICY
+
+    options = {o.name: cfg[o.name] for o in POLICY if cfg.get(o.name) is not None}
     return TeamFilter(sim, cfg["robots"], cfg["policy"], odom_timeout=cfg["odom_timeout"],
                       default_timeout=cfg["default_timeout"], extrapolate=cfg["extrapolate"],
                       latency=cfg["latency"], warn_period=cfg["warn_period"],

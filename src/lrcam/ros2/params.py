@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from lrcam import checks
+from lrcam.options import read_on_off
 from lrcam.ros import settings
 from lrcam.ros.settings import Option
 
@@ -39,7 +40,7 @@ def _default_domain() -> int:
 
 _DOMAIN = Option("domain_id", None, domain_id,
                  "DDS domain (default: $ROS_DOMAIN_ID, else 0)")
-_STAMPED = Option("cmd_stamped", False, settings.boolean,
+_STAMPED = Option("cmd_stamped", False, read_on_off,
                   "command out as geometry_msgs/msg/TwistStamped instead of Twist")
 
 
@@ -51,13 +52,13 @@ TEAM: list[Option] = [
     *_replace(settings.TEAM, cmd_topic=Option("cmd_topic", "cmd_vel", settings.topic_name,
                                               "filtered command out (Twist or TwistStamped)")),
     _DOMAIN, _STAMPED,
-    Option("default_stamped", False, settings.boolean,
+    Option("default_stamped", False, read_on_off,
            "default command in as geometry_msgs/msg/TwistStamped instead of Twist"),
 ]
 GOALS: list[Option] = [*settings.GOALS, _DOMAIN, _STAMPED]
 SIM: list[Option] = [
     *settings.SIM, _DOMAIN,
-    Option("cmd_stamped", False, settings.boolean,
+    Option("cmd_stamped", False, read_on_off,
            "command in as geometry_msgs/msg/TwistStamped instead of Twist"),
     Option("origins", {}, settings.poses,
            "report each robot's odometry in a frame at this pose, NS=X,Y,YAW;... (TurtleBot3 "

@@ -51,7 +51,7 @@ class EpisodeSpec(NamedTuple):
             tolerance of its end [s] [B, N] (a wanderer: its first leg).
         filtered: robots that run the safety layer [B, N] (mixed teams, ``--filtered K``); the
             others get their default command whatever the policy says
-            (:func:`lrcam.env.team_commands`) and are still seen by everyone. All present
+            (:func:`lrcam.protocol.team_commands`) and are still seen by everyone. All present
             robots by default; padding is False.
     """
 

@@ -14,9 +14,9 @@ from typing import Any
 from lrcam.checks import boolean, int_in, non_negative_float, number_in, positive_float
 from lrcam.checks import seed as check_seed
 from lrcam.io import read_toml
-from lrcam.learned.agent import DEFAULT_GATE
 from lrcam.learned.model import ModelConfig
 from lrcam.learned.observation import ObservationConfig
+from lrcam.policy_options import DEFAULT_GATE
 from lrcam.rewards import DEFAULT_DANGER_GAIN, REWARD_KINDS
 
 META_MODES = ("fomaml", "maml", "multitask")
@@ -62,7 +62,8 @@ class TrainConfig:
         override_cost: reward of every step that does not follow the default, whatever is
             near (beyond the paper, which charges -5 only where every R_ij >= 1; 0 = the
             paper's reward). Without it a network can circle beside a neighbour until the time
-            limit at no cost, the jam that a shielded run learned (docs/lrcam.md).
+            limit at no cost, the jam that a shielded run learned
+            (docs/results/lrcam-history.md, "The collapse, and what stopped it").
         shield: train behind the HJ shield, as ``lrcam-shield`` deploys it (the shield's
             command wherever min_j V_ij <= eps, recorded as the turn it drove; validation runs
             lrcam-shield). Off in the paper's protocol.
@@ -72,7 +73,8 @@ class TrainConfig:
         shield_actor: whether the steps the shield drove enter the actor's loss (as the turn
             the shield drove, a sample the network did not draw). false: they train only the
             critic and the encoder, since the network's choice there is never deployed and its
-            PPO ratio is not an importance weight (docs/lrcam.md). true: the v1 rule.
+            PPO ratio is not an importance weight (docs/results/lrcam-history.md, "Training
+            behind the shield"). true: the v1 rule.
     PPO
         gamma: discount (0.99: a horizon of ~10 s, the span of an avoidance manoeuvre).
         gae_lambda, clip, kl_beta (the paper's KL penalty), entropy, epochs, minibatches.
@@ -99,10 +101,10 @@ class TrainConfig:
             ``eval_every`` iterations and after the last, keeping the best in best.msgpack;
             ``eval_every = 0``: no validation and no best.msgpack (a run validated elsewhere).
             ``eval_trials``: episodes per validation cell, 64 by default (issue 14: more than
-            32; the shipped runs were validated at 32 and their configs pin it; docs/lrcam.md,
-            "Training").
+            32; the shipped runs were validated at 32 and their configs pin it;
+            docs/results/lrcam-history.md, "Training").
         validation_gate: the deployed policy's gate used in validation (see
-            ``lrcam.policies.lrcam.DEFAULT_GATE``), so the checkpoint kept is the best policy as
+            ``lrcam.policy_options.DEFAULT_GATE``), so the checkpoint kept is the best policy as
             it will run; inf validates the bare network (runs made before the gate existed).
         checkpoint_every: iterations between checkpoints (plus one at the end).
         seed: everything random derives from it.

@@ -24,13 +24,13 @@ from lrcam import scenarios
 from lrcam.config import SimConfig
 from lrcam.learned.agent import Agent
 from lrcam.learned.checkpoint import CheckpointError
-from lrcam.policies.hj_common import load_hj
 from lrcam.rewards import RewardConfig
 from lrcam.scenarios.base import EpisodeSpec, pad_waypoints
+from lrcam.shield.frame import load_hj
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import TrainConfig, differences
 from lrcam.training.ppo import TrainState, make_optimizer, update
-from lrcam.training.rollout import Batch, Carry, Shield, collect_groups, start_groups
+from lrcam.training.rollout import Batch, Carry, TrainingShield, collect_groups, start_groups
 
 
 @dataclass(frozen=True)
@@ -140,12 +140,12 @@ class Run:
         return RewardConfig(c.reward, c.danger_weight, c.reward_scale, c.override_cost)
 
     @property
-    def shield(self) -> Shield | None:
+    def shield(self) -> TrainingShield | None:
         """The shield the rollouts run behind (None: the paper's protocol)."""
         if not self.cfg.shield:
             return None
         eps = hj.filter_eps(self.table, self.sim.profile, self.sim.dt)
-        return Shield(float(eps), float(self.cfg.shield_penalty))
+        return TrainingShield(float(eps), float(self.cfg.shield_penalty))
 
     @property
     def update_cfg(self) -> TrainConfig:

@@ -12,11 +12,13 @@ actions, the episode age (a 4-frame window never reaches back into the previous 
 action, its log-probability and logits, the target critic's value, the reward and alive masks.
 The last H - 1 frames of a chunk travel in the carry, so windows continue across chunks.
 
-Behind the shield (:class:`Shield`, ``shield = true`` in the config) the HJ avoidance command
-replaces the network's wherever min_j V_ij <= eps, as ``lrcam-shield`` deploys it; the step then
+Behind the shield (``shield = true`` in the config; :class:`TrainingShield` its margin and
+penalty, :data:`TRAINING_RULE` its rule) the HJ avoidance command replaces the network's
+wherever min_j V_ij <= eps, as ``lrcam-shield`` deploys it; the step then
 records the action the shield drove (its turn direction) so the update learns what was done,
 and the step *into* the shield's region pays ``penalty`` (the action that caused it pays, as for
-the danger term). Reasons and measurements: docs/lrcam.md, "Training behind the shield".
+the danger term). Reasons and measurements: docs/results/lrcam-history.md, "Training behind
+the shield".
 """
 
 from __future__ import annotations
@@ -35,13 +37,17 @@ from lrcam.env import TRAVELLING, EnvState
 from lrcam.learned.agent import Agent, Memory, act_step, empty_latent, init_memory
 from lrcam.learned.model import Params
 from lrcam.learned.observation import Frame, frame
-from lrcam.policies.hj_common import SHIELD_RULES
-from lrcam.policies.hj_common import shield as hj_shield
 from lrcam.rewards import RewardConfig, lrcam_reward
 from lrcam.scenarios.base import EpisodeSpec
+from lrcam.shield import guard
+from lrcam.shield.config import ShieldConfig
+
+# Training runs behind the turn rule, without static obstacles, as the shipped default was
+# trained (docs/lrcam.md, "The shield": a run behind the deployed stop rule is not measured yet).
+TRAINING_RULE = ShieldConfig(rule="turn", static_obstacles=False)
 
 
-class Shield(NamedTuple):
+class TrainingShield(NamedTuple):
     """Training behind the HJ shield: traced values, so every eps and penalty share one compiled
     program (``None``, no shield, is another)."""
 
@@ -135,7 +141,7 @@ def start(agent: Agent, params: Params, table: hj.ValueTable, sim: SimConfig,
 
 
 def _commands(sim: SimConfig, spec: EpisodeSpec, st: EnvState, table: hj.ValueTable,
-              shield: Shield | None, action: Array, alive: Array
+              shield: TrainingShield | None, action: Array, alive: Array
               ) -> tuple[Array, Array, Array, Array]:
     """(command, overriding, the action recorded, shielded) of one step. Behind the shield its
     command wins where it acts, recorded as the turn it drives (straight: the network's own
@@ -144,16 +150,14 @@ def _commands(sim: SimConfig, spec: EpisodeSpec, st: EnvState, table: hj.ValueTa
     command, overriding = env.commands_from_actions(sim, default, action)
     if shield is None:
         return command, overriding, action, jnp.zeros_like(alive)
-    # Training runs behind the turn rule, as the default was trained (docs/lrcam.md, "The
-    # shield's stop": a run behind the stop rule is not measured yet).
-    command, guard = hj_shield(sim, spec, st, table, shield.eps, command, alive,
-                               SHIELD_RULES["turn"])
+    command, guarded = guard.apply(TRAINING_RULE, sim, spec, st, table, shield.eps, command,
+                                   alive)
     w = command[..., 1]
     driven = jnp.where(w > 0, env.TURN_LEFT, jnp.where(w < 0, env.TURN_RIGHT, action))
-    return command, overriding | guard, jnp.where(guard, driven, action), guard
+    return command, overriding | guarded, jnp.where(guarded, driven, action), guarded
 
 
-def _reward(reward_cfg: RewardConfig, sim: SimConfig, shield: Shield | None, fr: Frame,
+def _reward(reward_cfg: RewardConfig, sim: SimConfig, shield: TrainingShield | None, fr: Frame,
             fr_next: Frame, nxt: EnvState, action: Array, info: env.StepInfo, alive: Array
             ) -> Array:
     """The step's reward [B, N], 0 for robots that were not alive; behind the shield the step
@@ -169,7 +173,7 @@ def _reward(reward_cfg: RewardConfig, sim: SimConfig, shield: Shield | None, fr:
 def collect(
     agent: Agent, params: Params, table: hj.ValueTable, sim: SimConfig,
     reward_cfg: RewardConfig, carry: Carry, next_spec: EpisodeSpec, key: Array,
-    num_steps: int, greedy: bool = False, shield: Shield | None = None,
+    num_steps: int, greedy: bool = False, shield: TrainingShield | None = None,
 ) -> tuple[Batch, Carry]:
     """One chunk of ``num_steps`` steps. Episodes that end are replaced by ``next_spec``'s;
     ``shield``: run behind the HJ shield (module docstring)."""
@@ -262,7 +266,7 @@ def start_groups(agent: Agent, params: Params, table: hj.ValueTable, sim: SimCon
 def collect_groups(agent: Agent, params: Params, table: hj.ValueTable, sim: SimConfig,
                    reward_cfg: RewardConfig, carries: tuple[Carry, ...],
                    next_specs: tuple[EpisodeSpec, ...], key: Array, num_steps: int,
-                   shield: Shield | None = None
+                   shield: TrainingShield | None = None
                    ) -> tuple[tuple[Batch, ...], tuple[Carry, ...]]:
     """:func:`collect` for each team-size group: (batches, carries), one per group."""
     keys = jax.random.split(key, len(carries))

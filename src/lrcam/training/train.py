@@ -31,7 +31,8 @@ from lrcam.evaluation import evaluate
 from lrcam.io import atomic_write_text, read_jsonl
 from lrcam.learned.agent import Agent
 from lrcam.learned.checkpoint import save_policy
-from lrcam.policies.lrcam import DEFAULT_CIRCLE_TURNS, make_policy
+from lrcam.policies.lrcam import from_network
+from lrcam.policy_options import LrcamOptions
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import EXTENDABLE, TrainConfig, differences, load_config
 from lrcam.training.loop import Run, batch_stats, carry_state, new_run, resume_run, run_iteration
@@ -71,9 +72,8 @@ def validate(agent: Agent, params: Any, sim: SimConfig, cfg: TrainConfig,
     """Greedy policy on fixed validation episodes (:func:`validation_cells`), behind the shield
     when the run trains behind it, deployed as ``lrcam`` deploys it (the stop rule, stationary
     robots as its obstacles, circling handed to the default)."""
-    policy = make_policy(agent, params, sim, shield=cfg.shield, gate=cfg.validation_gate,
-                         static_obstacles=cfg.shield,
-                         circle_turns=DEFAULT_CIRCLE_TURNS if cfg.shield else math.inf)
+    opts = LrcamOptions(shield=cfg.shield, gate=cfg.validation_gate).resolve({})
+    policy = from_network(agent, params, sim, opts)
     out: dict[str, float] = {}
     succ, restr = [], []
     for name, kind, sc in validation_cells(counts, cfg):

@@ -18,6 +18,17 @@ lrcam:
     policy: lrcam
     rate: 10.0
     odom_timeout: 0.5
+    # LR-CAM's options, each at its default (docs/lrcam.md, "Options"); auto: as the checkpoint
+    # or the other options say.
+    checkpoint: auto        # the policy shipped in the package
+    shield: auto            # as the checkpoint was trained (the shipped default: on)
+    top_k: auto             # the checkpoint's
+    horizon: auto           # the checkpoint's
+    gate: 0.3
+    gate_parked: false
+    shield_rule: stop
+    static_obstacles: auto  # on behind the stop rule
+    circle_turns: auto      # 2 behind the shield, else never
     # Jazzy and later TurtleBot3 bring-ups take geometry_msgs/msg/TwistStamped on cmd_vel.
     cmd_stamped: false
 lrcam_goals:

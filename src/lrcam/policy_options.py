@@ -1,0 +1,249 @@
+"""Every policy's options, one frozen dataclass each, checked once in ``__post_init__``; the one
+module that defines them (:mod:`lrcam.options` says how a field becomes a flag and a parameter).
+
+:data:`OPTIONS` names the class of each built-in policy; :func:`lrcam.policies.make_policy`
+builds it from keyword options and refuses a name that is not a field. No JAX import here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from lrcam.checks import boolean, non_negative_float, positive_float, positive_int
+from lrcam.options import (
+    option,
+    read_choice,
+    read_non_negative,
+    read_on_off,
+    read_positive,
+    read_positive_int,
+    read_positive_or_inf,
+    read_text,
+)
+from lrcam.shield.config import RULE_SPEEDS, ShieldConfig, has_stops
+
+# Deployed, the network may override only while min_j V_ij < DEFAULT_GATE. Chosen on the
+# validation seeds (10007), never on the evaluation seeds: docs/results/lrcam-history.md.
+DEFAULT_GATE = 0.3
+DEFAULT_CIRCLE_TURNS = 2.0  # behind the shield: 2 full turns (4 pi rad) without a break
+
+
+@dataclass(frozen=True)
+class NoOptions:
+    """A policy without options (``none``)."""
+
+
+@dataclass(frozen=True)
+class HJOptions:
+    """``hj-pairwise`` and ``hj-mip``."""
+
+    eps: float | None = option(None, "hj-pairwise, hj-mip: override while the smallest safety "
+                               "value is at or below this (default: the table's one-step margin "
+                               "for the control period)", read_positive)
+
+    def __post_init__(self) -> None:
+        if self.eps is not None:
+            positive_float(self.eps, "eps")
+
+
+@dataclass(frozen=True)
+class HJRuleOptions:
+    """``hj-rule``. tau: the value at or below which the robot turns. Value units [m]; swept
+    over 0.1..0.5 on the tuning seed 777 (100 trials x 2 repeats): 0.3 had the highest mean
+    success over difficult N = 6 and 8 (0.985, 0.777); docs/baselines.md. At tau <= 0 the rule
+    would act only once the pair is inside the danger set already, i.e. never in time."""
+
+    tau: float = option(0.3, "hj-rule: turn while the smallest safety value is at or below "
+                        "this (a positive number)", read_positive)
+
+    def __post_init__(self) -> None:
+        positive_float(self.tau, "tau")
+
+
+_STATIC_AS = ("obstacle", "agent")
+
+
+@dataclass(frozen=True)
+class OrcaConfig:
+    """Options of the ``orca`` policy (not on the command line: its tuning, as measured in
+    docs/baselines.md).
+
+    Attributes:
+        neighbor_dist: ORCA considers other agents within this centre distance [m].
+        max_neighbors: ... and at most this many of them, the nearest first.
+        time_horizon: ORCA keeps agents collision-free for this long [s].
+        time_horizon_obst: same against static robots (obstacles) [s].
+        radius_margin: ORCA radius = d/2 + this [m] (a pair keeps d + 2 * margin apart), for the
+            unicycle's lag behind ORCA's velocity and the observation noise.
+        turn_fraction: w = turn_fraction * heading error / dt, clipped to w_max (1: turn as far
+            as one step allows towards ORCA's velocity).
+        tol_v: a command within this of the default's v [m/s] ...
+        tol_w: ... and this of its w [rad/s] is the default (not overriding).
+        static_as: robots that are not travelling enter ORCA as ``"obstacle"`` (polygons, full
+            responsibility) or ``"agent"`` (zero-velocity agents, half responsibility).
+        obstacle_sides: sides of the regular polygon circumscribing a static robot's ORCA disc.
+        full_speed: drive at v_max always and take only ORCA's direction (the HJ methods' and
+            the paper's constant-speed robots); off by default: ORCA may slow down and stop.
+    """
+
+    neighbor_dist: float = 1.0
+    max_neighbors: int = 10
+    time_horizon: float = 0.25
+    time_horizon_obst: float = 1.0
+    radius_margin: float = 0.05
+    turn_fraction: float = 1.0
+    tol_v: float = 1e-3
+    tol_w: float = 1e-3
+    static_as: str = "agent"
+    obstacle_sides: int = 8
+    full_speed: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("neighbor_dist", "time_horizon", "time_horizon_obst", "turn_fraction",
+                     "tol_v", "tol_w"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"orca: {name} must be a positive number, got {value!r}")
+        m = self.radius_margin
+        if not (isinstance(m, int | float) and math.isfinite(m) and m >= 0):
+            raise ValueError(f"orca: radius_margin must be a number >= 0, got {m!r}")
+        if not isinstance(self.max_neighbors, int) or self.max_neighbors < 1:
+            raise ValueError(f"orca: max_neighbors must be an integer >= 1, "
+                             f"got {self.max_neighbors!r}")
+        if not isinstance(self.obstacle_sides, int) or self.obstacle_sides < 3:
+            raise ValueError(f"orca: obstacle_sides must be an integer >= 3, "
+                             f"got {self.obstacle_sides!r}")
+        boolean(self.full_speed, "orca: full_speed")
+        if self.static_as not in _STATIC_AS:
+            raise ValueError(f"orca: static_as must be one of {_STATIC_AS}, "
+                             f"got {self.static_as!r}")
+
+
+@dataclass(frozen=True)
+class OrcaFullSpeedConfig(OrcaConfig):
+    """``orca-full-speed``: moving robots always drive at v_max (as the HJ methods assume) and
+    only steer by ORCA; it needs a longer horizon (3 s) to stay safe."""
+
+    time_horizon: float = 3.0
+    full_speed: bool = True
+
+
+def trained_behind_shield(meta: Mapping[str, Any]) -> bool:
+    """Whether a checkpoint's network was trained behind the HJ shield (its ``info`` says
+    ``shield = true``): such a network is deployed behind it too, since it learned to leave the
+    last moment to it."""
+    info = meta.get("info") or {}
+    flag = info.get("shield", False) if isinstance(info, dict) else False
+    if not isinstance(flag, bool):
+        raise ValueError(f"checkpoint: its info says shield = {flag!r}, not true or false")
+    return flag
+
+
+def _optional(check: Any, value: Any, name: str) -> None:
+    if value is not None:
+        check(value, name)
+
+
+@dataclass(frozen=True)
+class LrcamOptions:
+    """``lrcam`` and ``lrcam-shield``: the deployed learned layer. ``None`` is "derived": from
+    the checkpoint's metadata (:meth:`resolve`), or from the other options. Reasons and
+    measurements: docs/lrcam.md, "Options"; docs/results/lrcam-history.md."""
+
+    checkpoint: str | None = option(
+        None, "lrcam: policy checkpoint (default: the one shipped in the package)", read_text)
+    shield: bool | None = option(
+        None, "lrcam: the HJ shield behind the network, on or off (default: as the checkpoint "
+        "was trained; lrcam-shield: on)", read_on_off, ("on", "off"))
+    top_k: int | None = option(
+        None, "lrcam: observe only the K most critical neighbours (default: the checkpoint's)",
+        read_positive_int)
+    horizon: float | None = option(
+        None, "lrcam: observe only neighbours whose safety value is at most this (0 = every "
+        "neighbour; default: the checkpoint's)", read_non_negative)
+    gate: float = option(
+        DEFAULT_GATE, "lrcam: override only while the smallest safety value is below this "
+        "(inf = the bare network)", read_positive_or_inf)
+    gate_parked: bool = option(
+        False, "lrcam: parked robots (at their goal, staying) open the gate too, as in "
+        "training (default: only robots that may still move open it)", read_on_off)
+    shield_rule: str = option(
+        "stop", "lrcam behind its shield: stop (the full-speed turns, or stopped turning in "
+        "place) or turn (the full-speed turns only, the rule of training)",
+        read_choice(*RULE_SPEEDS), tuple(RULE_SPEEDS))
+    static_obstacles: bool | None = option(
+        None, "lrcam behind its shield: robots that will not move again (parked, frozen, "
+        "wrecks) are the shield's obstacles, not air3d players, and frozen ones do not open "
+        "the gate (default: on behind the stop rule)", read_on_off, ("on", "off"))
+    circle_turns: float | None = option(
+        None, "lrcam behind its shield: a robot its network has turned this many full turns "
+        "without a break is driven by its default, behind the shield, for 2 s (default: 2 "
+        "behind the shield; inf = never)", read_positive_or_inf)
+
+    def __post_init__(self) -> None:
+        if self.checkpoint is not None and not isinstance(self.checkpoint, str):
+            object.__setattr__(self, "checkpoint", str(self.checkpoint))  # a Path
+        _optional(boolean, self.shield, "shield")
+        _optional(positive_int, self.top_k, "top_k")
+        _optional(non_negative_float, self.horizon, "horizon")
+        if isinstance(self.gate, bool) or not (isinstance(self.gate, int | float)
+                                               and self.gate > 0):  # also catches NaN
+            raise ValueError(f"gate must be a positive safety value (or inf), got {self.gate!r}")
+        boolean(self.gate_parked, "gate_parked")
+        _optional(boolean, self.static_obstacles, "static_obstacles")
+        turns = self.circle_turns
+        if turns is not None and (isinstance(turns, bool) or not (
+                isinstance(turns, int | float) and turns > 0)):
+            raise ValueError(f"circle_turns must be a positive number of turns (or inf), "
+                             f"got {turns!r}")
+        ShieldConfig(self.shield_rule, self.static_obstacles)  # the rule and its pairing
+        if self.shield is False and turns is not None and math.isfinite(turns):
+            raise ValueError("circle_turns hands a circling robot to its default behind the "
+                             "shield: it needs the shield (shield = true)")
+        if self.shield is False and self.static_obstacles:
+            raise ValueError("static_obstacles is the shield's: it needs the shield "
+                             "(shield = true)")
+
+    def resolve(self, meta: Mapping[str, Any]) -> LrcamOptions:
+        """Every derived option filled in for a checkpoint's metadata (``shield``: as trained,
+        :func:`trained_behind_shield`; ``static_obstacles``: on behind a rule that can stop;
+        ``circle_turns``: :data:`DEFAULT_CIRCLE_TURNS` behind the shield, else never), checked
+        again together. ``top_k`` and ``horizon`` stay None where the checkpoint's own hold.
+        Deployment and training's validation both derive them here."""
+        shield = trained_behind_shield(meta) if self.shield is None else self.shield
+        static = (shield and has_stops(self.shield_rule)) if self.static_obstacles is None \
+            else self.static_obstacles
+        turns = (DEFAULT_CIRCLE_TURNS if shield else math.inf) if self.circle_turns is None \
+            else self.circle_turns
+        return dataclasses.replace(self, shield=shield, static_obstacles=static,
+                                   circle_turns=turns)
+
+    def gate_frozen(self) -> bool:
+        """Whether frozen robots open the gate (:mod:`lrcam.shield.gate`): unless the shield
+        takes stationary robots as its obstacles. Of resolved options."""
+        if self.static_obstacles is None:
+            raise ValueError("gate_frozen needs resolved options (LrcamOptions.resolve)")
+        return not self.static_obstacles
+
+    def shield_config(self) -> ShieldConfig | None:
+        """The shield of resolved options (:meth:`resolve`), or None without one."""
+        if self.shield is None:
+            raise ValueError("shield_config needs resolved options (LrcamOptions.resolve)")
+        return ShieldConfig(self.shield_rule, self.static_obstacles) if self.shield else None
+
+
+# The options class of each built-in policy (lrcam.policies.REGISTRY has their factories).
+OPTIONS: dict[str, type] = {
+    "none": NoOptions,
+    "hj-pairwise": HJOptions,
+    "hj-mip": HJOptions,
+    "hj-rule": HJRuleOptions,
+    "orca": OrcaConfig,
+    "orca-full-speed": OrcaFullSpeedConfig,
+    "lrcam": LrcamOptions,
+    "lrcam-shield": LrcamOptions,
+}

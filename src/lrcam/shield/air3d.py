@@ -1,0 +1,32 @@
+"""The shield against neighbours taken as air3d players: wherever min_j V_ij <= eps it drives
+the candidate command with the best one-step worst-case V against the most critical neighbour."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jax import Array
+
+from lrcam import reachability as hj
+from lrcam.config import SimConfig
+from lrcam.env import EnvState
+from lrcam.scenarios.base import EpisodeSpec
+from lrcam.shield.frame import most_critical, pair_states
+
+# A rule's commands, as fractions (of v_max, of w_max), in tie-break order.
+Commands = tuple[tuple[float, float], ...]
+
+
+def shield_air3d(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: hj.ValueTable,
+                 eps: Array | float, command: Array, active: Array, commands: Commands
+                 ) -> tuple[Array, Array]:
+    """``(command [B, N, 2], guard [B, N])``: wherever ``active`` and min_j V_ij <= eps, the
+    candidate of ``commands`` with the best one-step worst-case V against the most critical
+    neighbour (:func:`lrcam.reachability.command_worst_values`; ties: the earlier), else
+    ``command`` unchanged."""
+    x, v = pair_states(sim, spec, state, table)
+    _, v_min, x_j = most_critical(x, v)
+    guard = (v_min <= eps) & active
+    worst = hj.command_worst_values(table, x_j, sim.profile, sim.dt, commands)  # [B, N, K]
+    c = jnp.asarray(commands, jnp.float32)[jnp.argmax(worst, axis=-1)]
+    safe = c * jnp.asarray([sim.profile.v_max, sim.profile.w_max], jnp.float32)
+    return jnp.where(guard[..., None], safe, command), guard

@@ -1,0 +1,47 @@
+"""The HJ frame of a batch: every robot's relative states x_ij and safety values V_ij, and its
+most critical neighbour. Read by the shield and by every HJ baseline.
+
+Conventions: V_ij = V(x_ij), x_ij = robot j as robot i sees it (its own true pose, j's noisy
+observed pose; see :func:`lrcam.env.observe`). Pairs with robots that are not in the arena
+(padding, robots that left after reaching their goal) and the diagonal get V = +inf. Stationary
+robots (frozen, collided, arrived) are players of the game here, assumed to move at v_max with
+the worst turn: conservative, and the only model the one table offers (the static shield takes
+them as obstacles instead, :mod:`lrcam.shield.static`).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jax import Array
+
+from lrcam import env
+from lrcam import reachability as hj
+from lrcam.config import SimConfig
+from lrcam.env import EnvState
+from lrcam.scenarios.base import EpisodeSpec
+
+INF = jnp.float32(jnp.inf)
+
+
+def load_hj(sim: SimConfig) -> tuple[hj.ValueTable, float]:
+    """The value table of the simulator's profile and danger radius, and the filter margin eps
+    for its control period."""
+    table = hj.load_table(sim.profile, sim.danger_radius)
+    return table, hj.filter_eps(table, sim.profile, sim.dt)
+
+
+def pair_states(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: hj.ValueTable
+                ) -> tuple[Array, Array]:
+    """(x [B, N, N, 3], V [B, N, N]) with V = +inf where j is not a neighbour of i
+    (:func:`lrcam.env.neighbours`)."""
+    nb = env.neighbours(sim, spec, state)
+    return nb.x, jnp.where(nb.mask, hj.values(table, nb.x), INF)
+
+
+def most_critical(x: Array, v: Array) -> tuple[Array, Array, Array]:
+    """Per robot: (index of the neighbour with the smallest V [B, N], that V [B, N], its
+    relative state [B, N, 3])."""
+    j = jnp.argmin(v, axis=-1)
+    v_min = jnp.take_along_axis(v, j[..., None], axis=-1)[..., 0]
+    x_j = jnp.take_along_axis(x, j[..., None, None], axis=-2)[..., 0, :]
+    return j, v_min, x_j

@@ -1,0 +1,139 @@
+"""The shield with stationary neighbours as obstacles, not air3d players (``ShieldConfig``'s
+``static_obstacles``): the air3d test covers the robots that move, and against the stationary
+ones (parked, frozen, wrecks: :func:`lrcam.env.stationary`) the shield acts only when the
+command would end the step within d + margin of one (:func:`static_bound`), or would go into a
+gap between two of them narrower than twice that (:func:`_wall_margin`). No candidate it drives
+ends there (where all would, it stops); among the others it drives, under the mover's guard,
+the best against the mover, else the one closest to the command (:func:`_stop_away`) that keeps
+the mover's test too (docs/lrcam.md, "The shield"). It needs a rule with stops.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from lrcam import env
+from lrcam import reachability as hj
+from lrcam.config import SimConfig
+from lrcam.dynamics import unicycle_step
+from lrcam.env import EnvState
+from lrcam.scenarios.base import EpisodeSpec
+from lrcam.shield.air3d import Commands
+from lrcam.shield.frame import INF, most_critical
+
+# Stationary neighbours as obstacles: the margin on the distance one step ahead, in standard
+# deviations of the observed position's noise (SimConfig.pos_noise): 4 sigma leaves a chance of
+# about 3e-5 per step at the boundary that the true distance is below d. Never less than one
+# period's travel at v_max (noise-free poses, as the control-step API has: a pose one period
+# old still clears d).
+STATIC_MARGIN_SIGMAS = 4.0
+
+
+def static_bound(sim: SimConfig) -> float:
+    """The distance the static shield keeps from stationary robots [m]: d plus the margin."""
+    p = sim.profile
+    return sim.danger_radius + max(STATIC_MARGIN_SIGMAS * sim.pos_noise, p.v_max * sim.dt)
+
+
+def shield_static(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: hj.ValueTable,
+                  eps: Array | float, command: Array, active: Array, commands: Commands
+                  ) -> tuple[Array, Array]:
+    """``(command [B, N, 2], guard [B, N])`` of the static shield (module docstring)."""
+    nb = env.neighbours(sim, spec, state)
+    still = env.stationary(state.status, spec)[:, None, :] & nb.mask  # [B, N, N]
+    v = jnp.where(nb.mask & ~still, hj.values(table, nb.x), INF)  # the movers'
+    _, v_min, x_j = most_critical(nb.x, v)
+    guard_m = v_min <= eps
+    worst = hj.command_worst_values(table, x_j, sim.profile, sim.dt, commands)  # [B, N, K]
+    c = jnp.asarray(commands, jnp.float32)
+    scale = jnp.asarray([sim.profile.v_max, sim.profile.w_max], jnp.float32)
+    mover = jnp.where(jnp.isfinite(v_min)[..., None], worst - eps, INF)  # [B, N, K]
+    k = jnp.argmin(jnp.where(still, nb.dist, INF), axis=-1)
+    x_s = jnp.take_along_axis(nb.x, k[..., None, None], axis=-2)[..., 0, :]  # nearest [B, N, 3]
+    bound = static_bound(sim)
+    # Where each candidate and ``command`` end the step [B, N, K + 1, 2], in the robot's frame;
+    # their margin to the closest stationary neighbour, and to the walls between them.
+    ends = jnp.concatenate([jnp.broadcast_to(_end(sim, c[:, 0] * scale[0], c[:, 1] * scale[1]),
+                                             command.shape[:-1] + c.shape),
+                            _end(sim, command[..., 0], command[..., 1])[..., None, :]], axis=-2)
+    disc = jnp.hypot(nb.x[..., None, :, 0] - ends[..., :, None, 0],
+                     nb.x[..., None, :, 1] - ends[..., :, None, 1])  # [B, N, K + 1, N]
+    margin = jnp.minimum(jnp.min(jnp.where(still[..., None, :], disc, INF), axis=-1) - bound,
+                         _wall_margin(nb, still, bound, ends))
+    obstacle, guard_s = margin[..., :-1], margin[..., -1] < 0
+    # Hard: no candidate may end within d + margin of a stationary robot (where every one
+    # would, inside it already or by the noise, the stops: a stop never brings one closer).
+    # The mover's guard: the best worst case among those, ties as the rule lists them (a stop
+    # that turns away from the obstacle first); else the least detour among those that also
+    # keep the mover's test.
+    clear = obstacle >= 0
+    stop, away = _stop_away(c, x_s)
+    clear = jnp.where(jnp.any(clear, axis=-1, keepdims=True), clear, stop)
+    ok = clear & (mover >= 0)
+    m = jnp.where(clear, mover, -INF)
+    best = m >= jnp.max(m, axis=-1, keepdims=True) - 1e-6
+    order = jnp.arange(len(commands)) + len(commands) * (stop & ~away)
+    detour = jnp.sum(jnp.abs(c * scale - command[..., None, :]) / scale, axis=-1) + (
+        2.0 * stop + 2.0 * (stop & ~away))
+    allowed = jnp.where(guard_m[..., None], best,
+                        jnp.where(jnp.any(ok, axis=-1, keepdims=True), ok, clear))
+    cost = jnp.where(guard_m[..., None], order, detour)
+    pick = jnp.argmin(jnp.where(allowed, cost, INF), axis=-1)
+    guard = (guard_m | guard_s) & active
+    return jnp.where(guard[..., None], c[pick] * scale, command), guard
+
+
+def _stop_away(c: Array, x_s: Array) -> tuple[Array, Array]:
+    """Which candidates [K] stop, and which turn away from the obstacle at x_s [B, N, 3]
+    ([B, N, K]; straight ahead counts as on the left, so a robot facing it turns right). The
+    detour adds 2 for a stop and 2 more for one that does not turn away: moving candidates
+    first, so the robot slides along the obstacle, and a stop turns it towards the way round
+    instead of waiting in front of it for ever."""
+    side = jnp.where(x_s[..., 1] >= 0, 1.0, -1.0)[..., None]  # the obstacle's side: left > 0
+    return c[:, 0] == 0, c[:, 1] * side < 0
+
+
+# Walls: the gaps the static shield closes are looked for among this many of a robot's nearest
+# stationary neighbours (their pairs: 6 segments).
+WALL_NEIGHBOURS = 4
+
+
+def _end(sim: SimConfig, v: Array, w: Array) -> Array:
+    """Where a robot at the origin of its own frame ends one period of (v, w) [..., 2]."""
+    return unicycle_step(jnp.zeros(jnp.shape(v) + (3,)), v, w, sim.dt)[..., :2]
+
+
+def _wall_margin(nb: env.Neighbours, still: Array, bound: float, ends: Array) -> Array:
+    """Margin [B, N, E] of the end points ``ends`` [B, N, E, 2] to the walls: the segments
+    between two of a robot's :data:`WALL_NEIGHBOURS` nearest stationary neighbours whose centres
+    are less than 2 ``bound`` apart, a gap the disc test would never let it through. An end
+    point clears a wall when it is at least ``bound`` from it, or no closer than the robot is
+    now (a robot already inside, when the wall formed round it, may leave but not go in
+    deeper); +inf without walls. Closing the gaps keeps robots out of the pockets between
+    stationary robots, where the goal's pull and the disc test hold them for ever
+    (docs/lrcam.md, "Stationary neighbours")."""
+    m = min(WALL_NEIGHBOURS, nb.dist.shape[-1] - 1)
+    if m < 2:
+        return jnp.full(ends.shape[:-1], INF)
+    near, idx = jax.lax.top_k(-jnp.where(still, nb.dist, INF), m)  # [B, N, m]
+    p = jnp.take_along_axis(nb.x[..., :2], idx[..., None], axis=-2)  # [B, N, m, 2]
+    a, b = np.triu_indices(m, 1)
+    start, stop = p[..., a, :], p[..., b, :]  # [B, N, W, 2]
+    wall = (jnp.isfinite(near[..., a]) & jnp.isfinite(near[..., b])
+            & (jnp.hypot(*jnp.moveaxis(stop - start, -1, 0)) < 2 * bound))
+    now = _segment_distance(jnp.zeros(2), start, stop)  # [B, N, W]
+    after = _segment_distance(ends[..., None, :], start[..., None, :, :], stop[..., None, :, :])
+    clear = after - jnp.minimum(bound, now)[..., None, :] + 1e-6  # [B, N, E, W]
+    return jnp.min(jnp.where(wall[..., None, :], clear, INF), axis=-1)
+
+
+def _segment_distance(x: Array, start: Array, stop: Array) -> Array:
+    """Distance of points x [..., 2] to the segments start-stop [..., 2]."""
+    d = stop - start
+    t = jnp.clip(jnp.sum((x - start) * d, axis=-1) / jnp.maximum(jnp.sum(d * d, axis=-1), 1e-12),
+                 0.0, 1.0)
+    r = x - start - t[..., None] * d
+    return jnp.hypot(r[..., 0], r[..., 1])
