@@ -11,11 +11,13 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from lrcam.checks import boolean, non_negative_float, positive_float, positive_int
 from lrcam.options import (
+    OptionSpec,
     option,
+    option_fields,
     read_choice,
     read_non_negative,
     read_on_off,
@@ -236,7 +238,8 @@ class LrcamOptions:
         return ShieldConfig(self.shield_rule, self.static_obstacles) if self.shield else None
 
 
-# The options class of each built-in policy (lrcam.policies.REGISTRY has their factories).
+# The options class of each built-in policy (lrcam.policies.REGISTRY has their factories;
+# lrcam.policies.register_policy adds to both).
 OPTIONS: dict[str, type] = {
     "none": NoOptions,
     "hj-pairwise": HJOptions,
@@ -247,3 +250,30 @@ OPTIONS: dict[str, type] = {
     "lrcam": LrcamOptions,
     "lrcam-shield": LrcamOptions,
 }
+
+
+class PolicyOption(NamedTuple):
+    """One option with a flag and a ROS parameter, as the command line and the ROS nodes show it:
+    its name, default, spec (help, reader, choices) and the policies that take it."""
+
+    name: str
+    default: Any
+    spec: OptionSpec
+    policies: tuple[str, ...]
+
+    @property
+    def help(self) -> str:
+        shown = "" if self.default in (None, False) else f" (default: {self.default})"
+        return self.spec.help + shown
+
+
+def policy_options() -> list[PolicyOption]:
+    """Every option of :data:`OPTIONS` declared with :func:`lrcam.options.option`, one per
+    name, in their order (read at call time: a registered policy's options count too)."""
+    found: dict[str, PolicyOption] = {}
+    for policy, cls in OPTIONS.items():
+        for f, spec in option_fields(cls):
+            known = found.get(f.name)
+            users = (known.policies if known else ()) + (policy,)
+            found[f.name] = PolicyOption(f.name, f.default, spec, users)
+    return list(found.values())

@@ -66,34 +66,21 @@ def register(sub: Any) -> None:
     p.set_defaults(func=cmd_compare)
 
 
-def _policy_options() -> list[tuple[Any, Any, list[str]]]:
-    """(field, OptionSpec, the policies that take it) of every policy option with a flag, in
-    the order of :data:`lrcam.policy_options.OPTIONS` (one flag per name)."""
-    from lrcam.options import option_fields
-    from lrcam.policy_options import OPTIONS
-
-    found: dict[str, tuple[Any, Any, list[str]]] = {}
-    for policy, cls in OPTIONS.items():
-        for f, spec in option_fields(cls):
-            found.setdefault(f.name, (f, spec, []))[2].append(policy)
-    return list(found.values())
-
-
 def add_policy_args(p: argparse.ArgumentParser) -> None:
     """One flag per policy option (:mod:`lrcam.policy_options`), its help from the field."""
     from lrcam.options import flag
+    from lrcam.policy_options import policy_options
 
     g = p.add_argument_group("policy options (docs/lrcam.md has the table)")
-    for f, spec, _ in _policy_options():
-        default = "" if f.default in (None, False) else f" (default: {f.default})"
-        kwargs: dict[str, Any] = {"dest": f.name, "default": None, "help": spec.help + default}
-        if f.default is False and spec.choices is None:
+    for o in policy_options():
+        kwargs: dict[str, Any] = {"dest": o.name, "default": None, "help": o.help}
+        if o.default is False and o.spec.choices is None:
             kwargs.update(action="store_const", const=True)
-        elif spec.choices is not None:
-            kwargs["choices"] = spec.choices
+        elif o.spec.choices is not None:
+            kwargs["choices"] = o.spec.choices
         else:
-            kwargs["type"] = _reader(spec.read)
-        g.add_argument(flag(f.name), **kwargs)
+            kwargs["type"] = _reader(o.spec.read)
+        g.add_argument(flag(o.name), **kwargs)
 
 
 def _reader(read: Any) -> Any:
@@ -108,17 +95,17 @@ def _policy(name: str, sim: Any, args: argparse.Namespace) -> Any:
     is one line naming the policies that take it."""
     from lrcam.options import flag
     from lrcam.policies import make_policy
-    from lrcam.policy_options import OPTIONS
+    from lrcam.policy_options import OPTIONS, policy_options
 
     options: dict[str, Any] = {}
-    for f, spec, users in _policy_options():
-        value = getattr(args, f.name, None)
+    for o in policy_options():
+        value = getattr(args, o.name, None)
         if value is None:
             continue
-        if name in OPTIONS and name not in users:
-            raise CliError(f"{flag(f.name)} applies to --policy {' or '.join(users)}, "
+        if name in OPTIONS and name not in o.policies:
+            raise CliError(f"{flag(o.name)} applies to --policy {' or '.join(o.policies)}, "
                            f"not {name!r}")
-        options[f.name] = spec.read(value) if spec.choices is not None else value
+        options[o.name] = o.spec.read(value) if o.spec.choices is not None else value
     return make_policy(name, sim, **options)
 
 

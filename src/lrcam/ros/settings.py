@@ -122,19 +122,12 @@ class Option:
         return "--" + self.name.replace("_", "-")
 
 
-def _policy_options() -> list[Option]:
-    """One setting per policy option (:mod:`lrcam.policy_options`, its reader and help); unset
-    (None, "", "none" or "auto"), the policy's own default holds."""
-    from lrcam.options import option_fields
-    from lrcam.policy_options import OPTIONS
+def _policy_settings() -> list[Option]:
+    """One setting per policy option (:func:`lrcam.policy_options.policy_options`: its reader
+    and help); unset (None, "", "none" or "auto"), the policy's own default holds."""
+    from lrcam.policy_options import policy_options
 
-    out: dict[str, Option] = {}
-    for cls in OPTIONS.values():
-        for f, spec in option_fields(cls):
-            if f.name not in out:
-                default = "" if f.default in (None, False) else f" (default: {f.default})"
-                out[f.name] = Option(f.name, None, _unless_unset(spec.read), spec.help + default)
-    return list(out.values())
+    return [Option(o.name, None, _unless_unset(o.spec.read), o.help) for o in policy_options()]
 
 
 def _unless_unset(read: Callable[[Any], Any]) -> Callable[[Any], Any]:
@@ -147,7 +140,7 @@ def _unless_unset(read: Callable[[Any], Any]) -> Callable[[Any], Any]:
 
 
 # The policies' options, as settings of the team node (the policy refuses one it does not take).
-POLICY: list[Option] = _policy_options()
+POLICY: list[Option] = _policy_settings()
 
 _PROFILE = [
     Option("profile", "burger", read_text, "robot profile: burger, waffle_pi or a TOML file"),

@@ -305,10 +305,9 @@ class TeamFilter:
 def build_team(cfg: dict[str, Any]) -> TeamFilter:
     """The team filter for resolved team-node settings (:data:`lrcam.ros.settings.TEAM`)."""
     from lrcam.config import load_profile
-
-    sim = SimConfig(profile=load_profile(cfg["profile"], cfg["v_max"], cfg["w_max"]))
     from lrcam.ros.settings import POLICY
 
+    sim = SimConfig(profile=load_profile(cfg["profile"], cfg["v_max"], cfg["w_max"]))
     options = {o.name: cfg[o.name] for o in POLICY if cfg.get(o.name) is not None}
     return TeamFilter(sim, cfg["robots"], cfg["policy"], odom_timeout=cfg["odom_timeout"],
                       default_timeout=cfg["default_timeout"], extrapolate=cfg["extrapolate"],
