@@ -167,3 +167,34 @@ def test_the_shipped_recipe_is_the_config_the_default_was_trained_with():
 def test_bad_shield_settings_are_named(field, value, message):
     with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
         dataclasses.replace(PAIRS, **{field: value})
+
+
+def test_adapting_a_shielded_checkpoint_keeps_it_behind_the_shield(tmp_path):
+    """`lrcam adapt` trains on behind the shield the checkpoint was trained behind and says so
+    in what it writes (issue 39: it used to write shield = false, and the adapted policy then
+    collided like `none` on the head-on crossing)."""
+    from lrcam.metrics import summarise
+    from lrcam.training.adapt import adapt
+
+    out = tmp_path / "adapted.msgpack"
+    adapt(shipped_checkpoint(), "difficult", 2, 1, out, progress=False,
+          overrides={"envs_per_task": 8, "eval_trials": 8})
+    info = load_policy_checkpoint(out)[2]["info"]
+    assert info["shield"] is True and info["shield_actor"] is False
+    assert info["shield_penalty"] == PAIRS.shield_penalty
+    sim = SimConfig()
+    sc = scenarios.make_config("crossing", num_agents=2, angle_deg=180.0)
+    spec = scenarios.sample(jax.random.key(7), sc, sim, 16)
+    adapted = make_policy("lrcam", sim, checkpoint=str(out))
+    assert adapted.options.shield is True
+    collided = {name: summarise(spec, run_policy(p, sim, spec, jax.random.key(8))[0])
+                .collision_rate for name, p in (("adapted", adapted),
+                                                ("none", make_policy("none", sim)))}
+    assert collided["adapted"] == 0.0 and collided["none"] > 0.5
+
+
+@pytest.mark.parametrize("info", [[1, 2], "shield", 3])
+def test_a_checkpoint_info_that_is_not_a_table_is_refused(info):
+    with pytest.raises(ValueError, match="^checkpoint: its info is .* not a table$"):
+        trained_behind_shield({"info": info})
+    assert trained_behind_shield({}) is False  # none at all: trained without it

@@ -134,12 +134,24 @@ class OrcaFullSpeedConfig(OrcaConfig):
     full_speed: bool = True
 
 
+def checkpoint_info(meta: Mapping[str, Any]) -> Mapping[str, Any]:
+    """A checkpoint's ``info`` table (empty where it has none); anything else is refused, since
+    what it says decides whether the shield runs."""
+    info = meta.get("info")
+    if info is None:
+        return {}
+    if not isinstance(info, dict):
+        raise ValueError(f"checkpoint: its info is {type(info).__name__} {info!r:.60}, not a "
+                         "table")
+    return info
+
+
 def trained_behind_shield(meta: Mapping[str, Any]) -> bool:
     """Whether a checkpoint's network was trained behind the HJ shield (its ``info`` says
     ``shield = true``): such a network is deployed behind it too, since it learned to leave the
     last moment to it."""
-    info = meta.get("info") or {}
-    flag = info.get("shield", False) if isinstance(info, dict) else False
+    info = checkpoint_info(meta)
+    flag = info.get("shield", False)
     if not isinstance(flag, bool):
         raise ValueError(f"checkpoint: its info says shield = {flag!r}, not true or false")
     return flag

@@ -15,17 +15,35 @@ from typing import Any
 
 from lrcam.config import SimConfig
 from lrcam.learned.checkpoint import load_policy_checkpoint
+from lrcam.policy_options import checkpoint_info, trained_behind_shield
 from lrcam.training.config import TrainConfig, config_from_dict
 from lrcam.training.train import train
+
+
+def trained_shield(meta: dict[str, Any]) -> dict[str, Any]:
+    """The shield settings a checkpoint was trained with (:func:`lrcam.training.train.
+    shield_info`), so that adapting it trains, and writes, a policy behind the same shield. A
+    checkpoint from before they were recorded says only ``shield``: behind it, its steps the
+    shield drove did not train the actor (``shield_actor = false``, every shipped shielded run;
+    with them in, shielded runs collapsed: docs/results/lrcam-history.md, "The collapse")."""
+    info = checkpoint_info(meta)
+    shield = trained_behind_shield(meta)
+    out: dict[str, Any] = {"shield": shield}
+    if shield:
+        out["shield_actor"] = info.get("shield_actor", False)
+        if "shield_penalty" in info:
+            out["shield_penalty"] = info["shield_penalty"]
+    return out
 
 
 def adapt(checkpoint: str | Path, scenario: str, agents: int, iterations: int, out: str | Path,
           progress: bool = True, sim: SimConfig | None = None,
           overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Adapt ``checkpoint`` to (scenario, agents) for ``iterations`` and write a policy to
-    ``out``. Returns the validation figures of the adapted policy."""
+    ``out``, trained and validated behind the shield the checkpoint was trained behind
+    (:func:`trained_shield`). Returns the validation figures of the adapted policy."""
     agent, params, meta = load_policy_checkpoint(checkpoint)
-    base = TrainConfig(model=agent.nets.cfg, observation=agent.obs)
+    base = TrainConfig(model=agent.nets.cfg, observation=agent.obs, **trained_shield(meta))
     changes: dict[str, Any] = {
         "agents": (agents,),
         "scenarios": (scenario,),

@@ -67,6 +67,16 @@ def validation_cells(counts: tuple[int, ...], cfg: TrainConfig | None = None
     return cells
 
 
+SHIELD_SETTINGS = ("shield", "shield_penalty", "shield_actor")
+
+
+def shield_info(cfg: TrainConfig) -> dict[str, Any]:
+    """What a policy checkpoint records of how it was trained behind the shield: deployment
+    reads ``shield`` (:func:`lrcam.policy_options.trained_behind_shield`), ``lrcam adapt``
+    trains on as it was trained (:func:`lrcam.training.adapt.adapt`)."""
+    return {k: getattr(cfg, k) for k in SHIELD_SETTINGS}
+
+
 def validate(agent: Agent, params: Any, sim: SimConfig, cfg: TrainConfig,
              counts: tuple[int, ...]) -> dict[str, float]:
     """Greedy policy on fixed validation episodes (:func:`validation_cells`), behind the shield
@@ -184,7 +194,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, sim: SimConfig | None = None,
         bar.close()
     _save(run, folder)
     save_policy(folder / "policy.msgpack", run.agent, run.ts.params, profile_dict(sim),
-                {"iteration": prog["iteration"], "shield": run.cfg.shield})
+                {"iteration": prog["iteration"], **shield_info(run.cfg)})
     return {**last, **prog}
 
 
@@ -239,7 +249,7 @@ def _validate_and_keep_best(run: Run, folder: Path, counts: tuple[int, ...]) -> 
         run.prog["best_score"] = val["val_score"]
         run.prog["best_iteration"] = it
         save_policy(folder / "best.msgpack", run.agent, run.ts.params, profile_dict(run.sim),
-                    {"iteration": it, "shield": run.cfg.shield, **val})
+                    {"iteration": it, **shield_info(run.cfg), **val})
     return val
 
 
