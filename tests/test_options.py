@@ -130,3 +130,47 @@ def test_the_ros2_params_file_lists_every_lrcam_option_and_it_loads():
     # The file's values are the defaults: the options they build are the defaults' own.
     assert LrcamOptions(**given) == LrcamOptions()
     assert dataclasses.asdict(LrcamOptions(**given)) == dataclasses.asdict(LrcamOptions())
+
+
+@pytest.mark.parametrize("name, options, message", [
+    ("hj-rule", {"tau": 1e-9}, "tau must be at least eps = 0.087"),
+    ("hj-pairwise", {"eps": 1e-9}, "eps must be at least eps = 0.087"),
+    ("hj-mip", {"eps": 0.05}, "eps must be at least eps = 0.087"),
+    ("lrcam", {"gate": 1e-9}, "gate must be at least eps = 0.087"),
+    ("lrcam", {"horizon": 1e-9}, r"horizon must be 0 \(every neighbour\) or at least eps = 0.087"),
+])
+def test_a_threshold_below_the_one_step_margin_is_refused(name, options, message):
+    """Issue 39: `--tau 1e-9`, `--gate 1e-9`, `--horizon 1e-9` (without the shield) collided
+    like `none`, silently. Below eps (the most V falls in one step) the layer acts too late or
+    sees nobody in time; eps itself, and the defaults, are accepted."""
+    with pytest.raises(ValueError, match=rf"^{message}, the most a pair's safety value can "
+                                         r"fall in one control step \(below it .*\); got "):
+        make_policy(name, SIM, **options)
+    key = next(iter(options))
+    make_policy(name, SIM, **{key: 0.087})  # the bound itself
+    if key == "horizon":
+        make_policy(name, SIM, horizon=0.0)  # every neighbour
+
+
+def test_a_threshold_below_the_margin_is_one_line_on_the_cli_and_the_ros_node(capsys):
+    from lrcam.ros.team import build_team
+    from lrcam.ros2 import params
+
+    assert main(["evaluate", "--policy", "lrcam", "--gate", "1e-9", "--checkpoint",
+                 str(SRC / "data" / "lrcam_burger_paper.msgpack"), "--trials", "1",
+                 "--repeats", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "gate must be at least eps = 0.087" in err and len(err.splitlines()) == 1
+    _, cfg = params.resolve(params.TEAM, {"robots": "a,b", "policy": "hj-rule", "tau": "1e-9"},
+                            [], "lrcam")
+    with pytest.raises(ValueError, match="tau must be at least eps"):
+        build_team(cfg)
+
+
+def test_training_refuses_a_validation_gate_below_the_margin_before_any_work(tmp_path):
+    from lrcam.training.config import TrainConfig
+    from lrcam.training.train import train
+
+    with pytest.raises(ValueError, match="^validation_gate must be at least eps = 0.087"):
+        train(TrainConfig(validation_gate=0.01), tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()

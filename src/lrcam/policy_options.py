@@ -44,8 +44,8 @@ class HJOptions:
     """``hj-pairwise`` and ``hj-mip``."""
 
     eps: float | None = option(None, "hj-pairwise, hj-mip: override while the smallest safety "
-                               "value is at or below this (default: the table's one-step margin "
-                               "for the control period)", read_positive)
+                               "value is at or below this, at least the table's one-step margin "
+                               "(default: that margin, 0.087 for burger at 10 Hz)", read_positive)
 
     def __post_init__(self) -> None:
         if self.eps is not None:
@@ -56,11 +56,13 @@ class HJOptions:
 class HJRuleOptions:
     """``hj-rule``. tau: the value at or below which the robot turns. Value units [m]; swept
     over 0.1..0.5 on the tuning seed 777 (100 trials x 2 repeats): 0.3 had the highest mean
-    success over difficult N = 6 and 8 (0.985, 0.777); docs/baselines.md. At tau <= 0 the rule
-    would act only once the pair is inside the danger set already, i.e. never in time."""
+    success over difficult N = 6 and 8 (0.985, 0.777); docs/baselines.md. Below the table's
+    one-step margin eps (0.087 for burger at 10 Hz) a pair could enter the tube before the rule
+    turns, so the policy refuses it (:func:`lrcam.shield.frame.check_threshold`)."""
 
     tau: float = option(0.3, "hj-rule: turn while the smallest safety value is at or below "
-                        "this (a positive number)", read_positive)
+                        "this (at least the table's one-step margin, 0.087 for burger)",
+                        read_positive)
 
     def __post_init__(self) -> None:
         positive_float(self.tau, "tau")
@@ -178,10 +180,12 @@ class LrcamOptions:
         read_positive_int)
     horizon: float | None = option(
         None, "lrcam: observe only neighbours whose safety value is at most this (0 = every "
-        "neighbour; default: the checkpoint's)", read_non_negative)
+        "neighbour, else at least the one-step margin 0.087; default: the checkpoint's)",
+        read_non_negative)
     gate: float = option(
         DEFAULT_GATE, "lrcam: override only while the smallest safety value is below this "
-        "(inf = the bare network)", read_positive_or_inf)
+        "(at least the one-step margin 0.087; inf = the bare network)",
+        read_positive_or_inf)
     gate_parked: bool = option(
         False, "lrcam: parked robots (at their goal, staying) open the gate too, as in "
         "training (default: only robots that may still move open it)", read_on_off)

@@ -10,6 +10,18 @@ from jax import Array
 
 from lrcam import reachability as hj
 from lrcam.config import SimConfig
+from lrcam.policy_options import HJOptions
+from lrcam.shield.frame import check_threshold, load_hj
+
+
+def filter_margin(sim: SimConfig, opts: HJOptions) -> tuple[hj.ValueTable, float]:
+    """(table, eps) of hj-pairwise and hj-mip: ``opts.eps``, default the table's one-step
+    margin for the control period, and never below it."""
+    table, eps0 = load_hj(sim)
+    if opts.eps is None:
+        return table, eps0
+    return table, check_threshold("eps", opts.eps, eps0, "a pair can enter the tube before "
+                                  "the filter acts")
 
 
 class HJParams(NamedTuple):

@@ -29,11 +29,11 @@ from lrcam import reachability as hj
 from lrcam.config import SimConfig
 from lrcam.env import TRAVELLING, EnvState
 from lrcam.policies import Policy
-from lrcam.policies.hj_common import HJParams
+from lrcam.policies.hj_common import HJParams, filter_margin
 from lrcam.policy_options import HJOptions
 from lrcam.protocol import PolicyInput
 from lrcam.scenarios.base import EpisodeSpec
-from lrcam.shield.frame import load_hj, pair_states
+from lrcam.shield.frame import pair_states
 
 NO_ASSIGNMENT = -1
 
@@ -210,7 +210,6 @@ class MipPolicy:
 
 def make(sim: SimConfig, opts: HJOptions) -> Policy:
     """``opts.eps``: default, the table's one-step margin for sim.dt."""
-    table, eps0 = load_hj(sim)
     host = MipPolicy()
-    params = HJParams(table, eps0 if opts.eps is None else opts.eps)
+    params = HJParams(*filter_margin(sim, opts))
     return Policy("hj-mip", host.act, params, jittable=False)

@@ -16,10 +16,10 @@ from jax import Array
 from lrcam.config import SimConfig
 from lrcam.env import TRAVELLING
 from lrcam.policies import Policy
-from lrcam.policies.hj_common import HJParams, avoid_command
+from lrcam.policies.hj_common import HJParams, avoid_command, filter_margin
 from lrcam.policy_options import HJOptions
 from lrcam.protocol import PolicyInput
-from lrcam.shield.frame import load_hj, most_critical, pair_states
+from lrcam.shield.frame import most_critical, pair_states
 
 
 def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
@@ -33,5 +33,4 @@ def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
 
 def make(sim: SimConfig, opts: HJOptions) -> Policy:
     """``opts.eps``: default, the table's one-step margin for sim.dt."""
-    table, eps0 = load_hj(sim)
-    return Policy("hj-pairwise", act, HJParams(table, eps0 if opts.eps is None else opts.eps))
+    return Policy("hj-pairwise", act, HJParams(*filter_margin(sim, opts)))

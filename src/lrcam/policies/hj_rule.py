@@ -23,7 +23,7 @@ from lrcam.policies import Policy
 from lrcam.policies.hj_common import HJParams
 from lrcam.policy_options import HJRuleOptions
 from lrcam.protocol import PolicyInput
-from lrcam.shield.frame import load_hj, pair_states
+from lrcam.shield.frame import check_threshold, load_hj, pair_states
 
 
 def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
@@ -37,5 +37,7 @@ def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
 
 def make(sim: SimConfig, opts: HJRuleOptions) -> Policy:
     """``opts.tau``: the value at or below which the robot turns (:class:`HJRuleOptions`)."""
-    table, _eps = load_hj(sim)
-    return Policy("hj-rule", act, HJParams(table, opts.tau))
+    table, eps = load_hj(sim)
+    tau = check_threshold("tau", opts.tau, eps, "a pair can enter the tube before the rule "
+                          "turns")
+    return Policy("hj-rule", act, HJParams(table, tau))

@@ -36,7 +36,7 @@ from lrcam.protocol import PolicyInput
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.shield import guard
 from lrcam.shield.config import ShieldConfig
-from lrcam.shield.frame import load_hj, pair_states
+from lrcam.shield.frame import check_threshold, load_hj, pair_states
 from lrcam.shield.gate import GateParams, circling, gate_params, gate_value
 
 
@@ -98,6 +98,10 @@ def from_network(agent: Agent, net_params: Params, sim: SimConfig, opts: LrcamOp
     shield = opts.shield_config()
     assert opts.circle_turns is not None
     table, eps = load_hj(sim)
+    check_threshold("gate", opts.gate, eps, "the network acts only where the shield already "
+                    "must, or, without the shield, too late")
+    check_threshold("horizon", agent.obs.horizon, eps, "the network sees a neighbour only "
+                    "within one step of the tube", zero="every neighbour")
     params = AgentParams(net=net_params, table=table, eps=jnp.float32(eps),
                          gate=gate_params(opts.gate, opts.gate_parked, opts.gate_frozen(),
                                           opts.circle_turns))

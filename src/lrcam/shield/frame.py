@@ -45,3 +45,16 @@ def most_critical(x: Array, v: Array) -> tuple[Array, Array, Array]:
     v_min = jnp.take_along_axis(v, j[..., None], axis=-1)[..., 0]
     x_j = jnp.take_along_axis(x, j[..., None, None], axis=-2)[..., 0, :]
     return j, v_min, x_j
+
+
+def check_threshold(name: str, value: float, eps: float, why: str, zero: str | None = None
+                    ) -> float:
+    """A threshold on V (a policy's trigger, LR-CAM's gate and horizon) below the filter margin
+    ``eps`` (:func:`load_hj`: the most a pair's V can fall in one control step) would let a
+    pair reach the tube before the layer acts, or see it only then: refused in one line with
+    the range, ``why`` saying what would go wrong. ``zero``: what 0 means, where it is allowed."""
+    if value >= eps or (zero is not None and value == 0):
+        return value
+    allowed = f"0 ({zero}) or at least" if zero else "at least"
+    raise ValueError(f"{name} must be {allowed} eps = {eps:g}, the most a pair's safety value "
+                     f"can fall in one control step (below it {why}); got {value!r}")

@@ -33,6 +33,7 @@ from lrcam.learned.agent import Agent
 from lrcam.learned.checkpoint import save_policy
 from lrcam.policies.lrcam import from_network
 from lrcam.policy_options import LrcamOptions
+from lrcam.shield.frame import check_threshold, load_hj
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import EXTENDABLE, TrainConfig, differences, load_config
 from lrcam.training.loop import Run, batch_stats, carry_state, new_run, resume_run, run_iteration
@@ -158,6 +159,9 @@ def train(cfg: TrainConfig, run_dir: str | Path, sim: SimConfig | None = None,
     sim = sim or SimConfig()
     folder = Path(run_dir)
     counts = validation_counts or tuple(sorted(set(cfg.agents)))
+    eps = load_hj(sim)[1]  # refused before any work, as deployment would refuse it
+    check_threshold("validation_gate", cfg.validation_gate, eps, "validation would "
+                    "keep a network that acts only where the shield must, or too late")
     run = start_or_resume(cfg, folder, sim, resume, init_params)
     prog = run.prog
     budget_s = cfg.time_budget_min * 60.0
