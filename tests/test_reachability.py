@@ -428,3 +428,51 @@ def test_falsification_worst_case_pursuer_catches_every_evader_strategy(table):
     assert float(jnp.max(mind)) < D  # every strategy, every start: caught
     # Even the filter's own best evasion cannot leave the tube.
     assert float(jnp.max(jax.jit(run)(seqs[0], True))) < D
+
+
+# ------------------------------------------------------------------------------------------------
+# a table read from a file must be a safety value at all (issue 39: a planted cache table)
+
+
+def _planted(table, values, **meta):
+    import dataclasses
+
+    return R.ValueTable(jnp.asarray(values, jnp.float32), dataclasses.replace(table.meta, **meta))
+
+
+def _distance(table):
+    cx, cy, _ = table.meta.coordinate_vectors()
+    d = np.hypot(*np.meshgrid(cx, cy, indexing="ij")) - table.meta.danger_radius
+    return np.broadcast_to(d[..., None], table.values.shape)
+
+
+def test_a_planted_table_is_refused_and_a_real_one_is_not(table, tmp_path, monkeypatch):
+    """V = the signed distance with a 1 mm margin passed every metadata check and turned
+    hj-pairwise into `none`. Each fact refuses a table that breaks it (read_table holds V to
+    the signed distance already)."""
+    from lrcam.reachability.plausible import implausible
+
+    assert implausible(table) is None
+    cases = {
+        "not inside the tube": _planted(table, _distance(table), max_drop=0.0, eps=0.001),
+        "more than its margin eps = 0.01": _planted(table, table.values, max_drop=0.0095,
+                                                   eps=0.01),
+    }
+    for why, fake in cases.items():
+        assert why in implausible(fake)
+        path = R.save_table(fake, tmp_path / "planted.npz")
+        with pytest.raises(ValueError, match=rf"^value table .*planted.npz' is not a safety "
+                                             rf"value: .*{why}"):
+            R.read_user_table(path)
+    # At the cache path of a problem it is never used (recomputed, with a warning).
+    small = R.SolveConfig(shape=(21, 21, 21))
+    monkeypatch.setenv("LRCAM_CACHE_DIR", str(tmp_path / "cache"))
+    path = R.cache_path(BURGER, 0.3, small)
+    path.parent.mkdir()
+    sd = np.hypot(*np.meshgrid(*(np.linspace(-1.5, 1.5, 21),) * 2, indexing="ij")) - 0.3
+    planted = R.ValueTable(jnp.asarray(np.repeat(sd[..., None], 21, -1), jnp.float32),
+                           R.TableMeta(**R.store.expected_meta(BURGER, 0.3, small),
+                                       horizon_s=1.4, max_drop=0.0, eps=0.001, eps_dt=DT_S,
+                                       solver=R.store.solver_name()))
+    R.save_table(planted, path)
+    assert R.cached_file(BURGER, 0.3, small) is None

@@ -126,9 +126,11 @@ def avoid_turn(
 
 
 @functools.partial(jax.jit, static_argnames=("profile", "dt", "levels"))
-def _drops(
+def drops(
     table: ValueTable, x: Array, profile: RobotProfile, dt: float, levels: tuple[float, ...]
 ) -> tuple[Array, Array]:
+    """(V(x), its largest drop over one period of dt) for states x [S, 3], both robots' turn
+    rates over ``w_max * levels`` at v_max."""
     w = jnp.asarray(levels, jnp.float32) * profile.w_max
     nxt = relative_step(x[..., None, None, :], w[:, None], w[None, :], profile.v_max, dt)
     v0 = values(table, x)
@@ -159,7 +161,7 @@ def max_one_step_drop(
         xs = np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1).reshape(-1, 2)
         for th in ct + offset * ht:
             x = jnp.asarray(np.concatenate([xs, np.full((len(xs), 1), th)], axis=1), jnp.float32)
-            v0, drop = _drops(table, x, profile, dt, levels)
+            v0, drop = drops(table, x, profile, dt, levels)
             worst = max(worst, float(jnp.max(jnp.where(v0 >= 0, drop, 0.0))))
     return worst
 

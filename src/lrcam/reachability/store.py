@@ -10,9 +10,11 @@ under a file name that carries a hash of every parameter that changes the result
 d, grid shape, domain, solver accuracy, convergence tolerance and window, edge margin, the file
 format and the hj-reachability version). A cache file that is unreadable, corrupt or made with
 other parameters is recomputed with a warning, never used; a broken file the *user* names
-(:func:`read_user_table`) is a ``ValueError`` naming the file. A cache folder that cannot be
-written never loses a finished solve: the table is returned all the same, with a warning that
-it was not cached (:func:`cache_table`).
+(:func:`read_user_table`) is a ``ValueError`` naming the file. A table that is not the
+package's own must also pass :mod:`lrcam.reachability.plausible`'s checks (V against the signed
+distance, a known point of the tube, the one-step drop on a sample), or it is not used. A
+cache folder that cannot be written never loses a finished solve: the table is returned all
+the same, with a warning that it was not cached (:func:`cache_table`).
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from lrcam.checks import positive_float
 from lrcam.config import DANGER_RADIUS_M, DT_S, PROFILES, RobotProfile, load_profile
 from lrcam.io import data_path
 from lrcam.reachability.filter import eps_from_drop, max_one_step_drop
+from lrcam.reachability.plausible import check_plausible
 from lrcam.reachability.solve import SolveConfig, SolveResult, solve_value
 from lrcam.reachability.table import (
     FORMAT_VERSION,
@@ -172,12 +175,14 @@ def is_shipped(profile: RobotProfile, danger_radius: float, config: SolveConfig)
 _LOADED: dict[tuple[str, int, int], ValueTable] = {}
 
 
-def _read_memo(path: Path, expect: dict[str, Any]) -> ValueTable:
-    """read_table, remembered per (file, mtime, size) so repeated loads cost nothing."""
+def _read_memo(path: Path, expect: dict[str, Any], shipped: bool = False) -> ValueTable:
+    """read_table, remembered per (file, mtime, size) so repeated loads cost nothing; a table
+    that is not the package's own must also be a plausible safety value (:mod:`.plausible`)."""
     st = path.stat()
     key = (str(path), st.st_mtime_ns, st.st_size)
     if key not in _LOADED:
-        _LOADED[key] = read_table(path, expect)
+        table = read_table(path, expect)
+        _LOADED[key] = table if shipped else check_plausible(table, repr(str(path)))
     table = _LOADED[key]
     if matches(table.meta, expect):
         raise TableError(f"value table {str(path)!r} was made with other parameters")
@@ -214,7 +219,7 @@ def load_table(
     if is_shipped(profile, d, config):
         path = shipped_path()
         try:
-            return _read_memo(path, expect)
+            return _read_memo(path, expect, shipped=True)
         except (TableError, OSError) as err:
             # A broken install: fall back to the cache rather than fail, but say so.
             warnings.warn(f"shipped {err}; using the cache instead", CacheWarning, stacklevel=2)
@@ -267,4 +272,4 @@ def read_user_table(
         expect.update(v_max=float(profile.v_max), w_max=float(profile.w_max))
     if danger_radius is not None:
         expect["danger_radius"] = float(danger_radius)
-    return read_table(path, expect)
+    return check_plausible(read_table(path, expect), repr(str(path)))
