@@ -139,7 +139,13 @@ def test_team_filter_fault_rules():
     res = team.tick(1.05)
     assert res.commands[0] == pytest.approx([0.1, 0.5]) and not res.overriding.any()
     assert res.status == ["ok", "ok", "no default command yet"] and np.all(res.commands[2] == 0)
-    # b moves in front of a and a's odometry goes stale: a stops, b avoids a's last pose.
+    # b's odometry is reset in front of a: a jump no robot can make stops b until its readings
+    # are consistent for odom_timeout; then a's odometry goes stale: a stops, b avoids a's
+    # last pose.
+    _feed(team, 1, (0.6, 0, math.pi), 1.1)
+    res = team.tick(1.15)
+    assert res.status[1].startswith("odometry jumped 4.40 m in 0.10 s") and res.status[0] == "ok"
+    assert np.all(res.commands[1] == 0)
     _feed(team, 1, (0.6, 0, math.pi), 1.6)
     team.set_default(2, 0.1, 0.0, 1.6)
     res = team.tick(1.65)
@@ -170,6 +176,44 @@ def test_team_filter_fault_rules():
     # Default commands expire after default_timeout.
     res = team.tick(3.5)
     assert all(s.startswith(("odometry is stale", "default command")) for s in res.status)
+
+
+def test_conflicting_odometry_stops_the_robot_until_it_is_consistent():
+    """Issue 39: a second publisher on a robot's odometry topic claiming another pose made the
+    filter act on 3 to 5 % of ticks (100 % with one source) while the status said ok. Readings
+    no robot could produce (a jump faster than v_max, a turn faster than w_max, a stamp that
+    goes back) stop it, say why, and it drives again once one source is consistent."""
+    team = TeamFilter(SIM, ["a", "b"], "hj-pairwise", extrapolate=False)
+    for k in range(6):  # a head-on pair 0.45 m apart; b's topic has two publishers
+        t = 1.0 + 0.05 * k
+        _feed(team, 0, (0, 0, 0), t)
+        _feed(team, 1, (0.45, 0, math.pi) if k % 2 == 0 else (3.0, 2.0, 0.0), t)
+        res = team.tick(t + 0.01)
+        if k:
+            assert res.status[1].startswith("odometry jumped") and np.all(res.commands[1] == 0)
+            assert "stopped until its odometry is consistent for 0.5 s" in res.status[1]
+        if k == 1:
+            assert any(w.startswith("b: zero command: odometry jumped") for w in res.warnings)
+    # One source again: still stopped for odom_timeout, then it drives (and avoids a).
+    for k in range(12):
+        t = 1.3 + 0.05 * k
+        _feed(team, 0, (0, 0, 0), t)
+        _feed(team, 1, (0.45, 0, math.pi), t)
+    res = team.tick(1.3 + 0.05 * 11 + 0.01)
+    assert res.status == ["ok", "ok"] and res.overriding.all()
+    # A stamp that goes back is refused as well, and the older pose never replaces the newer.
+    team.set_odometry(1, 0.45, 0.0, kinematics.quaternion_from_yaw(math.pi), 1.0)
+    res = team.tick(1.9)
+    assert res.status[1].startswith("odometry stamp went back")
+    # A turn faster than w_max in place.
+    team2 = TeamFilter(SIM, ["a"], "none", extrapolate=False)
+    _feed(team2, 0, (0, 0, 0), 1.0)
+    _feed(team2, 0, (0, 0, 2.0), 1.1)
+    assert team2.tick(1.15).status[0].startswith("odometry turned 2.00 rad in 0.10 s")
+    # Moving at v_max is consistent.
+    _feed(team2, 0, (SIM.profile.v_max * 1.0, 0, 2.0), 2.2)
+    _feed(team2, 0, (SIM.profile.v_max * 1.1, 0, 2.0), 2.3)
+    assert team2.tick(2.35).status == ["ok"]
 
 
 def test_team_filter_survives_a_failing_policy():

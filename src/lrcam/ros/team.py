@@ -11,6 +11,10 @@ known pose as a static obstacle):
 - the latest odometry message was not usable (NaN/inf, a zero quaternion, absurd coordinates);
   the last usable pose stays the obstacle until a usable message arrives;
 - odometry older than ``odom_timeout``;
+- odometry that no robot could have produced: a stamp that goes back, a jump faster than v_max
+  or a turn faster than w_max since the last reading (conflicting sources, a reset): stopped
+  until its readings are consistent for ``odom_timeout`` (a second publisher on the topic
+  otherwise switched the filter off without a word);
 - no default command yet, or the latest one not finite, or older than ``default_timeout``.
 """
 
@@ -27,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from lrcam.angles import wrap_angle
 from lrcam.config import SimConfig
 from lrcam.ros.kinematics import arc_step, compose, yaw_from_quaternion
 
@@ -34,6 +39,11 @@ from lrcam.ros.kinematics import arc_step, compose, yaw_from_quaternion
 MAX_COORDINATE_M = 1e4
 # Where a robot with no odometry yet is placed: far from everything, 100 m apart.
 _NOWHERE_M = 1e5
+# Consistent odometry: between two readings a robot moves at most v_max and turns at most w_max
+# times the time between their stamps, plus this much (wheel odometry's noise and message
+# jitter are far below; a second source that agrees with the first within it is harmless).
+JUMP_SLACK_M = 0.05
+JUMP_SLACK_RAD = 0.2
 
 
 @dataclass
@@ -45,6 +55,8 @@ class _Robot:
     default_time: float = -math.inf
     default_fault: str | None = None
     last_cmd: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    inconsistent: str | None = None  # the last reading no robot could have produced: why
+    settled_at: float = -math.inf  # readings must be consistent up to this stamp to clear it
 
 
 @dataclass(frozen=True)
@@ -136,11 +148,38 @@ class TeamFilter:
             fault = f"odometry unusable: {err}"
         with self.lock:
             r = self.state[i]
-            if fault is None:
-                r.pose, r.pose_time, r.odom_fault = np.asarray(pose), float(t), None
-            else:
+            if fault is not None:
                 r.odom_fault = fault
-        return fault
+                return fault
+            jumped = self._inconsistent(r, np.asarray(pose), float(t))
+            if jumped is not None:
+                r.inconsistent, r.settled_at = jumped, max(float(t), r.pose_time) + \
+                    self.odom_timeout
+            if float(t) >= r.pose_time:  # an older stamp never replaces a newer pose
+                r.pose, r.pose_time = np.asarray(pose), float(t)
+            r.odom_fault = None
+        return None
+
+    def _inconsistent(self, r: _Robot, pose: np.ndarray, t: float) -> str | None:
+        """Why a reading cannot follow the robot's last one (a stamp that goes back, a jump
+        faster than v_max or a turn faster than w_max), or None: conflicting sources, an
+        odometry reset. The robot is then stopped until its readings are consistent for
+        ``odom_timeout`` (:meth:`_reason`)."""
+        if r.pose is None:
+            return None
+        dt = t - r.pose_time
+        if dt < 0:
+            return f"odometry stamp went back {-dt:.3f} s (out of order, or two sources)"
+        p = self.sim.profile
+        moved, reach = float(np.hypot(*(pose[:2] - r.pose[:2]))), p.v_max * dt + JUMP_SLACK_M
+        turned = abs(wrap_angle(float(pose[2] - r.pose[2])))
+        if moved > reach:
+            return (f"odometry jumped {moved:.2f} m in {dt:.2f} s, more than the robot can move "
+                    f"({reach:.2f} m; two sources, or a reset)")
+        if turned > p.w_max * dt + JUMP_SLACK_RAD:
+            return (f"odometry turned {turned:.2f} rad in {dt:.2f} s, faster than the robot can "
+                    "(two sources, or a reset)")
+        return None
 
     def take_odometry(self, robot: int, msg: Any, now: float,
                       stamp_of: Callable[[Any], float] | None = None) -> str | None:
@@ -200,6 +239,9 @@ class TeamFilter:
             return "no odometry yet" if r.odom_fault is None else r.odom_fault
         if r.odom_fault is not None:
             return r.odom_fault
+        if r.inconsistent is not None and r.pose_time < r.settled_at:
+            return (f"{r.inconsistent}: stopped until its odometry is consistent for "
+                    f"{self.odom_timeout:g} s")
         age = now - r.pose_time
         if age > self.odom_timeout:
             return f"odometry is stale ({age:.2f} s old, timeout {self.odom_timeout:g} s)"
