@@ -287,9 +287,17 @@ def test_policy_checkpoint_round_trip_and_broken_files(tmp_path):
         policy_ckpt.load_policy_checkpoint(bad)
     # A checkpoint whose weights do not fit its own settings is incompatible.
     other = ckpt.make_agent(dataclasses.replace(cfg, model=ModelConfig(hidden=32)))
-    policy_ckpt.save_policy(bad, agent, other.nets.init(jax.random.key(0)), {})
+    policy_ckpt.save_policy(bad, agent, other.nets.init(jax.random.key(0)),
+                            {"v_max": 0.22, "w_max": 2.84})
     with pytest.raises(policy_ckpt.CheckpointError, match="shape"):
         policy_ckpt.load_policy_checkpoint(bad)
+    # A profile that does not say which robot it was trained for (issue 39: a KeyError, or
+    # with {} a burger network ran on any robot unchecked).
+    for profile, missing in (({}, "v_max"), ({"v_max": 0.22}, "w_max")):
+        policy_ckpt.save_policy(bad, agent, params, profile)
+        with pytest.raises(policy_ckpt.CheckpointError,
+                           match=rf"bad.msgpack': its profile lacks {missing} \(the robot"):
+            policy_ckpt.load_policy_checkpoint(bad)
     with pytest.raises(policy_ckpt.CheckpointError, match="does not exist"):
         policy_ckpt.load_policy_checkpoint(tmp_path / "missing.msgpack")
 

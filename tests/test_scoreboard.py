@@ -100,6 +100,7 @@ def test_the_matrix_names_every_family_once_per_row():
     (["--policies", "none,bogus"], "unknown policy 'bogus'"),
     (["--policies", "none,none"], "names a policy twice"),
     (["--rows", "nothing-like-this"], "matches no row"),
+    (["--rows", "difficult,mixd"], "--rows: 'mixd' matches no row of the matrix (rows: "),
     (["--checkpoint", "x.msgpack", "--policies", "none"], "applies to lrcam"),
     (["--trials", "0"], "--trials"),
 ])

@@ -72,9 +72,11 @@ def cmd_scoreboard(args: argparse.Namespace) -> int:
     matrix = rows(quick=args.quick)
     if args.rows:
         wanted = [w.strip() for w in args.rows.split(",") if w.strip()]
+        unmatched = [w for w in wanted if not any(w in r.name for r in matrix)]
+        if unmatched or not wanted:
+            raise CliError(f"--rows: {(unmatched or [args.rows])[0]!r} matches no row of the "
+                           f"matrix (rows: {', '.join(r.name for r in matrix)})")
         matrix = [r for r in matrix if any(w in r.name for w in wanted)]
-        if not matrix:
-            raise CliError(f"--rows {args.rows!r} matches no row of the matrix")
     settings = Settings(
         trials=args.trials or (QUICK_TRIALS if args.quick else 100),
         repeats=args.repeats or (QUICK_REPEATS if args.quick else 5),

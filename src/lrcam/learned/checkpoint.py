@@ -129,13 +129,15 @@ def restore_arrays(template: Any, stored: Any, path: Path, what: str) -> Any:
 
 
 def _check_profile(profile: Any, path: Path) -> None:
-    """The robot a checkpoint was trained for: a map with positive v_max and w_max."""
+    """The robot a checkpoint was trained for: a map with positive v_max and w_max (without them
+    a network trained for one robot would run on any other unchecked)."""
     try:
         if not isinstance(profile, dict):
             raise ValueError(f"profile must be a map, got {profile!r}")
         for name in ("v_max", "w_max"):
-            if name in profile:
-                positive_float(profile[name], f"profile {name}")
+            if name not in profile:
+                raise ValueError(f"its profile lacks {name} (the robot it was trained for)")
+            positive_float(profile[name], f"profile {name}")
     except ValueError as err:
         raise CheckpointError(f"checkpoint {str(path)!r}: {err}") from None
 
@@ -161,7 +163,9 @@ def load_policy_checkpoint(path: str | Path) -> tuple[Agent, Params, dict[str, A
         agent = _train_agent(cfg, p)
         meta = {"profile": json_field(state, "profile", p),
                 "progress": json_field(state, "progress", p),
-                "info": {"shield": cfg.get("shield", False)}}  # checked where it is read
+                # checked where it is read (lrcam.policy_options, lrcam.training.adapt)
+                "info": {k: cfg[k] for k in ("shield", "shield_penalty", "shield_actor")
+                         if k in cfg} if isinstance(cfg, dict) else cfg}
     else:
         model_fields = json_field(state, "model", p)
         obs_fields = json_field(state, "observation", p)

@@ -136,8 +136,8 @@ def make(sim: SimConfig, opts: LrcamOptions) -> Policy:
                                                  ("horizon", opts.horizon)) if v is not None}
     if changed:
         agent = Agent(agent.nets, dataclasses.replace(agent.obs, **changed))
-    profile = meta.get("profile")
-    if profile and (
+    profile = meta["profile"]  # v_max and w_max checked present and positive on load
+    if (
         not np.isclose(profile["v_max"], sim.profile.v_max)
         or not np.isclose(profile["w_max"], sim.profile.w_max)
     ):
