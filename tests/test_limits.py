@@ -142,3 +142,45 @@ def test_ctrl_c_inside_a_long_compiled_chunk_exits_within_seconds(tmp_path, pres
     if presses == 2:
         assert took < WATCHDOG_S  # the second press, not the watchdog
     assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("argv, message", [
+    # float32 holds neither: a NaN pose from the first step and "0 collisions", or robots
+    # 0.35 m apart at x = 1e7 that "collide" at 0.000 m (issue 39).
+    (["--v-max", "1e39"], "v_max must be a number in (0, 5], got 1e+39"),
+    (["--w-max", "1e6"], "w_max must be a number in (0, 30], got 1000000.0"),
+])
+def test_numbers_past_what_float32_holds_are_refused(argv, message, capsys):
+    from lrcam.cli import main
+
+    assert main(["simulate", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("body, message", [
+    ("[[robot]]\nstart = [0.0, 0.0, 1e39]\ngoal = [2.0, 0.0]\n"
+     "[[robot]]\nstart = [2.0, 1.0, 0.0]\ngoal = [0.0, 1.0]\n",
+     "start headings [rad] must be finite and within 10000 in magnitude"),
+    ("[[robot]]\nstart = [1e7, 0.0, 0.0]\ngoal = [1e7, 2.0]\n"
+     "[[robot]]\nstart = [1.00000035e7, 1.0, 0.0]\ngoal = [1e7, 3.0]\n",
+     "start positions [m] must be finite and within 10000"),
+    ("time_limit = 0.001\n[[robot]]\nstart = [0.0, 0.0, 0.0]\ngoal = [2.0, 0.0]\n"
+     "[[robot]]\nstart = [0.0, 1.0, 0.0]\ngoal = [2.0, 1.0]\n",
+     "a time limit must be at least one control period (0.1 s), got 0.001 s"),
+    # 1e-300 s: simulate said "Need at least one array to concatenate.", evaluate reported
+    # success, collisions and timeouts all 0.000 with exit code 0.
+    ("time_limit = 1e-300\n[[robot]]\nstart = [0.0, 0.0, 0.0]\ngoal = [2.0, 0.0]\n"
+     "[[robot]]\nstart = [0.0, 1.0, 0.0]\ngoal = [2.0, 1.0]\n",
+     "a time limit must be at least one control period (0.1 s), got "),
+])
+def test_a_scene_file_past_float32_or_one_step_is_refused(tmp_path, body, message, capsys):
+    from lrcam.cli import main
+
+    f = tmp_path / "scene.toml"
+    f.write_text(body)
+    scene = ["--scenario", "custom", "--scenario-file", str(f)]
+    for argv in (["simulate", *scene], ["evaluate", *scene, "--trials", "1", "--quiet"]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert message in err and len(err.splitlines()) == 1

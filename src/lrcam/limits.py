@@ -7,6 +7,15 @@
   lab floor holds (the paper's longest, a circle of radius 5.5 m, needs 2,000 steps; random
   64-robot squares of side 34 m need about 6,000). A longer limit is a mistake (a radius of
   1e9 m), and running it would never end.
+- :data:`MAX_COORDINATE_M`: the largest |x|, |y| of a present robot's start, goal and waypoints
+  and |heading| [m, rad]. float32, which the simulator computes in, keeps about 1 mm there;
+  at 1e7 m two robots 0.35 m apart are the same point (they "collided" at 0.000 m), and a
+  heading of 1e39 is infinite (a NaN pose from the first step). The ROS nodes refuse odometry
+  beyond it too.
+- :data:`MAX_SPEED_MPS`, :data:`MAX_TURN_RATE_RADPS`: a robot profile's v_max and w_max (over
+  20 and 10 times a TurtleBot3's); beyond them the HJ solve's time step shrinks past any useful
+  run time (``--w-max 1e6``: a step near 1e-8 s) and a float32 step no longer moves a robot
+  by what it should.
 - :func:`check_memory`: refuse an allocation estimated to exceed the memory there is, with the
   figure ("would need ~X GiB, more than the Y GiB available"), before making it.
 
@@ -24,6 +33,9 @@ from lrcam.checks import int_in
 
 MAX_AGENTS = 64
 MAX_EPISODE_STEPS = 100_000
+MAX_COORDINATE_M = 1e4
+MAX_SPEED_MPS = 5.0
+MAX_TURN_RATE_RADPS = 30.0
 
 GIB = 2**30
 
@@ -42,6 +54,18 @@ def check_episode_steps(longest_time_limit_s: float, dt: float) -> None:
             f"{dt:g} s, more than the {MAX_EPISODE_STEPS:,} an episode may have "
             "(lrcam.limits.MAX_EPISODE_STEPS): the scene is too large"
         )
+
+
+def check_coordinates(values: Any, what: str) -> None:
+    """Refuse coordinates (an array) whose magnitude exceeds MAX_COORDINATE_M, or that are not
+    finite: one line naming ``what`` and the largest."""
+    import numpy as np
+
+    a = np.abs(np.asarray(values, np.float64))
+    if a.size and not np.max(a) <= MAX_COORDINATE_M:  # NaN too
+        shown = "inf or NaN" if not np.isfinite(a).all() else f"{np.max(a):.4g}"
+        raise ValueError(f"{what} must be finite and within {MAX_COORDINATE_M:g} in magnitude "
+                         f"(float32 keeps about 1 mm there), got {shown}")
 
 
 def memory_available() -> tuple[int, str]:

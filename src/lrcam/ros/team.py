@@ -33,10 +33,9 @@ import numpy as np
 
 from lrcam.angles import wrap_angle
 from lrcam.config import SimConfig
+from lrcam.limits import MAX_COORDINATE_M
 from lrcam.ros.kinematics import arc_step, compose, yaw_from_quaternion
 
-# Coordinates beyond this are refused as broken (float32 keeps mm resolution up to ~1e4 m).
-MAX_COORDINATE_M = 1e4
 # Where a robot with no odometry yet is placed: far from everything, 100 m apart.
 _NOWHERE_M = 1e5
 # Consistent odometry: between two readings a robot moves at most v_max and turns at most w_max

@@ -21,7 +21,7 @@ from lrcam import rng
 from lrcam.checks import boolean
 from lrcam.config import SimConfig
 from lrcam.controllers import WANDERER
-from lrcam.limits import check_agents, check_episode_steps
+from lrcam.limits import check_agents, check_coordinates, check_episode_steps
 
 # Where absent (padding) robots are parked: far from everything and from each other.
 ABSENT_PARK_M = 1.0e4
@@ -254,12 +254,23 @@ def finish_spec(
 
 
 def check_spec(sim: SimConfig, spec: EpisodeSpec) -> None:
-    """The bounds of :mod:`lrcam.limits` on a batch: at most MAX_AGENTS robot slots, and no
-    time limit that needs more than MAX_EPISODE_STEPS steps (one-line ValueErrors). Every
+    """The bounds of :mod:`lrcam.limits` on a batch: at most MAX_AGENTS robot slots, no time
+    limit shorter than one control period or needing more than MAX_EPISODE_STEPS steps, and
+    every present robot's start, heading, goal and waypoints finite and within
+    MAX_COORDINATE_M (one-line ValueErrors). Every
     scenario's episodes pass here (:func:`lrcam.scenarios.sample`), and so does every batch that
     is run (:func:`lrcam.env.max_steps`)."""
     check_agents(spec.num_agents, "robots per episode")
-    check_episode_steps(float(np.max(np.asarray(spec.time_limit, np.float64))), sim.dt)
+    limits = np.asarray(spec.time_limit, np.float64)
+    check_episode_steps(float(np.max(limits)), sim.dt)
+    if not np.min(limits) >= sim.dt:  # NaN too
+        raise ValueError(f"a time limit must be at least one control period ({sim.dt:g} s), "
+                         f"got {float(np.min(limits)):.4g} s")
+    present = np.asarray(spec.present)
+    check_coordinates(np.asarray(spec.start)[present][:, :2], "start positions [m]")
+    check_coordinates(np.asarray(spec.start)[present][:, 2], "start headings [rad]")
+    check_coordinates(np.asarray(spec.goal)[present], "goals [m]")
+    check_coordinates(np.asarray(spec.waypoints)[present], "waypoints [m]")
 
 
 def choose_filtered(key: Array, cfg: ScenarioConfig, spec: EpisodeSpec) -> EpisodeSpec:
