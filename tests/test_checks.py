@@ -126,3 +126,19 @@ def test_configs_use_the_checks():
         SolveConfig(edge_margin_cells=0)
     with pytest.raises(ValueError, match=r"^tol must be a positive number, got True$"):
         SolveConfig(tol=True)
+
+
+def test_echoed_values_and_messages_are_clipped(capsys, tmp_path):
+    """A 1 MB controller name made a "one line" error of 1,000,103 bytes (issue 39)."""
+    from lrcam.checks import MAX_MESSAGE_CHARS, shown
+    from lrcam.cli import main
+
+    assert shown("x" * 10) == "'xxxxxxxxxx'"
+    assert shown("x" * 1000).endswith("... (1,002 characters)") and len(shown("x" * 1000)) < 110
+    with pytest.raises(ValueError, match=r"got 'xxx.*\.\.\. \(100,002 characters\)$"):
+        checks.positive_float("x" * 100_000, "dt")
+    huge = "x" * 100_000
+    assert main(["simulate", "--scenario", "random", "--controllers", f"goal,{huge}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and len(err) < MAX_MESSAGE_CHARS + 100
+    assert "unknown controller 'xxx" in err and "characters)" in err

@@ -14,9 +14,30 @@ import math
 import numbers
 from typing import Any
 
+# An echoed value is clipped to this many characters, a whole message to MAX_MESSAGE_CHARS: a
+# 1 MB name made a "one line" error of 1,000,103 bytes.
+MAX_SHOWN_CHARS = 80
+MAX_MESSAGE_CHARS = 500
+
+
+def shown(value: Any) -> str:
+    """``repr(value)``, clipped to MAX_SHOWN_CHARS with the length it had."""
+    text = repr(value)
+    if len(text) <= MAX_SHOWN_CHARS:
+        return text
+    return f"{text[:MAX_SHOWN_CHARS]}... ({len(text):,} characters)"
+
+
+def clip_message(text: str) -> str:
+    """A message clipped to MAX_MESSAGE_CHARS, saying how long it was."""
+    if len(text) <= MAX_MESSAGE_CHARS:
+        return text
+    return f"{text[:MAX_MESSAGE_CHARS]}... ({len(text):,} characters)"
+
 
 def _error(name: str, rule: str, value: Any) -> ValueError:
-    return ValueError(f"{name} {rule}, got {value!r}" if name else f"{rule}, got {value!r}")
+    return ValueError(f"{name} {rule}, got {shown(value)}" if name else
+                      f"{rule}, got {shown(value)}")
 
 
 def read_number(value: Any, expected: str = "a number") -> int | float:

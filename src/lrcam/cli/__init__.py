@@ -28,6 +28,7 @@ import warnings  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 from typing import Any  # noqa: E402
 
+from lrcam.checks import clip_message  # noqa: E402
 from lrcam.cli import bench, hj, reproduce, ros, ros2, scoreboard, sim, sweep, train  # noqa: E402
 from lrcam.cli.common import CliError, Parser  # noqa: E402
 
@@ -88,7 +89,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _error(message: str) -> None:
-    print(f"lrcam: error: {message}", file=sys.stderr)
+    print(f"lrcam: error: {clip_message(message)}", file=sys.stderr)
 
 
 def _out_of_memory(err: BaseException) -> bool:
@@ -184,7 +185,7 @@ def _quiet_interrupts(unraisable: Any) -> None:
 def _one_line_warning(message: Warning | str, category: type[Warning], filename: str,
                       lineno: int, file: Any = None, line: str | None = None) -> None:
     text = str(message).splitlines()[0] if str(message) else category.__name__
-    print(f"lrcam: warning: {text}", file=sys.stderr if file is None else file)
+    print(f"lrcam: warning: {clip_message(text)}", file=sys.stderr if file is None else file)
 
 
 def console_main(argv: Sequence[str] | None = None) -> None:

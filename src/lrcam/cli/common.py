@@ -11,13 +11,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import stat
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TypeVar
 
 from lrcam import checks
-from lrcam.io import atomic_write_json
+from lrcam.io import atomic_write_json, name_max
 
 T = TypeVar("T")
 
@@ -32,7 +33,8 @@ class Parser(argparse.ArgumentParser):
     """argparse with one-line errors (no usage dump): ``lrcam simulate: error: ...``, exit 2."""
 
     def error(self, message: str) -> Any:
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        self.exit(2, f"{self.prog}: error: {checks.clip_message(message)} (see {self.prog} "
+                     "--help)\n")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -260,7 +262,8 @@ def check_output(path: str | None, option: str, suffix: str | None = None, *,
     letter case ignored) when given. Either way the nearest existing folder on the way to it
     must be writable; with ``make_folders=False`` a file's own folder must exist already. Only
     the names the user gave are shown, never a temporary file's. ``None`` (option not given)
-    passes.
+    passes. A file may be a symbolic link (the file it points to is written), but not a name
+    longer than the filesystem allows nor an existing device, FIFO or socket.
     """
     if path is None:
         return
@@ -269,8 +272,7 @@ def check_output(path: str | None, option: str, suffix: str | None = None, *,
         if target.exists() and not target.is_dir():
             raise CliError(f"{option} {path!r} exists and is not a folder")
     else:
-        if target.is_dir() or path.endswith(("/", os.sep)):
-            raise CliError(f"{option} {path!r} is a folder; it must name a file")
+        _check_file(target, path, option)
         if suffix is not None and target.suffix.lower() != suffix:
             raise CliError(f"{option} must name a {suffix} file, got {path!r}")
     parent = target.resolve() if folder else target.resolve().parent
@@ -280,6 +282,28 @@ def check_output(path: str | None, option: str, suffix: str | None = None, *,
         parent = parent.parent
     if not parent.is_dir() or not os.access(parent, os.W_OK):
         raise CliError(f"cannot write {path!r}: {str(parent)!r} is not a writable folder")
+
+
+def _check_file(target: Path, path: str, option: str) -> None:
+    """An output file's own name: not a folder, not too long for its folder's filesystem, and
+    where it exists (through a link) a regular file, as :func:`lrcam.io.real_target` needs."""
+    if path.endswith(("/", os.sep)):
+        raise CliError(f"{option} {path!r} is a folder; it must name a file")
+    real = Path(os.path.realpath(target))
+    size, limit = len(os.fsencode(real.name)), name_max(real.parent)
+    if size > limit:
+        raise CliError(f"{option} {path!r}: its file name is {size} bytes, more than the "
+                       f"{limit} its folder allows")
+    try:
+        mode = real.stat().st_mode
+    except (FileNotFoundError, NotADirectoryError):
+        return  # a new file; its folder is checked next
+    except OSError as err:  # e.g. a loop of symbolic links
+        raise CliError(f"cannot write {path!r}: {err.strerror}") from None
+    if stat.S_ISDIR(mode):
+        raise CliError(f"{option} {path!r} is a folder; it must name a file")
+    if not stat.S_ISREG(mode):
+        raise CliError(f"{option} {path!r} is not a regular file")
 
 
 def write_json(path: str | Path, obj: Any) -> None:
