@@ -167,6 +167,71 @@ def test_a_scene_file_loads_valid_or_is_one_line(folder, doc):
 
 PROFILE = {"name": "bot", "v_max": 0.2, "w_max": 2.0, "radius": 0.1}
 
+# Numbers at and past what float32 holds (3.4e38), and at lrcam.limits' bounds (issue 39).
+F32_EDGE = st.one_of(
+    st.sampled_from([3.4e38, 3.5e38, 1e39, -1e39, 1e7, -1e7, 1e4, 10000.5, 9999.0, 1e-45,
+                     1e-300, 5.0, 5.0000001, 30.0, 30.1]),
+    st.floats(min_value=1e3, max_value=1e300), st.floats(min_value=-1e300, max_value=-1e3))
+
+
+def _edge_robot(i: int) -> st.SearchStrategy[dict[str, Any]]:
+    """A robot entry whose numbers are drawn at float32's edge (or stay valid)."""
+    x = st.one_of(F32_EDGE, st.just(float(3 * i)))
+    return st.fixed_dictionaries({
+        "start": st.tuples(x, st.just(0.0), st.one_of(F32_EDGE, st.just(0.0))).map(list),
+        "goal": st.tuples(x, st.just(2.0)).map(list)})
+
+
+@fuzz(60)
+@given(robots=st.tuples(_edge_robot(0), _edge_robot(1)).map(list),
+       time_limit=st.one_of(st.none(), F32_EDGE, st.sampled_from([0.05, 0.1, 1e-300])))
+def test_a_scene_at_float32s_edge_runs_bounded_or_is_one_line(folder, robots, time_limit):
+    """Every scene either is refused in one line or runs with every present robot's numbers
+    finite and within lrcam.limits.MAX_COORDINATE_M once in float32, and a time limit of at
+    least one control period."""
+    import jax
+
+    from lrcam import scenarios
+    from lrcam.config import SimConfig
+    from lrcam.limits import MAX_COORDINATE_M
+
+    doc: dict[str, Any] = {"robot": robots}
+    if time_limit is not None:
+        doc["time_limit"] = time_limit
+    path = folder / "edge.toml"
+    path.write_text(toml_text(doc))
+    sim = SimConfig()
+    try:
+        spec = scenarios.sample(jax.random.key(0), scenarios.make_config("custom",
+                                                                        path=str(path)), sim, 1)
+    except Exception as err:  # noqa: BLE001 - the test is that every failure is one line
+        refused(err)
+        return
+    event("ran")
+    for a in (spec.start, spec.goal):
+        a = np.asarray(a)
+        assert np.all(np.isfinite(a)) and np.all(np.abs(a) <= MAX_COORDINATE_M)
+    assert float(np.min(np.asarray(spec.time_limit))) >= sim.dt
+
+
+@fuzz(60)
+@given(doc=mutated(PROFILE, list(PROFILE)).map(
+    lambda d: d).flatmap(lambda d: st.fixed_dictionaries({
+        k: (F32_EDGE if k in ("v_max", "w_max", "radius") else st.just(v))
+        for k, v in d.items()})))
+def test_a_profile_at_float32s_edge_is_bounded_or_one_line(folder, doc):
+    from lrcam.limits import MAX_SPEED_MPS, MAX_TURN_RATE_RADPS
+
+    path = folder / "edge_profile.toml"
+    path.write_text(toml_text(doc))
+    try:
+        p = load_profile(str(path))
+    except Exception as err:  # noqa: BLE001
+        refused(err)
+        return
+    event("loaded")
+    assert 0 < p.v_max <= MAX_SPEED_MPS and 0 < p.w_max <= MAX_TURN_RATE_RADPS
+
 
 @fuzz(40)
 @given(doc=st.one_of(mutated(PROFILE, [*PROFILE, "profile"]),
@@ -410,8 +475,11 @@ FIELD_CHANGE = st.one_of(
     st.tuples(st.just("observation"), st.sampled_from(["history", "action_history", "top_k",
                                                         "value_clip"]), SIZES),
     st.tuples(st.just("profile"), st.sampled_from(["v_max", "w_max", "name"]),
-              st.one_of(VALUES, st.floats(0.05, 5.0))),
-    st.tuples(st.just("info"), st.sampled_from(["iteration", "note"]), VALUES),
+              st.one_of(VALUES, st.floats(0.05, 5.0), F32_EDGE)),
+    # What the deployment and adapt read of a checkpoint's info (issue 39: an info that was
+    # not a table read as "no shield").
+    st.tuples(st.just("info"), st.sampled_from(["iteration", "note", "shield", "shield_actor",
+                                                "shield_penalty"]), VALUES),
     st.tuples(st.just("leaf"), st.integers(0, 50),
               st.sampled_from(["nan", "int32", "float64", "shape", "drop", "scalar", "table"])),
 )
@@ -482,6 +550,16 @@ def test_a_policy_checkpoint_loads_valid_or_is_one_line(policy_state, folder, ch
         assert leaf.shape == spec.shape and leaf.dtype == np.float32
         assert bool(np.all(np.isfinite(leaf)))
     assert isinstance(meta["profile"], dict)
+    # What it says of its shield is a boolean, or one line (never a silent "no shield").
+    from lrcam.policy_options import trained_behind_shield
+    from lrcam.training.adapt import trained_shield
+
+    try:
+        assert isinstance(trained_behind_shield(meta), bool)
+        settings = trained_shield(meta)
+        assert isinstance(settings["shield"], bool)
+    except ValueError as err:
+        refused(err)
 
 
 # ----------------------------------------------------------------------------------------------
