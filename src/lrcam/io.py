@@ -1,38 +1,61 @@
-"""Atomic file writes (a reader never sees a half-written file, an interrupt leaves none), the
-package's shipped data files, and TOML and JSON-lines reading with one-line errors."""
+"""Atomic file writes (a reader never sees a half-written file, an interrupt leaves none), a
+folder's exclusive lock, the package's shipped data files, and TOML and JSON-lines reading with
+one-line errors."""
 
 from __future__ import annotations
 
 import errno
+import fcntl
 import importlib.resources
 import json
 import math
 import os
 import secrets
+import stat
 import tokenize
 import tomllib
 import zipfile
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 
-def _create_beside(path: Path) -> Path:
+def name_max(folder: str | Path) -> int:
+    """The longest file name (in bytes) ``folder``'s filesystem allows, or of its nearest
+    existing folder; 255 where the system does not say."""
+    where = Path(folder)
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    try:
+        return int(os.pathconf(where, "PC_NAME_MAX"))
+    except (OSError, ValueError):
+        return 255
+
+
+def _create_beside(path: Path, shown: Path) -> Path:
     """A new empty file in ``path``'s folder (so the rename never crosses a device), named
-    ``.NAME.RANDOM.SUFFIX``: hidden, and ending like ``path`` so that a writer which appends a
-    suffix to a name it does not recognise (``np.savez``) leaves it alone. Created with mode 0666
-    less the umask, the permissions a plain ``open(path, "w")`` gives."""
+    ``.NAME.RANDOM.SUFFIX``, or ``.lrcam.RANDOM.SUFFIX`` where that would be longer than the
+    filesystem allows: hidden, and ending like ``path`` so that a writer which appends a suffix
+    to a name it does not recognise (``np.savez``) or picks the format by it leaves it alone.
+    Created with mode 0666 less the umask, the permissions a plain ``open(path, "w")`` gives.
+    Errors name ``shown``, the path the caller gave."""
+    limit = name_max(path.parent)
     for _ in range(100):
-        tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}{path.suffix}")
+        token = secrets.token_hex(4)
+        names = (f".{path.name}.{token}{path.suffix}", f".lrcam.{token}{path.suffix}",
+                 f".lrcam.{token}")
+        name = next((n for n in names if len(os.fsencode(n)) <= limit), names[-1])
+        tmp = path.with_name(name)
         try:
             os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
         except FileExistsError:
             continue
         except OSError as err:  # e.g. a folder we may not write to: say which file we wanted
-            raise _about_target(err, path) from None
+            raise _about_target(err, shown) from None
         return tmp
-    raise FileExistsError(errno.EEXIST, "no free temporary name beside it", str(path))
+    raise FileExistsError(errno.EEXIST, "no free temporary name beside it", str(shown))
 
 
 def _about_target(err: OSError, path: Path) -> OSError:
@@ -41,24 +64,51 @@ def _about_target(err: OSError, path: Path) -> OSError:
     return type(err)(err.errno, err.strerror, str(path)).with_traceback(err.__traceback__)
 
 
+def real_target(path: str | Path) -> Path:
+    """The file a write to ``path`` must replace: ``path`` with every symbolic link resolved
+    (so a link stays a link and its target gets the new content). An OSError naming ``path``
+    where that is no regular file to replace: a folder, a device, a FIFO, a socket, a link
+    loop, or a name longer than the filesystem allows."""
+    given = Path(path)
+    real = Path(os.path.realpath(given))
+    if len(os.fsencode(real.name)) > name_max(real.parent):
+        raise OSError(errno.ENAMETOOLONG, "File name too long", str(given))
+    try:
+        mode = os.stat(real).st_mode
+    except (FileNotFoundError, NotADirectoryError):
+        return real  # a new file (a missing folder on the way is made, or refused, later)
+    except OSError as err:  # e.g. a link loop
+        raise _about_target(err, given) from None
+    if stat.S_ISDIR(mode):
+        raise IsADirectoryError(errno.EISDIR, "Is a directory", str(given))
+    if not stat.S_ISREG(mode):
+        raise OSError(errno.EINVAL, "not a regular file (a device, FIFO or socket); lrcam "
+                      "writes regular files only", str(given))
+    return real
+
+
 def atomic_write(path: str | Path, write: Callable[[str], None]) -> None:
     """Call ``write(tmp)`` on a new empty file beside ``path``, then rename it to ``path``.
 
     A reader sees the old file or the whole new one, never half of it. The new file has the
     permissions a plain ``open(path, "w")`` would give it (0666 less the umask). On any failure,
     an interrupt included, the temporary file is removed and ``path`` is left as it was; an
-    ``OSError`` names ``path``, never the temporary file.
+    ``OSError`` names ``path``, never the temporary file. A ``path`` that is a symbolic link is
+    written through (its target is replaced, the link stays); one that exists but is no regular
+    file (a folder, a device such as /dev/null, a FIFO) is refused before ``write`` is called
+    (:func:`real_target`).
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _create_beside(path)
+    shown = Path(path)
+    real = real_target(shown)
+    real.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _create_beside(real, shown)
     try:
         write(str(tmp))
-        os.replace(tmp, path)
+        os.replace(tmp, real)
     except BaseException as err:
         tmp.unlink(missing_ok=True)
-        if isinstance(err, OSError) and err.filename == str(tmp):
-            raise _about_target(err, path) from None
+        if isinstance(err, OSError) and str(tmp) in (err.filename, err.filename2):
+            raise _about_target(err, shown) from None
         raise
 
 
@@ -79,6 +129,64 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
         Path(tmp).write_bytes(data)
 
     atomic_write(path, write)
+
+
+class FolderInUse(ValueError):
+    """Another process (or another block of this one) holds the folder's :func:`folder_lock`."""
+
+
+LOCK_NAME = ".lock"
+
+
+@contextmanager
+def folder_lock(folder: str | Path, what: str = "run folder",
+                user: str = "lrcam train") -> Iterator[Path]:
+    """Hold an exclusive lock on ``folder`` (made if missing) for the block: ``flock`` on
+    ``folder/.lock``, which holds the holder's pid and is removed on the way out. Whoever else
+    asks for it meanwhile, in another process or this one, gets :class:`FolderInUse` at once:
+    "run folder 'D' is in use by another lrcam train (pid N)". The system lets go of the lock
+    when its holder dies, even by kill -9; a ``.lock`` file left then is taken over. A
+    filesystem without locks is an OSError naming the lock file."""
+    where = Path(folder)
+    where.mkdir(parents=True, exist_ok=True)
+    lock = where / LOCK_NAME
+    fd = _take_lock(lock, f"{what} {str(where)!r} is in use by another {user}")
+    try:
+        yield lock
+    finally:
+        try:
+            lock.unlink(missing_ok=True)  # before letting go: see _take_lock
+        finally:
+            os.close(fd)
+
+
+def _take_lock(lock: Path, busy: str) -> int:
+    """An open descriptor of ``lock`` holding its flock, our pid written in it."""
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.read(fd, 32).decode(errors="replace").strip()
+                raise FolderInUse(f"{busy} (pid {holder})" if holder.isdigit() else busy
+                                  ) from None
+            except OSError as err:
+                raise OSError(err.errno, f"cannot lock it: {err.strerror}", str(lock)) from None
+            # A holder removes the file before it lets go, so the file locked here may be gone
+            # from the path, another one in its place: then lock that one.
+            try:
+                ours = os.path.samestat(os.fstat(fd), os.stat(lock))
+            except FileNotFoundError:
+                ours = False
+            if ours:
+                os.ftruncate(fd, 0)
+                os.write(fd, f"{os.getpid()}\n".encode())
+                return fd
+        except BaseException:
+            os.close(fd)
+            raise
+        os.close(fd)
 
 
 def read_toml(path: str | Path, what: str) -> dict[str, Any]:

@@ -292,8 +292,8 @@ def _check_file(target: Path, path: str, option: str) -> None:
     real = Path(os.path.realpath(target))
     size, limit = len(os.fsencode(real.name)), name_max(real.parent)
     if size > limit:
-        raise CliError(f"{option} {path!r}: its file name is {size} bytes, more than the "
-                       f"{limit} its folder allows")
+        raise CliError(f"{option} {checks.shown(path)}: its file name is {size} bytes, more "
+                       f"than the {limit} its folder allows")
     try:
         mode = real.stat().st_mode
     except (FileNotFoundError, NotADirectoryError):

@@ -9,6 +9,7 @@ Run folder layout::
     RUN/checkpoint.msgpack   the latest train checkpoint (atomic)
     RUN/best.msgpack         the policy with the best validation score so far
     RUN/policy.msgpack       the final policy
+    RUN/.lock                while a run works in the folder (:func:`lrcam.io.folder_lock`)
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from tqdm.auto import tqdm
 from lrcam import scenarios
 from lrcam.config import SimConfig
 from lrcam.evaluation import evaluate
-from lrcam.io import atomic_write_text, read_jsonl
+from lrcam.io import atomic_write_text, folder_lock, read_jsonl
 from lrcam.learned.agent import Agent
 from lrcam.learned.checkpoint import save_policy
 from lrcam.policies.lrcam import from_network
@@ -155,13 +156,23 @@ def train(cfg: TrainConfig, run_dir: str | Path, sim: SimConfig | None = None,
     """Train (or resume) into ``run_dir``; returns the last progress record.
 
     ``init_params`` starts from given network parameters (adaptation) instead of a fresh
-    initialisation; they must fit ``cfg``'s model."""
+    initialisation; they must fit ``cfg``'s model. The run holds ``run_dir``'s
+    :func:`lrcam.io.folder_lock` throughout; while another run holds it, this one stops at
+    once with :class:`lrcam.io.FolderInUse`, before any work."""
     sim = sim or SimConfig()
     folder = Path(run_dir)
     counts = validation_counts or tuple(sorted(set(cfg.agents)))
     eps = load_hj(sim)[1]  # refused before any work, as deployment would refuse it
     check_threshold("validation_gate", cfg.validation_gate, eps, "validation would "
                     "keep a network that acts only where the shield must, or too late")
+    # One run at a time in a folder (two at once interleaved their metrics and checkpoints):
+    # held to the end, let go on any exit, by the system if the process dies.
+    with folder_lock(folder):
+        return _train(cfg, folder, sim, resume, progress, counts, init_params)
+
+
+def _train(cfg: TrainConfig, folder: Path, sim: SimConfig, resume: bool, progress: bool,
+           counts: tuple[int, ...], init_params: Any) -> dict[str, Any]:
     run = start_or_resume(cfg, folder, sim, resume, init_params)
     prog = run.prog
     budget_s = cfg.time_budget_min * 60.0
