@@ -118,7 +118,7 @@ def test_ros_settings_refuse_booleans_and_keep_typed_values():
 
 
 def test_configs_use_the_checks():
-    with pytest.raises(ValueError, match=r"^v_max must be a number in \(0, 5\], got True$"):
+    with pytest.raises(ValueError, match=r"^v_max must be a number in \[0.01, 5\], got True$"):
         RobotProfile("x", v_max=True, w_max=1.0, radius_m=0.1)
     with pytest.raises(ValueError, match=r"^pos_noise must be >= 0, got -0.1$"):
         SimConfig(pos_noise=-0.1)

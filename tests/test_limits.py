@@ -147,8 +147,10 @@ def test_ctrl_c_inside_a_long_compiled_chunk_exits_within_seconds(tmp_path, pres
 @pytest.mark.parametrize("argv, message", [
     # float32 holds neither: a NaN pose from the first step and "0 collisions", or robots
     # 0.35 m apart at x = 1e7 that "collide" at 0.000 m (issue 39).
-    (["--v-max", "1e39"], "v_max must be a number in (0, 5], got 1e+39"),
-    (["--w-max", "1e6"], "w_max must be a number in (0, 30], got 1000000.0"),
+    (["--v-max", "1e39"], "v_max must be a number in [0.01, 5], got 1e+39"),
+    (["--w-max", "1e6"], "w_max must be a number in [0.05, 30], got 1000000.0"),
+    # solved and cached a table for 45 s before the time limit refused the robot (issue 39)
+    (["--v-max", "1e-300"], "v_max must be a number in [0.01, 5], got 1e-300"),
 ])
 def test_numbers_past_what_float32_holds_are_refused(argv, message, capsys):
     from lrcam.cli import main

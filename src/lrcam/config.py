@@ -12,7 +12,12 @@ from pathlib import Path
 from typing import Any
 
 from lrcam.checks import non_negative_float, number_in, positive_float
-from lrcam.limits import MAX_SPEED_MPS, MAX_TURN_RATE_RADPS
+from lrcam.limits import (
+    MAX_SPEED_MPS,
+    MAX_TURN_RATE_RADPS,
+    MIN_SPEED_MPS,
+    MIN_TURN_RATE_RADPS,
+)
 
 # The paper's collision radius d: two robots whose centres are closer than this have collided.
 DANGER_RADIUS_M = 0.3
@@ -34,8 +39,8 @@ class RobotProfile:
     radius_m: float  # footprint radius [m]
 
     def __post_init__(self) -> None:
-        number_in(self.v_max, "v_max", 0.0, MAX_SPEED_MPS, lo_open=True)
-        number_in(self.w_max, "w_max", 0.0, MAX_TURN_RATE_RADPS, lo_open=True)
+        number_in(self.v_max, "v_max", MIN_SPEED_MPS, MAX_SPEED_MPS)
+        number_in(self.w_max, "w_max", MIN_TURN_RATE_RADPS, MAX_TURN_RATE_RADPS)
         positive_float(self.radius_m, "radius")
         if not self.name:
             raise ValueError("profile name must not be empty")

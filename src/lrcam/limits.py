@@ -15,7 +15,10 @@
 - :data:`MAX_SPEED_MPS`, :data:`MAX_TURN_RATE_RADPS`: a robot profile's v_max and w_max (over
   20 and 10 times a TurtleBot3's); beyond them the HJ solve's time step shrinks past any useful
   run time (``--w-max 1e6``: a step near 1e-8 s) and a float32 step no longer moves a robot
-  by what it should.
+  by what it should. With them the solver's CFL step stays above about 4e-4 s, 2,500 steps
+  per second of horizon at the most. :data:`MIN_SPEED_MPS`, :data:`MIN_TURN_RATE_RADPS`: below
+  1 cm/s or 0.05 rad/s nothing reaches a goal within an episode's bound, and the HJ solve of
+  such a robot ran for 45 s before the time limit refused it (``v_max = 1e-300``).
 - :func:`check_memory`: refuse an allocation estimated to exceed the memory there is, with the
   figure ("would need ~X GiB, more than the Y GiB available"), before making it.
 
@@ -36,6 +39,8 @@ MAX_EPISODE_STEPS = 100_000
 MAX_COORDINATE_M = 1e4
 MAX_SPEED_MPS = 5.0
 MAX_TURN_RATE_RADPS = 30.0
+MIN_SPEED_MPS = 0.01
+MIN_TURN_RATE_RADPS = 0.05
 
 GIB = 2**30
 

@@ -109,6 +109,17 @@ def _policy(name: str, sim: Any, args: argparse.Namespace) -> Any:
     return make_policy(name, sim, **options)
 
 
+def _check_scene(cfg: Any, sim: Any) -> None:
+    """One episode of the scene sampled, so that every bound a batch must keep (its time limit
+    and coordinates, :func:`lrcam.scenarios.base.check_spec`) is refused before a policy is
+    built: building one may solve an HJ table for minutes."""
+    import jax
+
+    from lrcam import scenarios
+
+    scenarios.sample(jax.random.key(0), cfg, sim, 1)
+
+
 def _check_agents(n: int | None) -> None:
     """--agents within lrcam.limits.MAX_AGENTS (the same bound for every command)."""
     from lrcam.limits import MAX_AGENTS
@@ -131,10 +142,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     _check_agents(args.agents)
     sim = sim_config(args)
     cfg = scenario_config(args)
-    policy = _policy(args.policy, sim, args)
-    # The same keys as the first trial of `lrcam evaluate --seed S` (same episode).
+    # The same keys as the first trial of `lrcam evaluate --seed S` (same episode); the scene
+    # first, so that its bounds are refused before the policy is built (an HJ solve may be).
     k_spec, k_run = repeat_keys(args.seed, 0)
     spec = scenarios.sample(k_spec, cfg, sim, 1)
+    policy = _policy(args.policy, sim, args)
     state, traj = run_policy(policy, sim, spec, k_run, record=True)
     assert traj is not None
     print(f"{args.scenario} scenario, {spec.num_agents} robots, seed {args.seed}, "
@@ -193,6 +205,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         check_team(args)
     else:
         cfg = scenario_config(args)
+        _check_scene(cfg, sim)
     policy = _policy(args.policy, sim, args)
     hook = None if recorder is None else recorder(policy, sim)
     result: Any
@@ -247,7 +260,6 @@ def _report_failures(recorder: Any, out: str) -> None:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from lrcam import scenarios
     from lrcam.evaluation import evaluate, format_table
 
     names = [p.strip() for p in args.policies.split(",") if p.strip()]
@@ -260,7 +272,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     sim = sim_config(args)
     configs = [scenario_config(args, num_agents=n) for n in args.agents]
     for cfg in configs:  # fail fast: a bad option at the last team size, before any run
-        scenarios.validate(cfg, sim)
+        _check_scene(cfg, sim)
     policies = [_policy(name, sim, args) for name in names]  # fail fast on unknown names
     results = []
     for cfg in configs:
