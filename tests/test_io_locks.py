@@ -190,3 +190,64 @@ def test_a_device_or_fifo_output_is_one_line_with_exit_code_2(tmp_path, capsys, 
     assert all(stat.S_ISFIFO((tmp_path / f"fifo{s}").stat().st_mode) for s in (".json", ".png"))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fifo.json", "fifo.png", "link.json"]
     assert stat.S_ISCHR(os.stat("/dev/null").st_mode)
+
+
+# ----------------------------------------------------------------------------------------------
+# issue 39, 15: the weak spots counted as held
+
+
+def test_a_write_error_that_names_no_file_names_the_target(tmp_path):
+    """A full disk fails the write itself with "No space left on device" and no file name."""
+    from lrcam.io import atomic_write
+
+    def full(tmp):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    target = tmp_path / "result.json"
+    with pytest.raises(OSError, match="No space left on device") as err:
+        atomic_write(target, full)
+    assert err.value.filename == str(target) and list(tmp_path.iterdir()) == []
+
+
+def test_a_fifo_as_the_scene_file_is_refused_at_once(tmp_path, capsys):
+    """It blocked the read until Ctrl-C (a SIGALRM turns a hang into a failure)."""
+    fifo = tmp_path / "scene.toml"
+    os.mkfifo(fifo)
+    signal.signal(signal.SIGALRM, lambda *_: pytest.fail("reading the FIFO hung"))
+    signal.alarm(30)
+    try:
+        assert main(["simulate", "--scenario", "custom", "--scenario-file", str(fifo)]) == 2
+    finally:
+        signal.alarm(0)
+    err = capsys.readouterr().err.strip()
+    assert "is not a regular file" in err and len(err.splitlines()) == 1
+
+
+def test_an_odometry_timeout_that_switches_the_stale_stop_off_is_refused():
+    from lrcam.ros import settings as S
+
+    with pytest.raises(ValueError, match=r"--odom-timeout: must be a number in \(0, 2\], "
+                                         r"got 1000000000"):
+        S.resolve(S.TEAM, {"odom_timeout": "1e9"})
+    assert S.resolve(S.TEAM, {"odom_timeout": "2"})["odom_timeout"] == 2.0
+
+
+def test_two_processes_solving_one_table_solve_it_once(tmp_path):
+    """The second waits for the first and reads its table (both solved it all before)."""
+    code = (
+        "import lrcam.reachability.store as s\n"
+        "from lrcam.config import PROFILES\n"
+        "real = s.compute_table\n"
+        "def counted(*a, **k):\n"
+        "    print('SOLVED', flush=True)\n"
+        "    return real(*a, **k)\n"
+        "s.compute_table = counted\n"
+        "t = s.load_table(PROFILES['burger'], 0.3, grid=21, progress=False)\n"
+        "print('eps', t.meta.eps)\n")
+    env = {**os.environ, "LRCAM_CACHE_DIR": str(tmp_path / "cache")}
+    runs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
+                             env=env) for _ in range(2)]
+    outs = [r.communicate(timeout=300)[0] for r in runs]
+    assert all(r.returncode == 0 for r in runs), outs
+    assert sum(o.count("SOLVED") for o in outs) == 1, outs
+    assert len({o.splitlines()[-1] for o in outs}) == 1  # the same table

@@ -107,7 +107,10 @@ def atomic_write(path: str | Path, write: Callable[[str], None]) -> None:
         os.replace(tmp, real)
     except BaseException as err:
         tmp.unlink(missing_ok=True)
-        if isinstance(err, OSError) and str(tmp) in (err.filename, err.filename2):
+        # An error about the temporary file, or one of a write that names no file at all (a
+        # full disk: "No space left on device"), is one about the target.
+        if isinstance(err, OSError) and (str(tmp) in (err.filename, err.filename2)
+                                         or err.filename is None):
             raise _about_target(err, shown) from None
         raise
 
@@ -189,10 +192,35 @@ def _take_lock(lock: Path, busy: str) -> int:
         os.close(fd)
 
 
+@contextmanager
+def waiting_lock(path: str | Path) -> Iterator[bool]:
+    """Hold an exclusive ``flock`` on ``path`` (made if missing) for the block, waiting for
+    another holder to let go: whether it is held. Where the lock file cannot be made (a cache
+    folder that cannot be written) the block runs without it (False): a lock that cannot be
+    had must not stop the work it guards."""
+    try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError:
+        yield False
+        return
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        except OSError:  # a filesystem without locks
+            yield False
+            return
+        yield True
+    finally:
+        os.close(fd)  # lets go of the lock
+
+
 def read_toml(path: str | Path, what: str) -> dict[str, Any]:
     """A TOML file as a dict; a missing, undecodable or invalid file is a one-line ValueError
     naming it (``what`` says which kind of file, e.g. "config file")."""
     p = Path(path)
+    if p.exists() and not p.is_file():  # a FIFO blocked the read until Ctrl-C
+        raise ValueError(f"{what} {str(p)!r} is not a regular file")
     try:
         return tomllib.loads(p.read_text())
     except FileNotFoundError:

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 
 from lrcam.checks import positive_float
 from lrcam.config import DANGER_RADIUS_M, DT_S, PROFILES, RobotProfile, load_profile
-from lrcam.io import data_path
+from lrcam.io import data_path, waiting_lock
 from lrcam.reachability.filter import eps_from_drop, max_one_step_drop
 from lrcam.reachability.plausible import check_plausible
 from lrcam.reachability.solve import SolveConfig, SolveResult, solve_value
@@ -224,13 +224,16 @@ def load_table(
             # A broken install: fall back to the cache rather than fail, but say so.
             warnings.warn(f"shipped {err}; using the cache instead", CacheWarning, stacklevel=2)
     path = cache_path(profile, d, config)
-    if path.exists():
-        try:
-            return _read_memo(path, expect)
-        except (TableError, OSError) as err:
-            warnings.warn(f"cached {err}; recomputing it", CacheWarning, stacklevel=2)
-    table = compute_table(profile, d, config, progress=progress)
-    cache_table(table, path)
+    # One solve per problem at a time: a second process asking meanwhile waits for the first
+    # and reads its table (both solved the whole problem before).
+    with waiting_lock(path.with_name(path.name + ".lock")):
+        if path.exists():
+            try:
+                return _read_memo(path, expect)
+            except (TableError, OSError) as err:
+                warnings.warn(f"cached {err}; recomputing it", CacheWarning, stacklevel=2)
+        table = compute_table(profile, d, config, progress=progress)
+        cache_table(table, path)
     return table
 
 

@@ -58,6 +58,17 @@ def non_negative(value: Any) -> float:
     return checks.non_negative_float(checks.read_number(value))
 
 
+# A pose older than this is too old to stop for: a burger covers 0.44 m in 2 s, past the filter's
+# reach, so a larger odom_timeout (1e9) would switch the stale-odometry stop off in effect.
+MAX_ODOM_TIMEOUT_S = 2.0
+
+
+def odom_timeout(value: Any) -> float:
+    """A positive number of seconds, at most MAX_ODOM_TIMEOUT_S."""
+    return checks.number_in(checks.read_number(value), "", 0.0, MAX_ODOM_TIMEOUT_S,
+                            lo_open=True)
+
+
 def optional_positive(value: Any) -> float | None:
     return None if value is None or read_text(value).lower() in ("", "none") else positive(value)
 
@@ -154,8 +165,9 @@ TEAM: list[Option] = [
            "lrcam, lrcam-shield, hj-pairwise, hj-mip, hj-rule, orca or none"),
     Option("rate", 10.0, positive, "control rate [Hz]"),
     *_PROFILE,
-    Option("odom_timeout", 0.5, positive,
-           "odometry older than this [s] stops the robot (zero command)"),
+    Option("odom_timeout", 0.5, odom_timeout,
+           f"odometry older than this [s] stops the robot (zero command); at most "
+           f"{MAX_ODOM_TIMEOUT_S:g} s"),
     Option("default_timeout", 0.5, non_negative,
            "a default command older than this [s] stops the robot (0: never expires)"),
     Option("stamp_source", "receipt", read_choice("receipt", "header"),
@@ -191,7 +203,8 @@ GOALS: list[Option] = [
     *_PROFILE,
     Option("gain", 4.0, positive, "steering gain k of w = k sin(bearing error)"),
     Option("tolerance", 0.1, positive, "a goal closer than this is reached [m]"),
-    Option("odom_timeout", 0.5, positive, "older odometry: publish zero [s]"),
+    Option("odom_timeout", 0.5, odom_timeout,
+           f"older odometry: publish zero [s]; at most {MAX_ODOM_TIMEOUT_S:g} s"),
     Option("origins", {}, poses, "as for the team node: NS=X,Y,YAW;..."),
     Option("odom_topic", "odom", topic_name, "odometry input (nav_msgs/Odometry)"),
     Option("cmd_topic", "cmd_vel_default", topic_name, "command out (geometry_msgs/Twist)"),
