@@ -163,10 +163,10 @@ def test_numbers_past_what_float32_holds_are_refused(argv, message, capsys):
 @pytest.mark.parametrize("body, message", [
     ("[[robot]]\nstart = [0.0, 0.0, 1e39]\ngoal = [2.0, 0.0]\n"
      "[[robot]]\nstart = [2.0, 1.0, 0.0]\ngoal = [0.0, 1.0]\n",
-     "start headings [rad] must be finite and within 10000 in magnitude"),
+     "robot 0: start must be finite and within 10000 in magnitude"),
     ("[[robot]]\nstart = [1e7, 0.0, 0.0]\ngoal = [1e7, 2.0]\n"
      "[[robot]]\nstart = [1.00000035e7, 1.0, 0.0]\ngoal = [1e7, 3.0]\n",
-     "start positions [m] must be finite and within 10000"),
+     "robot 0: start must be finite and within 10000"),
     ("time_limit = 0.001\n[[robot]]\nstart = [0.0, 0.0, 0.0]\ngoal = [2.0, 0.0]\n"
      "[[robot]]\nstart = [0.0, 1.0, 0.0]\ngoal = [2.0, 1.0]\n",
      "a time limit must be at least one control period (0.1 s), got 0.001 s"),

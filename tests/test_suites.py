@@ -4,6 +4,8 @@ change nothing; and the failure records of ``--failures DIR``."""
 
 import json
 import math
+import signal
+from contextlib import contextmanager
 
 import jax
 import jax.numpy as jnp
@@ -310,3 +312,121 @@ def test_simulate_takes_one_scenario_file(tmp_path, capsys):
     assert main(["simulate", "--scenario", "custom", "--scenario-file", str(folder)]) == 2
     err = capsys.readouterr().err
     assert "--scenario-file takes one file here" in err and len(err.strip().splitlines()) == 1
+
+
+def _evaluate_cheaply(*paths, json_out=None):
+    argv = ["evaluate", "--scenario", "custom", "--policy", "none", "--trials", "1",
+            "--repeats", "1", "--quiet"]
+    if json_out is not None:
+        argv += ["--json", str(json_out)]
+    return main([*argv, "--scenario-file", *map(str, paths)])
+
+
+@contextmanager
+def _deadline(seconds):
+    """A hang (a symlink loop followed forever) becomes a failure, not a stuck run."""
+
+    def fail(*_):
+        raise TimeoutError(f"still running after {seconds} s")
+
+    old = signal.signal(signal.SIGALRM, fail)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+
+
+def test_links_in_a_suite_are_followed_once_and_every_skip_is_said(tmp_path, capsys):
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    (shared / "safe.toml").write_text(SAFE)  # pairs only: one batch, one compilation
+    (shared / "paths.toml").write_text(PATHS)
+    suite = tmp_path / "suite"
+    (suite / "deep").mkdir(parents=True)
+    (suite / "pair.toml").write_text(PAIR)
+    (suite / "linked").symlink_to(shared, target_is_directory=True)  # a linked sub-folder
+    (suite / "deep" / "up").symlink_to("..", target_is_directory=True)  # a loop back to suite
+    (suite / "gone.toml").symlink_to("nowhere.toml")  # dangling
+    (suite / "twin.toml").symlink_to("pair.toml")  # a second way to pair.toml
+    (suite / "zz").symlink_to(shared, target_is_directory=True)  # shared met again
+    out = tmp_path / "r.json"
+    with _deadline(120):
+        assert _evaluate_cheaply(suite, json_out=out) == 0
+    res = json.loads(out.read_text())
+    s = str(suite)
+    assert sorted(res["files"]) == [f"{s}/linked/paths.toml", f"{s}/linked/safe.toml",
+                                    f"{s}/pair.toml"]
+    assert res["pooled"]["per_repeat"][0]["robots"] == 3 * 2
+    skipped = {f"{s}/deep/up": f"a symlink loop: it leads back to {s!r}, a folder above it",
+               f"{s}/gone.toml": "a dangling link: its target 'nowhere.toml' does not exist",
+               f"{s}/twin.toml": f"the same file as {s + '/pair.toml'!r}, already in the suite",
+               f"{s}/zz": f"the same folder as {s + '/linked'!r}, already in the suite"}
+    assert res["suite_skipped"] == 4
+    assert {k["path"]: k["reason"] for k in res["skipped"]} == skipped
+    cap = capsys.readouterr()
+    assert cap.err.splitlines() == [f"lrcam: warning: skipped {p!r}: {why}"
+                                    for p, why in sorted(skipped.items())]
+    assert "pooled (3 files)" in cap.out and "4 paths skipped" in cap.out
+
+
+def test_a_link_loop_of_files_and_a_folder_of_nothing_but_skips(tmp_path, capsys):
+    suite = tmp_path / "suite"
+    suite.mkdir()
+    (suite / "a.toml").symlink_to("b.toml")
+    (suite / "b.toml").symlink_to("a.toml")
+    with _deadline(60):
+        assert _evaluate_cheaply(suite) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"lrcam: error: scenario folder {str(suite)!r} holds no *.toml files "
+                   f"(skipped 2: {str(suite / 'a.toml')!r}: a symlink loop, ...)")
+
+
+BROKEN = {
+    "start": ("[[robot]]\nstart = [0.0, 0.0]\ngoal = [1.0, 0.0]\n",
+              "robot 0: start must be a list of 3 finite numbers, got [0.0, 0.0]"),
+    "time_limit": ("time_limit = -1\n" + SAFE,
+                   "time_limit must be a positive number of seconds, got -1"),
+    "stop_and_stay": ("stop_and_stay = 1\n" + SAFE, "stop_and_stay"),
+    "frozen": ("[[robot]]\nstart = [0.0, 0.0, 0.0]\nfrozen = 1\n", "robot 0: frozen"),
+}
+
+
+@pytest.mark.parametrize("broken", sorted(BROKEN))
+def test_a_bad_file_stops_the_suite_before_any_episode_naming_it_by_its_path(
+        tmp_path, capsys, monkeypatch, broken):
+    """x/ and y/ both hold a scene.toml; y's is broken: one line naming y/scene.toml, and not
+    one episode of x's (which comes first) ran."""
+    import lrcam.suites
+
+    ran = []
+
+    def run_policy(*args, **kwargs):
+        ran.append(args)
+        raise AssertionError("an episode ran before the bad file was refused")
+
+    monkeypatch.setattr(lrcam.suites, "run_policy", run_policy)
+    body, problem = BROKEN[broken]
+    for sub, text in (("x", SAFE), ("y", body)):
+        (tmp_path / "suite" / sub).mkdir(parents=True)
+        (tmp_path / "suite" / sub / "scene.toml").write_text(text)
+    assert _evaluate_cheaply(tmp_path / "suite") == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"lrcam: error: {tmp_path / 'suite' / 'y' / 'scene.toml'}: ")
+    assert problem in err and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert ran == []
+
+
+def test_every_bad_file_of_a_suite_is_counted_in_the_one_line(tmp_path, capsys):
+    s = tmp_path / "suite"
+    for sub in ("x", "y", "z"):
+        (s / sub).mkdir(parents=True)
+        (s / sub / "scene.toml").write_text(BROKEN["start"][0] if sub != "y" else SAFE)
+    (s / "w.toml").write_text("not = toml = at all")
+    assert _evaluate_cheaply(s) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"lrcam: error: scenario file {str(s / 'w.toml')!r} is not valid TOML")
+    assert err.endswith(f" (and 2 more bad files: {s / 'x' / 'scene.toml'}, "
+                        f"{s / 'z' / 'scene.toml'})")
+    assert len(err.splitlines()) == 1

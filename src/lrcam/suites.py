@@ -1,8 +1,15 @@
 """Fixed test suites: many custom layout files (a folder of them, as other projects publish their
 500-case test sets) evaluated together, with results per file and pooled over the suite.
 
-- Files: :func:`find_files` takes files (each a ``*.toml``) and folders (searched recursively for
-  ``*.toml``, in sorted order); every file is a custom scene (:mod:`lrcam.scenarios.custom`).
+- Files: :func:`scan` takes files (each a ``*.toml``) and folders (searched recursively for
+  ``*.toml``, in sorted order, following links to files and folders); every file is a custom
+  scene (:mod:`lrcam.scenarios.custom`), named by its path as met (the folder as given, then the
+  path inside it). Nothing is evaluated twice: a link back to a folder above it (a loop), or to
+  a file or folder already in the suite, is skipped, and so is a dangling link; each skip is
+  said (:class:`Skipped`: one warning line on stderr, ``skipped`` in the JSON). Every file is
+  loaded and checked before any episode runs; a bad one stops the suite, with one line naming
+  it by its path (and counting the other bad files): a suite scored without one of its scenes
+  would read as complete.
 - Batches: the layouts of one team size run as one batch, their paths padded to the longest by
   repeating the last waypoint (which changes nothing a robot does), so there is one compilation
   per team size, not per file. Each file keeps its own time limit (the spec's limits are per
@@ -19,7 +26,10 @@
 
 from __future__ import annotations
 
+import errno
 import math
+import os
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -51,32 +61,140 @@ from lrcam.scenarios.base import EpisodeSpec, ScenarioConfig, choose_filtered, f
 
 
 def find_files(paths: Sequence[str | Path]) -> list[Path]:
-    """The layout files of ``paths``: files as given, folders searched recursively for
-    ``*.toml`` (sorted). Raises ValueError (one line, naming it) for a path that does not
-    exist, a file that is not ``*.toml``, a folder without one, and a file met twice."""
+    """The layout files of ``paths`` (:func:`scan`, without what it skipped)."""
+    return scan(paths)[0]
+
+
+@dataclass(frozen=True)
+class Skipped:
+    """A path met in a suite's folder that is not evaluated, and why."""
+
+    path: str
+    reason: str
+
+    def line(self) -> str:
+        return f"skipped {self.path!r}: {self.reason}"
+
+
+@dataclass
+class _Met:
+    """What a scan has met, by resolved path: the path it was met as and whether through a link;
+    ``tomls`` counts the ``*.toml`` files met and the folders skipped as met already (both
+    already in the suite or in it now), so a folder is empty only if it holds none of either."""
+
+    files: dict[Path, tuple[Path, bool]] = field(default_factory=dict)
+    folders: dict[Path, tuple[Path, bool]] = field(default_factory=dict)
+    skipped: list[Skipped] = field(default_factory=list)
+    tomls: int = 0
+
+
+def scan(paths: Sequence[str | Path]) -> tuple[list[Path], list[Skipped]]:
+    """The layout files of ``paths`` and what was skipped: files as given, folders searched
+    recursively for ``*.toml`` (sorted), links to files and folders followed. Skipped (said, not
+    evaluated): a dangling link, a link loop, a link to a folder above it, a link to a file or
+    folder already met. Raises ValueError (one line, naming it) for a path that does not exist,
+    a file that is not ``*.toml``, a folder without one or that cannot be read, and a file met
+    twice without a link (given twice)."""
     if not paths:
         raise ValueError("no scenario files given")
+    met = _Met()
     found: list[Path] = []
     for given in paths:
         p = Path(given)
         if p.is_dir():
-            inside = sorted(q for q in p.rglob("*.toml") if q.is_file())
-            if not inside:
-                raise ValueError(f"scenario folder {str(p)!r} holds no *.toml files")
-            found.extend(inside)
+            tomls, skips = met.tomls, len(met.skipped)
+            found.extend(_walk(p, met, {}, False))
+            if met.tomls == tomls:
+                raise ValueError(f"scenario folder {str(p)!r} holds no *.toml files"
+                                 + _skip_note(met.skipped[skips:]))
         elif p.is_file():
             if p.suffix.lower() != ".toml":
                 raise ValueError(f"scenario file {str(p)!r} is not a TOML file (*.toml)")
-            found.append(p)
+            if _new_file(p, False, met):
+                found.append(p)
         else:
             raise ValueError(f"scenario file {str(p)!r} does not exist")
-    seen: dict[Path, Path] = {}
-    for p in found:
-        key = p.resolve()
-        if key in seen:
-            raise ValueError(f"scenario file {str(p)!r} is given twice")
-        seen[key] = p
+    return found, met.skipped
+
+
+def _walk(folder: Path, met: _Met, above: dict[Path, Path], linked: bool) -> list[Path]:
+    """The new ``*.toml`` files under ``folder`` in sorted order; ``above``: the folders it lies
+    in, resolved -> as met; ``linked``: met through a link."""
+    key = folder.resolve()
+    met.folders.setdefault(key, (folder, linked))
+    above = {**above, key: folder}
+    try:
+        with os.scandir(folder) as it:
+            entries = sorted(it, key=lambda e: e.name)
+    except OSError as err:
+        raise ValueError(f"scenario folder {str(folder)!r} cannot be read: "
+                         f"{err.strerror}") from None
+    found: list[Path] = []
+    for e in entries:
+        p, link = folder / e.name, linked or e.is_symlink()
+        problem = _broken_link(p) if e.is_symlink() else None
+        if problem is not None:
+            met.skipped.append(Skipped(str(p), problem))
+        elif e.is_dir():
+            problem = _seen_folder(p, met, above, link)
+            if problem is not None:
+                met.skipped.append(Skipped(str(p), problem))
+            else:
+                found.extend(_walk(p, met, above, link))
+        elif e.name.endswith(".toml") and e.is_file():
+            met.tomls += 1
+            if _new_file(p, link, met):
+                found.append(p)
     return found
+
+
+def _broken_link(p: Path) -> str | None:
+    """Why the link ``p`` cannot be followed (None: it can)."""
+    try:
+        os.stat(p)
+    except FileNotFoundError:
+        return f"a dangling link: its target {os.readlink(p)!r} does not exist"
+    except OSError as err:
+        return "a symlink loop" if err.errno == errno.ELOOP else (
+            f"a link that cannot be followed: {err.strerror}")
+    return None
+
+
+def _seen_folder(p: Path, met: _Met, above: dict[Path, Path], linked: bool) -> str | None:
+    """Why the folder ``p`` is not walked (None: it is): a loop back to a folder above it, or,
+    reached through a link, a folder met already. Met twice without a link (a folder and one in
+    it, both given), it is walked, and its files are refused as given twice."""
+    key = p.resolve()
+    if key in above:
+        return f"a symlink loop: it leads back to {str(above[key])!r}, a folder above it"
+    if key in met.folders:
+        first, first_linked = met.folders[key]
+        if linked or first_linked:
+            met.tomls += 1
+            return f"the same folder as {str(first)!r}, already in the suite"
+    return None
+
+
+def _new_file(p: Path, linked: bool, met: _Met) -> bool:
+    """Whether ``p`` is a file not met before; met before through a link it is skipped, met
+    twice without one it is refused."""
+    key = p.resolve()
+    if key not in met.files:
+        met.files[key] = (p, linked)
+        return True
+    first, first_linked = met.files[key]
+    if not (linked or first_linked):
+        also = "" if first == p else f" (also as {str(first)!r})"
+        raise ValueError(f"scenario file {str(p)!r} is given twice{also}")
+    met.skipped.append(Skipped(str(p), f"the same file as {str(first)!r}, already in the suite"))
+    return False
+
+
+def _skip_note(skipped: list[Skipped]) -> str:
+    if not skipped:
+        return ""
+    more = ", ..." if len(skipped) > 1 else ""
+    return f" (skipped {len(skipped)}: {skipped[0].path!r}: {skipped[0].reason}{more})"
 
 
 @dataclass(frozen=True)
@@ -102,20 +220,24 @@ def build_batches(paths: Sequence[str | Path], sim: SimConfig, trials: int,
                   num_agents: int = 0, stop_and_stay: bool = True) -> list[SuiteBatch]:
     """The suite's batches, one per team size (ascending; layouts with a wanderer: one per team
     size and waypoint count). ``num_agents`` > 0: every file must hold that many robots. Every
-    file is validated first (one line naming the file).
+    file is loaded and checked before any batch is built: a bad one is one line naming it by its
+    path, counting and naming the other bad files.
 
     Built on the host: the derived fields (nominal times, time limits) of every layout come
     from one :func:`~lrcam.scenarios.base.finish_spec` call over all of them (each padded to the
     largest team with absent robots and to the longest path; both change nothing in a layout's
     own fields), so building costs no compilation per layout shape."""
-    layouts = []
+    layouts, bad = [], []
     for p in find_files(paths):
-        lay = custom.load_layout(p)
-        custom.check_file(lay, str(p), num_agents, stop_and_stay, sim)
-        if len(lay.start) > MAX_AGENTS:
-            raise ValueError(f"{p}: at most {MAX_AGENTS} robots are supported, got "
-                             f"{len(lay.start)}")
-        layouts.append((str(p), lay))
+        try:
+            layouts.append((str(p), _checked_layout(p, sim, num_agents, stop_and_stay)))
+        except ValueError as err:
+            bad.append((p, str(err)))
+    if bad:
+        names = ", ".join(str(p) for p, _ in bad[1:6]) + (", ..." if len(bad) > 6 else "")
+        more = len(bad) - 1
+        raise ValueError(bad[0][1] + (f" (and {more} more bad file{'s' * (more > 1)}: {names})"
+                                      if more else ""))
     derived = _derived(sim, [lay for _, lay in layouts], stop_and_stay)
     # A wanderer cycles through every waypoint of its ring, padding included: a layout with one
     # runs only with layouts of its own waypoint count (key (N, W)); the others pad (N, 0).
@@ -137,6 +259,21 @@ def build_batches(paths: Sequence[str | Path], sim: SimConfig, trials: int,
         batches.append(SuiteBatch(n, [layouts[k][0] for k in ks],
                                   jax.tree_util.tree_map(take, derived), trials))
     return batches
+
+
+def _checked_layout(p: Path, sim: SimConfig, num_agents: int,
+                    stop_and_stay: bool) -> custom.Layout:
+    """The layout of the file ``p``, checked as :func:`custom.validate` does; every message names
+    the file by its path."""
+    try:
+        lay = custom.load_layout(p, name=str(p))
+    except OSError as err:
+        raise ValueError(f"scenario file {str(p)!r} cannot be read: {err.strerror}") from None
+    custom.check_file(lay, str(p), num_agents, stop_and_stay, sim)
+    if len(lay.start) > MAX_AGENTS:
+        raise ValueError(f"{p}: at most {MAX_AGENTS} robots are supported, got "
+                         f"{len(lay.start)}")
+    return lay
 
 
 def _derived(sim: SimConfig, layouts: list[custom.Layout], stop_and_stay: bool) -> EpisodeSpec:
@@ -179,7 +316,8 @@ def trial_keys(rollout_key: jax.Array, trials: int, files: int, stream: int = 1)
 @dataclass
 class SuiteResult:
     """Per file and pooled summaries, one per repeat; ``groups``: with a mixed team, the pooled
-    summaries of the robots that ran the safety layer ("filtered") and the others."""
+    summaries of the robots that ran the safety layer ("filtered") and the others; ``skipped``:
+    the paths of the suite's folders not evaluated, and why (:func:`scan`)."""
 
     policy: str
     trials: int
@@ -192,12 +330,15 @@ class SuiteResult:
     wall_time_s: float
     options: dict[str, Any] = field(default_factory=dict)
     groups: dict[str, list[Summary]] = field(default_factory=dict)
+    skipped: list[Skipped] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
         out = {
             "policy": self.policy,
             "scenario": "custom",
             "suite_files": len(self.files),
+            "suite_skipped": len(self.skipped),
+            "skipped": [{"path": k.path, "reason": k.reason} for k in self.skipped],
             "agents": sorted(set(self.agents.values())),
             "trials": self.trials,
             "repeats": self.repeats,
@@ -233,7 +374,9 @@ def evaluate_suite(
     ``num_filtered`` K: a mixed team, only K of each episode's moving robots run the safety
     layer (:func:`lrcam.scenarios.base.choose_filtered`; with ``filtered_random`` drawn per
     trial from its own key, :func:`trial_keys`). ``on_batch`` sees each batch once it has run,
-    its episodes labelled by file and trial."""
+    its episodes labelled by file and trial. What the scan of the folders skipped
+    (:func:`scan`) is said on stderr, one warning line each, once every file has passed its
+    checks and before any episode runs."""
     if not isinstance(trials, int) or trials < 1:
         raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
     if not isinstance(repeats, int) or repeats < 1:
@@ -241,7 +384,10 @@ def evaluate_suite(
     team = ScenarioConfig(num_agents=0, num_filtered=num_filtered,
                           filtered_random=filtered_random)
     team.validate_team()
-    batches = build_batches(paths, sim, trials, num_agents, stop_and_stay)
+    found, skipped = scan(paths)
+    batches = build_batches(found, sim, trials, num_agents, stop_and_stay)
+    for skip in skipped:
+        print(f"lrcam: warning: {skip.line()}", file=sys.stderr, flush=True)
     files: dict[str, list[Summary]] = {f: [] for b in batches for f in b.files}
     pooled: list[Summary] = []
     groups: dict[str, list[Summary]] = (
@@ -279,6 +425,7 @@ def evaluate_suite(
         options={"stop_and_stay": stop_and_stay, "num_filtered": num_filtered,
                  "filtered_random": filtered_random},
         groups=groups,
+        skipped=skipped,
     )
 
 
@@ -313,7 +460,10 @@ def format_suite_table(result: SuiteResult, worst: int = 5) -> str:
 
     for f in sorted(result.files, key=badness)[:worst]:
         rows.append([f, str(result.agents[f]), *[cell(result.files[f], m) for m in METRICS]])
-    title = (f"{result.policy}, {len(result.files)} layouts in {len(result.batches)} batches, "
+    skips = len(result.skipped)
+    said = f" ({skips} path{'s' * (skips != 1)} skipped: see the warnings)" if skips else ""
+    title = (f"{result.policy}, {len(result.files)} layouts in {len(result.batches)} batches"
+             f"{said}, "
              f"{result.trials} trials x {result.repeats} repeats, seed {result.seed}, "
              f"{result.wall_time_s:.1f} s; worst {min(worst, len(result.files))} files:")
     return title + "\n" + text_table(rows)

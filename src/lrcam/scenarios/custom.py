@@ -40,10 +40,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from lrcam.checks import boolean
+from lrcam.checks import boolean, shown
 from lrcam.config import SimConfig
 from lrcam.controllers import controller_id
 from lrcam.io import read_toml
+from lrcam.limits import check_coordinates
 from lrcam.scenarios.base import EpisodeSpec, ScenarioConfig, finish_spec
 
 _ROBOT_KEYS = {"start", "goal", "controller", "waypoints", "frozen"}
@@ -76,12 +77,18 @@ def _vector(where: str, value: Any, length: int) -> np.ndarray:
         or not all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
                    for v in value)
     ):
-        raise ValueError(f"{where} must be a list of {length} finite numbers, got {value!r}")
-    return np.asarray(value, np.float64)
+        raise ValueError(f"{where} must be a list of {length} finite numbers, got "
+                         f"{shown(value)}")
+    out = np.asarray(value, np.float64)
+    check_coordinates(out, where)  # before float32 holds it (a heading of 1e39 is inf there)
+    return out
 
 
-def load_layout(path: str | Path) -> Layout:
+def load_layout(path: str | Path, name: str | None = None) -> Layout:
+    """The layout of a scene file. ``name``: how messages about its fields name the file
+    (default its base name; a suite passes the path, as two folders may hold the same name)."""
     p = Path(path)
+    label = p.name if name is None else name
     data = read_toml(p, "scenario file")
     unknown = set(data) - _TOP_KEYS
     if unknown:
@@ -91,7 +98,7 @@ def load_layout(path: str | Path) -> Layout:
         raise ValueError(f"scenario file {str(p)!r} has no [[robot]] entries")
     starts, goals, ctrls, paths, frozen = [], [], [], [], []
     for i, r in enumerate(robots):
-        where = f"{p.name}: robot {i}"
+        where = f"{label}: robot {i}"
         if not isinstance(r, dict):
             raise ValueError(f"{where} must be a [[robot]] table, got {r!r}")
         bad = set(r) - _ROBOT_KEYS
@@ -138,9 +145,9 @@ def load_layout(path: str | Path) -> Layout:
     tl = data.get("time_limit")
     if tl is not None and (isinstance(tl, bool) or not (
             isinstance(tl, int | float) and math.isfinite(tl) and tl > 0)):
-        raise ValueError(f"{p.name}: time_limit must be a positive number of seconds, got {tl!r}")
+        raise ValueError(f"{label}: time_limit must be a positive number of seconds, got {tl!r}")
     sas = data.get("stop_and_stay", True)
-    boolean(sas, f"{p.name}: stop_and_stay")
+    boolean(sas, f"{label}: stop_and_stay")
     return Layout(
         start=np.stack(starts),
         goal=np.stack(goals),
