@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -137,6 +138,41 @@ def test_time_conversions_and_dds_topic_names():
     assert math.isnan(msgs.seconds(msgs.Time(sec=1, nanosec=2_000_000_000)))
     assert dds_topic("/tb3_0", "lrcam/overriding") == "rt/tb3_0/lrcam/overriding"
     assert msgs.velocity(msgs.command(msgs.TwistStamped, 0.2, -1.0, 5.0)) == (0.2, -1.0)
+
+
+class _FakeWriter:
+    """Answers wait_for_acks(0) as cyclonedds 11.0.1's DataWriter does: True once acknowledged
+    (after ``ack_after_s``, never if None), else its AttributeError bug, or ``error``."""
+
+    def __init__(self, ack_after_s=None, error=None):
+        self.t0, self.ack_after_s, self.error, self.asked = time.monotonic(), ack_after_s, error, 0
+
+    def wait_for_acks(self, timeout):
+        self.asked += 1
+        if self.error is not None:
+            raise self.error
+        if self.ack_after_s is not None and time.monotonic() - self.t0 >= self.ack_after_s:
+            return True
+        raise AttributeError("type object 'Exception' has no attribute 'DDS_RETCODE_TIMEOUT'")
+
+
+def test_waiting_for_acks_survives_the_binding_bug_and_waits_for_every_writer(monkeypatch):
+    """Issue 39, 9, without DDS: a writer that never gets its acknowledgement (the binding's
+    AttributeError) or fails (DDSException) neither raises nor cuts the others' wait short."""
+    from cyclonedds.core import DDSException
+
+    from lrcam.ros2 import wire
+
+    monkeypatch.setattr(wire, "DataWriter", _FakeWriter)
+    never, failing = _FakeWriter(), _FakeWriter(error=DDSException(-3, "bad"))
+    late, soon = _FakeWriter(ack_after_s=0.3), _FakeWriter(ack_after_s=0.0)
+    t0 = time.monotonic()
+    got = wire.wait_for_acks([never, failing, "a reader", late, soon], 1.0)
+    took = time.monotonic() - t0
+    assert got[never] == "not acknowledged within 1 s" and never.asked > 10
+    assert "DDSException" in got[failing] and failing.asked == 1
+    assert got[late] is None and got[soon] is None and soon.asked == 1
+    assert len(got) == 4 and 1.0 <= took < 1.5, took
 
 
 def test_ros2_parameters_flags_then_p_then_params_file(tmp_path):
@@ -574,3 +610,89 @@ def test_malformed_messages_do_not_kill_the_node(rig, nodes):
              "f1's clipped command", proc)
     rig.normal(proc)
     assert proc.poll() is None
+
+
+# A reliable reader of one robot's cmd_vel in a process of its own, killed before the team node
+# shuts down: it vanishes without leaving, so the node's writer stays matched to it (until its
+# lease runs out) and never gets its acknowledgement.
+VANISHING_READER = """
+import sys, time
+from lrcam.ros2 import msgs
+from lrcam.ros2.wire import Wire
+wire = Wire(7)
+wire.reader(sys.argv[1], "cmd_vel", msgs.Twist,
+            lambda m, now: print("got", flush=True), reliable=True)
+print("ready", flush=True)
+time.sleep(120)
+"""
+
+
+def _line(proc, timeout):
+    """The next line of ``proc``'s unbuffered stdout, or b"" after ``timeout`` s."""
+    line = b""
+    end = time.monotonic() + timeout
+    while not line.endswith(b"\n"):
+        ready, _, _ = select.select([proc.stdout], [], [], max(end - time.monotonic(), 0.0))
+        if not ready:
+            break
+        byte = proc.stdout.read(1)
+        if not byte:
+            break
+        line += byte
+    return line
+
+
+def test_shutdown_after_a_reader_vanished_warns_and_still_flushes_the_others(dds):
+    """Issue 39, 9: cyclonedds 11.0.1's wait_for_acks raised AttributeError ('type object
+    'Exception' has no attribute 'DDS_RETCODE_TIMEOUT'') for the vanished reader's writer; the
+    node logged 'could not publish zero commands' and stopped waiting for the other writers.
+    The vanished robot comes first, so its wait must not use up the other's."""
+    gone, kept = "vanish_gone0", "vanish_kept1"
+    dds.watch_outputs(kept)
+    closed = dds.wire.reader(gone, "cmd_vel", msgs.Twist, lambda m, now: None, reliable=True)
+    child = subprocess.Popen([sys.executable, "-c", VANISHING_READER, gone], env=dds.env,
+                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                             stdin=subprocess.DEVNULL, bufsize=0)
+    proc = dds.lrcam("vanish_team", "ros2", "--robots", f"{gone},{kept}", "--policy", "hj-rule")
+    odom = {ns: dds.writer(ns, "odom", msgs.Odometry, reliable=False) for ns in (gone, kept)}
+    default = {ns: dds.writer(ns, "cmd_vel_default", msgs.Twist) for ns in (gone, kept)}
+    stop = threading.Event()
+
+    def robots():  # far apart, standing still, their controllers wanting to drive
+        while not stop.is_set():
+            for k, ns in enumerate((gone, kept)):
+                odom[ns].write(_odometry(10.0 * k, 0.0, (0.0, 0.0, 0.0, 1.0)))
+                default[ns].write(msgs.twist(V, 0.0))
+            time.sleep(STEP_S)
+
+    driver = threading.Thread(target=robots, daemon=True)
+    driver.start()
+    try:
+        assert _line(child, 60) == b"ready\n"
+        wait_for(lambda: (dds.last_cmd(kept) or (0.0,))[0] > 0.05, 60, f"{kept} driving", proc)
+        assert _line(child, 30) == b"got\n"  # the node's writer matched the child's reader
+        dds.wire.entities.remove(closed)  # one reader closed properly: it leaves
+        closed.__del__()
+        del closed
+        child.kill()  # the other vanishes
+        child.wait(5)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(15) == 130
+        shutdown_s = time.monotonic() - t0
+    finally:
+        stop.set()
+        driver.join(5)
+        _stop([child, proc])
+    wait_for(lambda: dds.last_cmd(kept) == (0.0, 0.0), 2, f"{kept}'s zero command")
+    wait_for(lambda: dds.value(kept, "status") == "stopped: lrcam node shutting down", 2,
+             f"{kept}'s shutdown status")
+    log = dds.log("vanish_team")
+    print(log[log.find("sent zero"):] if "sent zero" in log else log[-2000:])
+    assert "could not publish" not in log and "Traceback" not in log, log
+    warn = [line for line in log.splitlines() if line.startswith("[WARN]")
+            and "not acknowledged" in line]
+    assert len(warn) == 1 and f"zero commands to {gone} written" in warn[0], log
+    assert f"acknowledged: {kept}" in warn[0] and f"/{gone}/cmd_vel" in warn[0], warn
+    assert f"(acknowledged: {kept}; not acknowledged: {gone})" in log, log
+    assert shutdown_s < 1.0 + 5.0, shutdown_s  # the 1 s bound, plus start-up of exiting

@@ -20,9 +20,11 @@ import numpy as np
 
 from lrcam.ros.team import TeamFilter, Throttle, build_team, rate_warning, warm_up
 from lrcam.ros2 import msgs
-from lrcam.ros2.wire import Wire, log, spin
+from lrcam.ros2.wire import Wire, log, matched_readers, spin
 
 STATS_PERIOD_S = 60.0
+# How long the shutdown waits for the reliable readers' acknowledgements, all robots together.
+ACK_TIMEOUT_S = 1.0
 
 
 class Outputs:
@@ -31,6 +33,8 @@ class Outputs:
     def __init__(self, wire: Wire, robots: list[str], cfg: dict[str, Any]) -> None:
         self.robots = robots
         self.cmd_type = msgs.TwistStamped if cfg["cmd_stamped"] else msgs.Twist
+        self.names = [cfg["cmd_topic"], cfg["overriding_topic"], cfg["safety_topic"],
+                      cfg["status_topic"]]
         self.writers = [
             (wire.writer(ns, cfg["cmd_topic"], self.cmd_type),
              wire.writer(ns, cfg["overriding_topic"], msgs.Bool),
@@ -40,13 +44,28 @@ class Outputs:
 
     def publish(self, cmd: np.ndarray, over: Any, safety: Any, status: list[str],
                 now: float) -> None:
-        for i, ns in enumerate(self.robots):
-            cmd_w, over_w, safety_w, status_w = self.writers[i]
-            cmd_w.write(msgs.command(self.cmd_type, cmd[i, 0], cmd[i, 1], now,
-                                     f"{ns}/base_footprint"))
-            over_w.write(msgs.Bool(data=bool(over[i])))
-            safety_w.write(msgs.Float32(data=float(safety[i])))
-            status_w.write(msgs.String(data=status[i]))
+        for i in range(len(self.robots)):
+            self.publish_one(i, cmd[i], over[i], safety[i], status[i], now)
+
+    def publish_one(self, i: int, cmd: Any, over: Any, safety: Any, status: str,
+                    now: float) -> None:
+        """Robot ``i``'s four outputs."""
+        self.write_command(i, cmd, now)
+        self.write_monitoring(i, over, safety, status)
+
+    def write_command(self, i: int, cmd: Any, now: float) -> None:
+        self.writers[i][0].write(msgs.command(self.cmd_type, cmd[0], cmd[1], now,
+                                              f"{self.robots[i]}/base_footprint"))
+
+    def write_monitoring(self, i: int, over: Any, safety: Any, status: str) -> None:
+        _, over_w, safety_w, status_w = self.writers[i]
+        over_w.write(msgs.Bool(data=bool(over)))
+        safety_w.write(msgs.Float32(data=float(safety)))
+        status_w.write(msgs.String(data=status))
+
+    def topic(self, i: int, k: int) -> str:
+        """The ROS 2 name of robot ``i``'s ``k``-th output (cmd, overriding, safety, status)."""
+        return f"/{self.robots[i]}/{self.names[k].strip('/')}"
 
 
 class TeamNode:
@@ -106,19 +125,67 @@ class TeamNode:
 
     def shutdown(self) -> None:
         """Zero commands to every robot, three times, then wait until the reliable readers
-        acknowledged them (at most 1 s)."""
+        acknowledged them (at most ``ACK_TIMEOUT_S`` in all, every robot's writers for the whole
+        of it). The log says whose zeros were acknowledged and whose were written but not
+        acknowledged (a WARN: a reader that vanished); only a write that failed is an ERROR."""
         zeros = self.team.zero_commands()
-        n = self.team.n
-        try:
-            for _ in range(3):
-                self.publish(zeros, [False] * n, [math.nan] * n,
-                             ["stopped: lrcam node shutting down"] * n, time.time())
-                time.sleep(0.05)
-            self.wire.flush(1.0)
-        except Exception as err:
-            log("ERROR", self.name, f"could not publish zero commands on shutdown: {err}")
-            return
-        log("INFO", self.name, f"sent zero commands to {', '.join(self.team.robots)}; "
+        robots = self.team.robots
+        out = self.outputs
+        sent: set[str] = set()
+        cmd_errors: dict[str, str] = {}
+        status_errors: dict[str, str] = {}
+        for _ in range(3):
+            now = time.time()
+            for i, ns in enumerate(robots):  # one robot's failure does not stop the others'
+                try:
+                    out.write_command(i, zeros[i], now)
+                    sent.add(ns)
+                except Exception as err:
+                    cmd_errors.setdefault(ns, f"{type(err).__name__}: {err}")
+                try:
+                    out.write_monitoring(i, False, math.nan, "stopped: lrcam node shutting down")
+                except Exception as err:
+                    status_errors.setdefault(ns, f"{type(err).__name__}: {err}")
+            time.sleep(0.05)
+        for ns, why in cmd_errors.items():
+            if ns in sent:
+                log("WARN", self.name, f"{ns}: a zero command failed ({why}); another was "
+                    f"written")
+            else:
+                log("ERROR", self.name, f"could not publish zero commands to {ns} on shutdown: "
+                    f"{why}")
+        for ns, why in status_errors.items():
+            log("WARN", self.name, f"{ns}: could not publish the shutdown status: {why}")
+        acks = self.wire.flush(ACK_TIMEOUT_S, [w for ws in out.writers for w in ws])
+        acked: list[str] = []  # every matched reliable reader acknowledged the zeros
+        unread: list[str] = []  # no reader matched: nothing to acknowledge
+        unacked: list[str] = []  # some matched reliable reader did not acknowledge them
+        late_cmd: list[str] = []
+        late_status: list[str] = []
+        for i, ns in enumerate(robots):
+            if ns not in sent:
+                continue
+            cmd_w, *others = out.writers[i]
+            if acks[cmd_w] is None:
+                (unread if matched_readers(cmd_w) == 0 else acked).append(ns)
+            else:
+                unacked.append(ns)
+                late_cmd.append(f"{out.topic(i, 0)}: {acks[cmd_w]}")
+            late_status += [f"{out.topic(i, k + 1)}: {acks[w]}"
+                            for k, w in enumerate(others) if acks[w] is not None]
+        if unacked:
+            log("WARN", self.name, f"zero commands to {', '.join(unacked)} written but not "
+                f"acknowledged by every reliable reader ({'; '.join(late_cmd)}): a reader that "
+                f"vanished without leaving (its process killed, its robot switched off or out "
+                f"of reach) stays matched until its lease runs out; acknowledged: "
+                f"{', '.join(acked) or 'none'}")
+        if late_status:
+            log("WARN", self.name, f"shutdown status written but not acknowledged by every "
+                f"reliable reader ({'; '.join(late_status)})")
+        log("INFO", self.name, f"sent zero commands to "
+            f"{', '.join(ns for ns in robots if ns in sent) or 'no robot'} (acknowledged: "
+            f"{', '.join(acked) or 'none'}; not acknowledged: {', '.join(unacked) or 'none'}"
+            f"{'; no reader: ' + ', '.join(unread) if unread else ''}); "
             f"{self.team.compute_summary()}")
 
 

@@ -13,10 +13,10 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
-from cyclonedds.core import Listener, Policy, Qos
+from cyclonedds.core import DDSException, Listener, Policy, Qos
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.internal import InvalidSample
 from cyclonedds.pub import DataWriter
@@ -87,14 +87,67 @@ class Wire:
         self.entities.append(r)
         return r
 
-    def flush(self, timeout_s: float = 1.0) -> None:
-        """Wait until every reliable reader acknowledged what the writers sent (at most
-        ``timeout_s`` in all)."""
-        end = time.monotonic() + timeout_s
-        for e in self.entities:
-            if isinstance(e, DataWriter):
-                left = max(end - time.monotonic(), 0.0)
-                e.wait_for_acks(duration(seconds=left))
+    def flush(self, timeout_s: float = 1.0, writers: Iterable[DataWriter] | None = None
+              ) -> dict[DataWriter, str | None]:
+        """:func:`wait_for_acks` on ``writers`` (default: every writer of this participant)."""
+        return wait_for_acks(self.entities if writers is None else writers, timeout_s)
+
+
+def wait_for_acks(writers: Iterable[Any], timeout_s: float) -> dict[Any, str | None]:
+    """Wait until the reliable readers matched to each DataWriter among ``writers``
+    acknowledged what it wrote, at most ``timeout_s`` in all, every writer for the whole of it:
+    one reader that vanished (its process killed, its robot switched off: still matched until
+    its lease runs out) does not cut the others' wait short. Returns, per writer, None when
+    acknowledged, else why not; never raises."""
+    pending = [w for w in writers if isinstance(w, DataWriter)]
+    result: dict[Any, str | None] = {}
+    end = time.monotonic() + timeout_s
+    while True:
+        for w in list(pending):
+            acked, error = acknowledged(w)
+            if acked or error is not None:
+                result[w] = error
+                pending.remove(w)
+        if not pending or time.monotonic() >= end:
+            break
+        time.sleep(min(_ACK_POLL_S, max(end - time.monotonic(), 0.0)))
+    for w in pending:
+        result[w] = f"not acknowledged within {timeout_s:g} s"
+    return result
+
+
+def matched_readers(writer: DataWriter) -> int | None:
+    """How many readers ``writer`` is matched to now (None if Cyclone DDS cannot say)."""
+    try:
+        return len(writer.get_matched_subscriptions())
+    except Exception:
+        return None
+
+
+# How often flush asks the writers still waiting for acknowledgements.
+_ACK_POLL_S = 0.01
+
+
+def acknowledged(writer: DataWriter) -> tuple[bool, str | None]:
+    """Whether every reliable reader matched to ``writer`` acknowledged all it wrote, asked
+    without waiting: (True, None), (False, None) not yet, or (False, the error) when Cyclone DDS
+    returned an error. cyclonedds 11.0.1's ``DataWriter.wait_for_acks`` raises AttributeError
+    ("type object 'Exception' has no attribute 'DDS_RETCODE_TIMEOUT'") instead of returning
+    False whenever the C call returns non-zero (it looks the code up on ``Exception``, not
+    ``DDSException``): that reads as not acknowledged yet."""
+    try:
+        ok = writer.wait_for_acks(0)
+    except AttributeError as err:  # the binding's bug: a non-zero return code
+        if "DDS_RETCODE" not in str(err):
+            return False, f"{type(err).__name__}: {err}"
+        return False, None
+    except DDSException as err:
+        if err.code == DDSException.DDS_RETCODE_TIMEOUT:
+            return False, None
+        return False, f"{type(err).__name__}: {err}"
+    except Exception as err:  # anything else the binding raises: no answer from this writer
+        return False, f"{type(err).__name__}: {err}"
+    return bool(ok), None
 
 
 class _Terminated(Exception):
