@@ -476,3 +476,32 @@ def test_a_planted_table_is_refused_and_a_real_one_is_not(table, tmp_path, monke
                                        solver=R.store.solver_name()))
     R.save_table(planted, path)
     assert R.cached_file(BURGER, 0.3, small) is None
+
+
+def test_a_cache_file_is_used_only_beside_the_content_hash_its_solve_recorded(tmp_path,
+                                                                             monkeypatch):
+    """A real table copied to another problem's cache path, or altered after its solve, has
+    no (or another) recorded content hash: it is recomputed, never used (issue 39, 4)."""
+    import shutil
+
+    from lrcam.reachability import store
+
+    monkeypatch.setenv("LRCAM_CACHE_DIR", str(tmp_path / "cache"))
+    small = R.SolveConfig(shape=(21, 21, 21))
+    table = R.load_table(BURGER, 0.3, config=small, progress=False)  # solved, then cached
+    path = R.cache_path(BURGER, 0.3, small)
+    digest = path.with_name(path.name + ".sha256")
+    assert digest.read_text().strip() == store.content_hash(table)
+    assert R.cached_file(BURGER, 0.3, small) == path
+    # The same file without its hash, or with the hash of other content: not used.
+    copy = tmp_path / "copy.npz"
+    shutil.copy(path, copy)
+    digest.unlink()
+    assert R.cached_file(BURGER, 0.3, small) is None
+    digest.write_text("0" * 64 + "\n")
+    assert R.cached_file(BURGER, 0.3, small) is None
+    with pytest.warns(R.CacheWarning, match="does not match its recorded content hash"):
+        again = R.load_table(BURGER, 0.3, config=small, progress=False)  # solved again
+    assert store.content_hash(again) == store.content_hash(table)
+    assert R.cached_file(BURGER, 0.3, small) == path
+    assert R.read_user_table(copy).meta == table.meta  # a file the user names needs no hash

@@ -147,7 +147,7 @@ def _cli_error(capsys, argv):
     ("scene", "time_limit = true\n[[robot]]\nstart = [0, 0, 0]\ngoal = [1, 0]\n",
      "time_limit must be a positive number of seconds, got True"),
     ("profile", "profile = 3\n", "profile must be a [profile] table, got 3"),
-    ("profile", "v_max = true\nw_max = 2.0\n", "v_max must be a positive number, got True"),
+    ("profile", "v_max = true\nw_max = 2.0\n", "v_max must be a number in [0.01, 5], got True"),
     ("profile", "v_max = 0.2\nw_max = 2.0\nradius = false\n", "radius must be a positive number"),
     ("profile", "v_max = 0.2\nw_max = 2.0\nname = 5\n", "name must be text, got 5"),
     ("profile", "x = 1\n[profile]\nv_max = 0.2\nw_max = 2.0\n", "keys beside its [profile]"),

@@ -253,6 +253,12 @@ def _progress_bar(config: SolveConfig, done: int, show: bool) -> Any:
     )
 
 
+def check_solvable(config: SolveConfig) -> None:
+    """Refuse a solve whose grid would not fit in memory (before anything is allocated)."""
+    nx, ny, nt = config.shape
+    check_memory(solve_memory_bytes(config.shape), f"solving the value on a {nx}x{ny}x{nt} grid")
+
+
 def solve_value(
     profile: RobotProfile,
     danger_radius: float,
@@ -281,8 +287,7 @@ def solve_value(
     """
     config = config or SolveConfig()
     d = positive_float(float(danger_radius), "danger radius")
-    nx, ny, nt = config.shape
-    check_memory(solve_memory_bytes(config.shape), f"solving the value on a {nx}x{ny}x{nt} grid")
+    check_solvable(config)
     grid = make_grid(config)
     # At horizon 0 the value is the signed distance to the danger disc.
     values = np.asarray(jnp.linalg.norm(grid.states[..., :2], axis=-1) - d, dtype=np.float32)

@@ -10,7 +10,8 @@ under a file name that carries a hash of every parameter that changes the result
 d, grid shape, domain, solver accuracy, convergence tolerance and window, edge margin, the file
 format and the hj-reachability version). A cache file that is unreadable, corrupt or made with
 other parameters is recomputed with a warning, never used; a broken file the *user* names
-(:func:`read_user_table`) is a ``ValueError`` naming the file. A table that is not the
+(:func:`read_user_table`) is a ``ValueError`` naming the file. A cache file is used only
+beside the content hash its solve recorded (``FILE.sha256``), and a table that is not the
 package's own must also pass :mod:`lrcam.reachability.plausible`'s checks (V against the signed
 distance, a known point of the tube, the one-step drop on a sample), or it is not used. A
 cache folder that cannot be written never loses a finished solve: the table is returned all
@@ -29,13 +30,14 @@ from typing import Any
 
 import hj_reachability as hj
 import jax.numpy as jnp
+import numpy as np
 
 from lrcam.checks import positive_float
 from lrcam.config import DANGER_RADIUS_M, DT_S, PROFILES, RobotProfile, load_profile
-from lrcam.io import data_path, waiting_lock
+from lrcam.io import atomic_write_text, data_path, waiting_lock
 from lrcam.reachability.filter import eps_from_drop, max_one_step_drop
 from lrcam.reachability.plausible import check_plausible
-from lrcam.reachability.solve import SolveConfig, SolveResult, solve_value
+from lrcam.reachability.solve import SolveConfig, SolveResult, check_solvable, solve_value
 from lrcam.reachability.table import (
     FORMAT_VERSION,
     TableError,
@@ -172,20 +174,24 @@ def is_shipped(profile: RobotProfile, danger_radius: float, config: SolveConfig)
     )
 
 
-_LOADED: dict[tuple[str, int, int], ValueTable] = {}
+_LOADED: dict[tuple[str, int, int], tuple[ValueTable, str]] = {}
 
 
 def _read_memo(path: Path, expect: dict[str, Any], shipped: bool = False) -> ValueTable:
-    """read_table, remembered per (file, mtime, size) so repeated loads cost nothing; a table
-    that is not the package's own must also be a plausible safety value (:mod:`.plausible`)."""
+    """read_table, remembered per (file, mtime, size) with its content hash, so repeated loads
+    cost nothing; a cache file must also sit beside its recorded content hash (checked on
+    every load) and be a plausible safety value (:mod:`.plausible`)."""
     st = path.stat()
     key = (str(path), st.st_mtime_ns, st.st_size)
     if key not in _LOADED:
         table = read_table(path, expect)
-        _LOADED[key] = table if shipped else check_plausible(table, repr(str(path)))
-    table = _LOADED[key]
+        _LOADED[key] = (table, content_hash(table))
+    table, digest = _LOADED[key]
     if matches(table.meta, expect):
         raise TableError(f"value table {str(path)!r} was made with other parameters")
+    if not shipped:
+        _check_hash(digest, path)
+        check_plausible(table, repr(str(path)), memo=key)
     return table
 
 
@@ -226,6 +232,7 @@ def load_table(
     path = cache_path(profile, d, config)
     # One solve per problem at a time: a second process asking meanwhile waits for the first
     # and reads its table (both solved the whole problem before).
+    check_solvable(config)
     with waiting_lock(path.with_name(path.name + ".lock")):
         if path.exists():
             try:
@@ -237,12 +244,39 @@ def load_table(
     return table
 
 
+def content_hash(table: ValueTable) -> str:
+    """sha256 of a table's values and metadata: what its cache file's ``.sha256`` beside it
+    records when lrcam solved it."""
+    h = hashlib.sha256(np.asarray(table.values, np.float32).tobytes())
+    h.update(table.meta.to_json().encode())
+    return h.hexdigest()
+
+
+def _hash_path(path: Path) -> Path:
+    return path.with_name(path.name + ".sha256")
+
+
+def _check_hash(digest: str, path: Path) -> None:
+    """A cache file is used only with the content hash its solve recorded beside it: one put
+    there by anything else (another tool, an older lrcam, a hand) is recomputed."""
+    try:
+        recorded = _hash_path(path).read_text().strip()
+    except OSError:
+        recorded = None
+    if recorded != digest:
+        why = ("has no recorded content hash" if recorded is None
+               else "does not match its recorded content hash")
+        raise TableError(f"value table {str(path)!r} {why} (it was not solved into this cache)")
+
+
 def cache_table(table: ValueTable, path: Path) -> bool:
-    """Write a freshly solved table to its cache file; if that fails (a folder that cannot be
-    created or written, a full disk), warn once (CacheWarning, one line naming the file and the
-    reason) and return False: the caller keeps the table in memory and goes on."""
+    """Write a freshly solved table to its cache file, and its :func:`content_hash` beside it;
+    if that fails (a folder that cannot be created or written, a full disk), warn once
+    (CacheWarning, one line naming the file and the reason) and return False: the caller keeps
+    the table in memory and goes on."""
     try:
         save_table(table, path)
+        atomic_write_text(_hash_path(path), content_hash(table) + "\n")
     except OSError as err:
         reason = err.strerror or type(err).__name__
         warnings.warn(f"could not cache the value table in {str(path)!r} ({reason}); it is kept "
