@@ -505,3 +505,26 @@ def test_a_cache_file_is_used_only_beside_the_content_hash_its_solve_recorded(tm
     assert store.content_hash(again) == store.content_hash(table)
     assert R.cached_file(BURGER, 0.3, small) == path
     assert R.read_user_table(copy).meta == table.meta  # a file the user names needs no hash
+
+
+def test_a_domain_the_tube_overruns_is_refused_before_the_solve(tmp_path, monkeypatch, capsys):
+    """`--v-max 100` was refused after a 179 s solve (issue 39, 8): a tube estimated past the
+    domain (d + 2.6 v/w) is refused at once, with the figure; the shipped profiles are within."""
+    import time
+
+    from lrcam.cli import main
+    from lrcam.config import RobotProfile
+    from lrcam.reachability.solve import tube_reach_m
+
+    assert tube_reach_m(PROFILES["burger"], 0.3) < 0.6 and tube_reach_m(PROFILES["waffle_pi"],
+                                                                      0.3) < 1.5
+    monkeypatch.setenv("LRCAM_CACHE_DIR", str(tmp_path / "cache"))
+    t0 = time.perf_counter()
+    with pytest.raises(R.DomainError, match=r"reaches about 13.30 m, beyond the grid domain "
+                                            r"\|px\|, \|py\| <= 1.5 m"):
+        R.load_table(RobotProfile("fast", 5.0, 1.0, 0.1), 0.3, grid=21, progress=False)
+    assert main(["evaluate", "--policy", "hj-pairwise", "--scenario", "crossing", "--v-max",
+                 "5", "--w-max", "1", "--trials", "1", "--repeats", "1", "--quiet"]) == 2
+    assert time.perf_counter() - t0 < 20  # no solve ran
+    assert "use a larger extent" in capsys.readouterr().err
+    assert not (tmp_path / "cache").exists() or not list((tmp_path / "cache").iterdir())

@@ -253,10 +253,29 @@ def _progress_bar(config: SolveConfig, done: int, show: bool) -> Any:
     )
 
 
-def check_solvable(config: SolveConfig) -> None:
-    """Refuse a solve whose grid would not fit in memory (before anything is allocated)."""
+# The converged tube's largest extent grows with the turning radius r = v_max / w_max: measured
+# d + 2.6 r for burger (r = 0.077 m: 0.50 m) and for w_max = 1 (r = 0.22 m: 0.87 m),
+# docs/hj.md. A domain that this estimate already overruns is refused before the solve.
+TUBE_REACH_PER_TURNING_RADIUS = 2.6
+
+
+def tube_reach_m(profile: RobotProfile, d: float) -> float:
+    """The estimated largest extent of the converged tube [m] (see the constant above)."""
+    return d + TUBE_REACH_PER_TURNING_RADIUS * profile.v_max / profile.w_max
+
+
+def check_solvable(config: SolveConfig, profile: RobotProfile | None = None,
+                   d: float | None = None) -> None:
+    """Refuse, before anything is allocated or solved, a grid that would not fit in memory and
+    (given the problem) a domain the tube is estimated to overrun (:func:`tube_reach_m`; the
+    exact test is the edge check after the solve). ``--v-max 100`` was refused after 179 s."""
     nx, ny, nt = config.shape
     check_memory(solve_memory_bytes(config.shape), f"solving the value on a {nx}x{ny}x{nt} grid")
+    if profile is not None and d is not None and tube_reach_m(profile, d) > config.extent:
+        raise DomainError(
+            f"the reachable tube for v_max={profile.v_max}, w_max={profile.w_max}, d={d} "
+            f"reaches about {tube_reach_m(profile, d):.2f} m, beyond the grid domain |px|, "
+            f"|py| <= {config.extent} m; use a larger extent (lrcam hj compute --extent)")
 
 
 def solve_value(
@@ -287,7 +306,7 @@ def solve_value(
     """
     config = config or SolveConfig()
     d = positive_float(float(danger_radius), "danger radius")
-    check_solvable(config)
+    check_solvable(config, profile, d)
     grid = make_grid(config)
     # At horizon 0 the value is the signed distance to the danger disc.
     values = np.asarray(jnp.linalg.norm(grid.states[..., :2], axis=-1) - d, dtype=np.float32)

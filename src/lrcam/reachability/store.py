@@ -232,7 +232,7 @@ def load_table(
     path = cache_path(profile, d, config)
     # One solve per problem at a time: a second process asking meanwhile waits for the first
     # and reads its table (both solved the whole problem before).
-    check_solvable(config)
+    check_solvable(config, profile, d)
     with waiting_lock(path.with_name(path.name + ".lock")):
         if path.exists():
             try:
