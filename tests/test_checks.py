@@ -75,9 +75,9 @@ def test_reading_text():
 @pytest.mark.parametrize(
     ("cli_type", "ros_parse", "text", "message"),
     [
-        (cli.positive_float, ros.positive, "-2", "must be a positive number, got -2"),
-        (cli.positive_float, ros.positive, "inf", "must be a positive number, got inf"),
-        (cli.positive_float, ros.positive, "soon", "expected a number, got 'soon'"),
+        (cli.positive_float, ros.read_positive, "-2", "must be a positive number, got -2"),
+        (cli.positive_float, ros.read_positive, "inf", "must be a positive number, got inf"),
+        (cli.positive_float, ros.read_positive, "soon", "expected a number, got 'soon'"),
     ],
 )
 def test_the_command_line_and_the_ros_settings_share_the_checks(cli_type, ros_parse, text,
@@ -105,12 +105,13 @@ def test_command_line_types():
 
 
 def test_ros_settings_refuse_booleans_and_keep_typed_values():
-    assert ros.positive(10) == 10.0 and ros.number("-1.5") == -1.5 and ros.non_negative(0) == 0.0
-    for parse in (ros.positive, ros.number, ros.non_negative):
+    assert ros.read_positive(10) == 10.0 and ros.number("-1.5") == -1.5
+    assert ros.read_non_negative(0) == 0.0
+    for parse in (ros.read_positive, ros.number, ros.read_non_negative):
         with pytest.raises(ValueError, match="^expected a number, got True$"):
             parse(True)
     with pytest.raises(ValueError, match="^must be >= 0, got -1$"):
-        ros.non_negative("-1")
+        ros.read_non_negative("-1")
     with pytest.raises(ValueError, match="^must be a finite number, got nan$"):
         ros.number("nan")
     gate = next(o for o in ros.TEAM if o.name == "gate").parse  # from lrcam.policy_options

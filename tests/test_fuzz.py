@@ -214,30 +214,18 @@ def test_a_scene_at_float32s_edge_runs_bounded_or_is_one_line(folder, robots, ti
     assert float(np.min(np.asarray(spec.time_limit))) >= sim.dt
 
 
+# A profile whose numbers are drawn at float32's edge and at lrcam.limits' bounds (issue 39).
+EDGE_PROFILE = st.fixed_dictionaries({k: F32_EDGE if k in ("v_max", "w_max", "radius")
+                                      else st.just(v) for k, v in PROFILE.items()})
+
+
 @fuzz(60)
-@given(doc=mutated(PROFILE, list(PROFILE)).map(
-    lambda d: d).flatmap(lambda d: st.fixed_dictionaries({
-        k: (F32_EDGE if k in ("v_max", "w_max", "radius") else st.just(v))
-        for k, v in d.items()})))
-def test_a_profile_at_float32s_edge_is_bounded_or_one_line(folder, doc):
-    from lrcam.limits import MAX_SPEED_MPS, MAX_TURN_RATE_RADPS
-
-    path = folder / "edge_profile.toml"
-    path.write_text(toml_text(doc))
-    try:
-        p = load_profile(str(path))
-    except Exception as err:  # noqa: BLE001
-        refused(err)
-        return
-    event("loaded")
-    assert 0 < p.v_max <= MAX_SPEED_MPS and 0 < p.w_max <= MAX_TURN_RATE_RADPS
-
-
-@fuzz(40)
-@given(doc=st.one_of(mutated(PROFILE, [*PROFILE, "profile"]),
+@given(doc=st.one_of(mutated(PROFILE, [*PROFILE, "profile"]), EDGE_PROFILE,
                      st.fixed_dictionaries({"profile": st.one_of(
                          mutated(PROFILE, list(PROFILE)), VALUES)})))
 def test_a_profile_file_loads_valid_or_is_one_line(folder, doc):
+    from lrcam.limits import MAX_SPEED_MPS, MAX_TURN_RATE_RADPS
+
     path = folder / "profile.toml"
     path.write_text(toml_text(doc))
     try:
@@ -249,6 +237,7 @@ def test_a_profile_file_loads_valid_or_is_one_line(folder, doc):
     assert isinstance(p.name, str) and p.name
     for x in (p.v_max, p.w_max, p.radius_m):
         assert type(x) in (int, float) and math.isfinite(x) and x > 0
+    assert p.v_max <= MAX_SPEED_MPS and p.w_max <= MAX_TURN_RATE_RADPS
 
 
 def _plain(v: Any) -> Any:

@@ -528,3 +528,23 @@ def test_a_domain_the_tube_overruns_is_refused_before_the_solve(tmp_path, monkey
     assert time.perf_counter() - t0 < 20  # no solve ran
     assert "use a larger extent" in capsys.readouterr().err
     assert not (tmp_path / "cache").exists() or not list((tmp_path / "cache").iterdir())
+
+
+def test_a_long_solve_is_announced_with_its_estimate_before_it_starts():
+    """Issue 39, 8: estimate the solve (steps x grid) before starting. The estimate of the
+    shipped problem agrees with its measured cost (a 101^3 burger solve: 4 to 6 min here;
+    waffle_pi's took 195 s where the progress bar said 35 min), and a grid expected to take
+    longer than SOLVE_WARN_S is announced with the figure."""
+    import warnings
+
+    from lrcam.reachability.solve import SolveWarning, check_solvable, solve_estimate
+
+    steps, seconds = solve_estimate(BURGER, R.SolveConfig())
+    assert 200 < steps < 400 and 80 < seconds < 1080  # within 3x of the measured 4-6 min
+    assert 80 < solve_estimate(PROFILES["waffle_pi"], R.SolveConfig())[1] < 600
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_solvable(R.SolveConfig(), BURGER, 0.3)  # the shipped problem: no warning
+    with pytest.warns(SolveWarning, match=r"201x201x201 grid .* expected to take about \d+ min "
+                                          r"here \(~[\d,]+ solver steps\)"):
+        check_solvable(R.SolveConfig(shape=(201, 201, 201)), BURGER, 0.3)

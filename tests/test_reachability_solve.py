@@ -103,13 +103,16 @@ def test_unconverged_solve_is_an_error():
 
 
 def test_domain_the_tube_reaches_is_refused():
-    # The danger disc itself does not fit inside the margin: refused before solving.
-    with pytest.raises(R.DomainError, match="edge of the grid domain"):
+    # A box the tube is estimated to overrun (d + 2.6 v / w): refused before solving.
+    with pytest.raises(R.DomainError, match=r"reaches about 0.50 m, beyond the grid domain"):
         R.solve_value(BURGER, 0.3, R.SolveConfig(shape=(SMALL,) * 3, extent=0.4), progress=False)
-    # A slow-turning robot's tube grows past a small box while solving.
     slow = RobotProfile("slow", v_max=0.22, w_max=0.5, radius_m=0.1)
     with pytest.raises(R.DomainError, match=r"w_max=0.5.*use a larger extent"):
         R.solve_value(slow, 0.3, R.SolveConfig(shape=(SMALL,) * 3, extent=0.8), progress=False)
+    # Within the estimate but not within the edge margin: the exact check after the solve.
+    with pytest.raises(R.DomainError, match="within 3 cells .* of the edge of the grid domain"):
+        R.solve_value(BURGER, 0.3, R.SolveConfig(shape=(SMALL,) * 3, extent=0.55),
+                      progress=False)
 
 
 @pytest.mark.parametrize(

@@ -271,7 +271,8 @@ def test_a_resume_uses_the_runs_own_config_and_refuses_another(saved_run, tmp_pa
 def test_a_boolean_is_never_a_number_in_the_ros_settings():
     from lrcam.ros import settings as S
 
-    numeric = (S.positive, S.non_negative, S.number, S.optional_positive, S.odom_timeout)
+    numeric = (S.read_positive, S.read_non_negative, S.number, S.optional_positive,
+               S.odom_timeout)
     policy_numeric = {"eps", "tau", "top_k", "horizon", "gate", "circle_turns"}
     assert policy_numeric <= {o.name for o in S.POLICY}
     checked = 0

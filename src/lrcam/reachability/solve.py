@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -259,6 +260,34 @@ def _progress_bar(config: SolveConfig, done: int, show: bool) -> Any:
 TUBE_REACH_PER_TURNING_RADIUS = 2.6
 
 
+# What one solver step costs per grid cell here, measured: a 101^3 burger solve takes about 0.8 s
+# per step (each 0.05 s of horizon, ~10 steps, about 8 s; docs/hj.md). CFL is hj-reachability's
+# default number. A solve expected to take longer than SOLVE_WARN_S is announced with the figure.
+SECONDS_PER_CELL_STEP = 7.8e-7
+CFL = 0.75
+SOLVE_WARN_S = 600.0
+
+
+class SolveWarning(UserWarning):
+    """A solve is expected to take long (the figure and why): said once per problem."""
+
+
+_ANNOUNCED: set[tuple[float, float, tuple[int, int, int]]] = set()
+
+
+def solve_estimate(profile: RobotProfile, config: SolveConfig) -> tuple[int, float]:
+    """(solver steps, seconds here) expected for a solve: the CFL time step of the air3d
+    dynamics on this grid (|px'|, |py'| <= 2 v + w e, |theta'| <= 2 w) over the horizon such a
+    tube converges by, pi / w_max plus the convergence window (burger: 1.35 s, measured 1.2 to
+    1.4; w_max = 1: 3.4 s, measured 2.7)."""
+    nx, ny, nt = config.shape
+    v, w, e = profile.v_max, profile.w_max, config.extent
+    dx = min(2 * e / (nx - 1), 2 * e / (ny - 1))
+    dt = CFL * min(dx / (2 * v + w * e), (2 * math.pi / nt) / (2 * w))
+    steps = math.ceil((math.pi / w + config.window_s) / dt)
+    return steps, steps * nx * ny * nt * SECONDS_PER_CELL_STEP
+
+
 def tube_reach_m(profile: RobotProfile, d: float) -> float:
     """The estimated largest extent of the converged tube [m] (see the constant above)."""
     return d + TUBE_REACH_PER_TURNING_RADIUS * profile.v_max / profile.w_max
@@ -276,6 +305,14 @@ def check_solvable(config: SolveConfig, profile: RobotProfile | None = None,
             f"the reachable tube for v_max={profile.v_max}, w_max={profile.w_max}, d={d} "
             f"reaches about {tube_reach_m(profile, d):.2f} m, beyond the grid domain |px|, "
             f"|py| <= {config.extent} m; use a larger extent (lrcam hj compute --extent)")
+    if profile is not None and (profile.v_max, profile.w_max, config.shape) not in _ANNOUNCED:
+        steps, seconds = solve_estimate(profile, config)
+        _ANNOUNCED.add((profile.v_max, profile.w_max, config.shape))
+        if seconds > SOLVE_WARN_S:
+            warnings.warn(f"solving the value on a {nx}x{ny}x{nt} grid for v_max={profile.v_max},"
+                          f" w_max={profile.w_max} is expected to take about "
+                          f"{seconds / 60:.0f} min here (~{steps:,} solver steps); it is cached "
+                          "once solved", SolveWarning, stacklevel=3)
 
 
 def solve_value(

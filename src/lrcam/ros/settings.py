@@ -16,7 +16,13 @@ from dataclasses import dataclass
 from typing import Any
 
 from lrcam import checks
-from lrcam.options import read_choice, read_on_off, read_text
+from lrcam.options import (
+    read_choice,
+    read_non_negative,
+    read_on_off,
+    read_positive,
+    read_text,
+)
 
 # A ROS 1 graph name without a leading slash: segments of [A-Za-z][A-Za-z0-9_]* joined by '/'.
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*$")
@@ -50,12 +56,6 @@ def number(value: Any) -> float:
     return checks.finite_float(checks.read_number(value))
 
 
-def positive(value: Any) -> float:
-    return checks.positive_float(checks.read_number(value))
-
-
-def non_negative(value: Any) -> float:
-    return checks.non_negative_float(checks.read_number(value))
 
 
 # A pose older than this is too old to stop for: a burger covers 0.44 m in 2 s, past the filter's
@@ -70,7 +70,9 @@ def odom_timeout(value: Any) -> float:
 
 
 def optional_positive(value: Any) -> float | None:
-    return None if value is None or read_text(value).lower() in ("", "none") else positive(value)
+    if value is None or read_text(value).lower() in ("", "none"):
+        return None
+    return read_positive(value)
 
 
 def _floats(text: Any, n: int, what: str) -> tuple[float, ...]:
@@ -163,12 +165,12 @@ TEAM: list[Option] = [
     Option("robots", None, robot_list, "comma-separated robot namespaces (required)"),
     Option("policy", "lrcam", read_text,
            "lrcam, lrcam-shield, hj-pairwise, hj-mip, hj-rule, orca or none"),
-    Option("rate", 10.0, positive, "control rate [Hz]"),
+    Option("rate", 10.0, read_positive, "control rate [Hz]"),
     *_PROFILE,
     Option("odom_timeout", 0.5, odom_timeout,
            f"odometry older than this [s] stops the robot (zero command); at most "
            f"{MAX_ODOM_TIMEOUT_S:g} s"),
-    Option("default_timeout", 0.5, non_negative,
+    Option("default_timeout", 0.5, read_non_negative,
            "a default command older than this [s] stops the robot (0: never expires)"),
     Option("stamp_source", "receipt", read_choice("receipt", "header"),
            "odometry age from its arrival time (receipt) or its header stamp (header; needs "
@@ -176,8 +178,9 @@ TEAM: list[Option] = [
     Option("extrapolate", True, read_on_off,
            "move each pose along the last command sent over its age (+ latency) before the "
            "policy sees it"),
-    Option("latency", 0.0, non_negative, "extra prediction time for extrapolate [s]"),
-    Option("warn_period", 2.0, positive, "at most one warning per robot and fault per period [s]"),
+    Option("latency", 0.0, read_non_negative, "extra prediction time for extrapolate [s]"),
+    Option("warn_period", 2.0, read_positive,
+           "at most one warning per robot and fault per period [s]"),
     Option("origins", {}, poses,
            "pose of each robot's odometry frame in the shared frame: NS=X,Y,YAW;... (default: "
            "the odometry is in the shared frame)"),
@@ -199,10 +202,10 @@ GOALS: list[Option] = [
     Option("goals", None, waypoints,
            "goals per robot in the shared frame, visited in order: NS=X,Y[:X,Y...];... (required)"),
     Option("cycle", False, read_on_off, "start again at the first goal after the last"),
-    Option("rate", 10.0, positive, "control rate [Hz]"),
+    Option("rate", 10.0, read_positive, "control rate [Hz]"),
     *_PROFILE,
-    Option("gain", 4.0, positive, "steering gain k of w = k sin(bearing error)"),
-    Option("tolerance", 0.1, positive, "a goal closer than this is reached [m]"),
+    Option("gain", 4.0, read_positive, "steering gain k of w = k sin(bearing error)"),
+    Option("tolerance", 0.1, read_positive, "a goal closer than this is reached [m]"),
     Option("odom_timeout", 0.5, odom_timeout,
            f"older odometry: publish zero [s]; at most {MAX_ODOM_TIMEOUT_S:g} s"),
     Option("origins", {}, poses, "as for the team node: NS=X,Y,YAW;..."),
@@ -213,9 +216,9 @@ GOALS: list[Option] = [
 SIM: list[Option] = [
     Option("robots", None, robot_list, "comma-separated robot namespaces (required)"),
     Option("poses", {}, poses, "start poses NS=X,Y,YAW;... (default: x = 0, y = 1 m apart)"),
-    Option("rate", 10.0, positive, "integration and odometry rate [Hz]"),
+    Option("rate", 10.0, read_positive, "integration and odometry rate [Hz]"),
     *_PROFILE,
-    Option("cmd_timeout", 0.0, non_negative,
+    Option("cmd_timeout", 0.0, read_non_negative,
            "stop a robot whose last command is older than this [s] (0: hold the last command)"),
     Option("cmd_topic", "cmd_vel", topic_name, "command input (geometry_msgs/Twist)"),
     Option("odom_topic", "odom", topic_name, "odometry out (nav_msgs/Odometry)"),
