@@ -284,3 +284,28 @@ def test_chunked_run_equals_one_scan_of_the_exact_length_for_a_stateful_policy()
     for tally_a, tally_b in zip(a.stats, b.stats, strict=True):
         assert np.array_equal(np.asarray(tally_a), np.asarray(tally_b), equal_nan=True)
     assert int(a.step[0]) < n_steps  # it stopped early: the last chunks were never run
+
+
+def test_the_danger_radius_follows_the_footprints():
+    """Issue 36's safety defect: two waffle_pi robots (footprint 0.22 m each) touch at 0.44 m,
+    but d stayed 0.3 m whatever the profile. d = r_i + r_j + 0.09 m: the paper's 0.3 m for two
+    burgers, exactly; 0.53 m for two waffle_pi, in the simulator, the HJ problem and the ROS
+    node alike. An explicit danger_radius still wins."""
+    from lrcam.config import DANGER_RADIUS_M, PROFILES, pair_danger_radius
+
+    burger, waffle = PROFILES["burger"], PROFILES["waffle_pi"]
+    assert SimConfig().danger_radius == DANGER_RADIUS_M == pair_danger_radius(burger, burger)
+    sim = SimConfig(profile=waffle)
+    assert sim.danger_radius == pytest.approx(0.53) == waffle.radius_m * 2 + 0.09
+    assert SimConfig(profile=waffle, danger_radius=0.4).danger_radius == 0.4
+    # Two waffles driving apart from 0.5 m: a collision (their footprints overlap at 0.44 m),
+    # which the 0.3 m rule did not see; two burgers at 0.5 m are apart.
+    spec = make_spec(sim, [[0, 0, np.pi], [0.5, 0, 0]], [[-3, 0], [3, 0]])
+    state, info = env.step(sim, spec, env.reset(sim, spec, KEY), jnp.zeros((1, 2, 2)),
+                           jnp.zeros((1, 2), bool))
+    assert np.asarray(info.collided).all()
+    burgers = SimConfig()
+    spec = make_spec(burgers, [[0, 0, np.pi], [0.5, 0, 0]], [[-3, 0], [3, 0]])
+    _, info = env.step(burgers, spec, env.reset(burgers, spec, KEY), jnp.zeros((1, 2, 2)),
+                       jnp.zeros((1, 2), bool))
+    assert not np.asarray(info.collided).any()

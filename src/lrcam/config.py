@@ -19,7 +19,11 @@ from lrcam.limits import (
     MIN_TURN_RATE_RADPS,
 )
 
-# The paper's collision radius d: two robots whose centres are closer than this have collided.
+# The collision radius d of a pair: their centres closer than d_ij = r_i + r_j + DANGER_MARGIN_M
+# have collided, r the footprint radii. The margin is the one that gives the paper's d = 0.3 m
+# for two burgers (DANGER_RADIUS_M); two waffle_pi robots (0.22 m each) get 0.53 m, not the
+# 0.3 m at which their footprints would already overlap by 0.14 m.
+DANGER_MARGIN_M = 0.09
 DANGER_RADIUS_M = 0.3
 # Control period: 10 Hz, the rate of a ROS control loop on a TurtleBot3.
 DT_S = 0.1
@@ -116,13 +120,27 @@ def _profile_from_toml(path: Path) -> RobotProfile:
         raise ValueError(f"profile file {str(path)!r}: {err}") from None
 
 
+def pair_danger_radius(a: RobotProfile, b: RobotProfile) -> float:
+    """d_ij of two robots [m]: their footprint radii plus DANGER_MARGIN_M (rounded to 1 nm, so
+    that two burgers get exactly the paper's 0.3)."""
+    return round(a.radius_m + b.radius_m + DANGER_MARGIN_M, 9)
+
+
+class _FromProfile(float):
+    """The default of a length that follows the robot profile (a float no user passes)."""
+
+
+FROM_PROFILE: float = _FromProfile(0.0)
+
+
 @dataclass(frozen=True)
 class SimConfig:
     """Simulator settings shared by every episode of a batch.
 
     Attributes:
         profile: the robot model (all robots of a team share it, as the HJ table assumes).
-        danger_radius: d, centre distance below which two robots have collided [m].
+        danger_radius: d, centre distance below which two robots have collided [m]; default
+            the profile's own pair, :func:`pair_danger_radius` (0.3 m for burger).
         dt: control period [s].
         goal_tolerance: a robot within this distance of its goal has reached it [m]. It is larger
             than burger's turning radius (0.077 m), so a constant-speed goal-reaching robot can
@@ -138,7 +156,7 @@ class SimConfig:
     """
 
     profile: RobotProfile = PROFILES[DEFAULT_PROFILE]
-    danger_radius: float = DANGER_RADIUS_M
+    danger_radius: float = FROM_PROFILE
     dt: float = DT_S
     goal_tolerance: float = 0.1
     time_limit_factor: float = 4.0
@@ -149,6 +167,9 @@ class SimConfig:
     lookahead: float = 0.3
 
     def __post_init__(self) -> None:
+        if isinstance(self.danger_radius, _FromProfile):
+            object.__setattr__(self, "danger_radius",
+                               pair_danger_radius(self.profile, self.profile))
         for name in ("danger_radius", "dt", "goal_tolerance", "time_limit_factor", "lookahead",
                      "goal_gain"):
             positive_float(getattr(self, name), name)

@@ -98,11 +98,11 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def _problem(args: argparse.Namespace) -> tuple[Any, float, Any]:
-    from lrcam.config import DANGER_RADIUS_M, load_profile
+    from lrcam.config import load_profile, pair_danger_radius
     from lrcam.reachability import SolveConfig
 
     profile = load_profile(args.profile, args.v_max, args.w_max)
-    radius = DANGER_RADIUS_M if args.radius is None else args.radius
+    radius = pair_danger_radius(profile, profile) if args.radius is None else args.radius
     config = SolveConfig(shape=(args.grid,) * 3, extent=args.extent)
     if radius >= args.extent:
         raise ValueError(f"danger radius {radius} m does not fit the domain extent {args.extent} m")

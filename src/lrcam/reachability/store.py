@@ -33,7 +33,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from lrcam.checks import positive_float
-from lrcam.config import DANGER_RADIUS_M, DT_S, PROFILES, RobotProfile, load_profile
+from lrcam.config import (
+    DANGER_RADIUS_M,
+    DT_S,
+    PROFILES,
+    RobotProfile,
+    load_profile,
+    pair_danger_radius,
+)
 from lrcam.io import atomic_write_text, data_path, waiting_lock
 from lrcam.reachability.filter import eps_from_drop, max_one_step_drop
 from lrcam.reachability.plausible import check_plausible
@@ -197,7 +204,7 @@ def _read_memo(path: Path, expect: dict[str, Any], shipped: bool = False) -> Val
 
 def load_table(
     profile: RobotProfile | str | None = None,
-    danger_radius: float = DANGER_RADIUS_M,
+    danger_radius: float | None = None,
     grid: int | tuple[int, int, int] = 101,
     *,
     extent: float = 1.5,
@@ -208,7 +215,7 @@ def load_table(
 
     Args:
         profile: a RobotProfile, a built-in profile name or a TOML file (default: burger).
-        danger_radius: d [m].
+        danger_radius: d [m] (default: the profile's own pair, ``pair_danger_radius``).
         grid: points per axis (or a shape (nx, ny, ntheta)).
         extent: half-width of the (px, py) domain [m].
         config: full solver settings; overrides ``grid`` and ``extent``.
@@ -219,6 +226,8 @@ def load_table(
     """
     if profile is None or isinstance(profile, str):
         profile = load_profile(profile)
+    if danger_radius is None:
+        danger_radius = pair_danger_radius(profile, profile)
     d = positive_float(float(danger_radius), "danger radius")
     config = _config(grid, extent, config)
     expect = expected_meta(profile, d, config)
