@@ -230,7 +230,7 @@ def test_cache_file_with_other_parameters_is_recomputed(small, cache):
     path = R.cache_path(other, 0.3, cfg)
     R.save_table(small, path)  # burger's table where w_max = 2.0's belongs
     with pytest.warns(R.CacheWarning, match=r"other parameters: w_max=2.84 \(expected 2.0\)"):
-        table = R.load_table(other, grid=SMALL, progress=False)
+        table = R.load_table(other, 0.3, grid=SMALL, progress=False)
     assert table.meta.w_max == 2.0
     assert R.read_table(path).meta.w_max == 2.0
     # A slower turn makes a bigger tube.
