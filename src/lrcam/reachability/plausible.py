@@ -50,17 +50,9 @@ def implausible(table: ValueTable) -> str | None:
     return None
 
 
-_PASSED: set[object] = set()
-
-
-def check_plausible(table: ValueTable, where: str, memo: object = None) -> ValueTable:
-    """``table``, or a TableError naming ``where`` and what is wrong (:func:`implausible`).
-    ``memo``: a key under which a table that passed is remembered (checked once)."""
-    if memo is not None and memo in _PASSED:
-        return table
+def check_plausible(table: ValueTable, where: str) -> ValueTable:
+    """``table``, or a TableError naming ``where`` and what is wrong (:func:`implausible`)."""
     why = implausible(table)
     if why is not None:
         raise TableError(f"value table {where} is not a safety value: {why}")
-    if memo is not None:
-        _PASSED.add(memo)
     return table

@@ -192,13 +192,14 @@ def _read_memo(path: Path, expect: dict[str, Any], shipped: bool = False) -> Val
     key = (str(path), st.st_mtime_ns, st.st_size)
     if key not in _LOADED:
         table = read_table(path, expect)
+        if not shipped:
+            check_plausible(table, repr(str(path)))
         _LOADED[key] = (table, content_hash(table))
     table, digest = _LOADED[key]
     if matches(table.meta, expect):
         raise TableError(f"value table {str(path)!r} was made with other parameters")
     if not shipped:
         _check_hash(digest, path)
-        check_plausible(table, repr(str(path)), memo=key)
     return table
 
 
