@@ -106,7 +106,7 @@ def test_same_seed_same_scenario_other_seed_other_scenario(name):
     a = scenarios.sample(jax.random.key(7), cfg, SIM, 20)
     b = scenarios.sample(jax.random.key(7), cfg, SIM, 20)
     c = scenarios.sample(jax.random.key(8), cfg, SIM, 20)
-    for x, y in zip(a, b, strict=True):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
         assert np.array_equal(np.asarray(x), np.asarray(y))
     assert not np.allclose(np.asarray(a.start), np.asarray(c.start))
     assert np.all(np.asarray(a.frozen).sum(1) == 2)

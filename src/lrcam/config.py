@@ -185,3 +185,9 @@ class SimConfig:
         for name in ("pos_noise", "heading_noise", "min_time_limit"):
             non_negative_float(getattr(self, name), name)
         int_in(self.neighbour_capacity, "neighbour_capacity", MIN_NEIGHBOUR_CAPACITY, 4096)
+
+    @property
+    def obstacle_radius(self) -> float:
+        """How close a robot's centre may come to a static obstacle before it has hit it [m]:
+        d/2 (0.15 m for burger), the share of d that is one robot's."""
+        return self.danger_radius / 2

@@ -60,7 +60,8 @@ class ControlStep:
         def state_of(poses: jax.Array, active: jax.Array, key: jax.Array) -> EnvState:
             status = jnp.where(active, TRAVELLING, FROZEN)[None].astype(jnp.int32)
             stats = EpisodeStats(jnp.zeros((1, n), jnp.int32), jnp.zeros((1, n), jnp.int32),
-                                 jnp.full((1, n), jnp.nan), jnp.full((1,), jnp.inf))
+                                 jnp.full((1, n), jnp.nan), jnp.full((1,), jnp.inf),
+                                 jnp.zeros((1, n), bool), jnp.full((1,), jnp.inf))
             return EnvState(pose=poses[None], status=status, waypoint=jnp.zeros((1, n), jnp.int32),
                             step=jnp.zeros((1,), jnp.int32), key=key, stats=stats)
 

@@ -10,7 +10,8 @@ such commands. Physics:
   (baselines such as ORCA) may ask for less, clipped to [0, v_max]; turn rates are clipped to
   [-w_max, w_max]; every step is an exact arc (:func:`lrcam.dynamics.unicycle_step`).
 - Collisions are checked at the end of each step on true positions: a travelling robot whose
-  centre is closer than d to any other robot in the arena collides, stops and stays there as an
+  centre is closer than d to any other robot in the arena, or closer than d/2 to a static
+  obstacle of the scene (:mod:`lrcam.obstacles`), collides, stops and stays there as an
   obstacle. Within one step a pair moves at most 2 v_max dt = 0.044 m (burger), so the closest
   approach between two checks is at most ~1 mm below what the check sees.
 - A travelling robot within ``goal_tolerance`` of its goal (and not colliding on that step) has
@@ -48,7 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from lrcam import controllers, rng
+from lrcam import controllers, obstacles, rng
 from lrcam.angles import wrap_angle
 from lrcam.config import SimConfig
 from lrcam.dynamics import pairwise_relative_states, relative_state, unicycle_step
@@ -72,13 +73,18 @@ class EpisodeStats(NamedTuple):
     """Running per-episode tallies for the metrics. travel_steps [B, N]: steps a robot began
     while travelling; override_steps [B, N]: of those, steps on which it did not follow its
     default controller; finish_time [B, N]: time it reached its goal or collided [s] (NaN until
-    then); min_separation [B]: closest centre distance of any two robots in the arena so far [m].
+    then); min_separation [B]: closest centre distance of any two robots in the arena so far [m];
+    hit_obstacle [B, N]: the robot's collision was with a static obstacle (it counts as a
+    collision too); min_clearance [B]: closest approach of a travelling robot's centre to an
+    obstacle so far [m] (+inf without obstacles).
     """
 
     travel_steps: Array
     override_steps: Array
     finish_time: Array
     min_separation: Array
+    hit_obstacle: Array
+    min_clearance: Array
 
 
 class EnvState(NamedTuple):
@@ -287,6 +293,8 @@ def reset(sim: SimConfig, spec: EpisodeSpec, key: Array) -> EnvState:
         finish_time=jnp.full((b, n), jnp.nan, jnp.float32),
         min_separation=jnp.sqrt(jnp.min(jnp.where(arena, _contacts(sim, pose, arena)[0],
                                                   jnp.inf), axis=-1)),
+        hit_obstacle=jnp.zeros((b, n), bool),
+        min_clearance=_min_clearance(spec, pose, status == TRAVELLING),
     )
     return EnvState(
         pose=pose,
@@ -296,6 +304,12 @@ def reset(sim: SimConfig, spec: EpisodeSpec, key: Array) -> EnvState:
         key=key,
         stats=stats,
     )
+
+
+def _min_clearance(spec: EpisodeSpec, pose: Array, travelling: Array) -> Array:
+    """Closest approach [B] of a travelling robot to an obstacle (+inf: none)."""
+    gap = obstacles.clearance(spec.obstacles, pose[..., :2])
+    return jnp.min(jnp.where(travelling, gap, jnp.inf), axis=-1)
 
 
 def wandering(spec: EpisodeSpec) -> Array:
@@ -351,7 +365,9 @@ def step(
     # Collisions: a travelling robot closer than d to anything else in the arena.
     arena = in_arena(state.status, spec)
     nearest2, close = _contacts(sim, pose, arena)
-    collided = travelling & close
+    gap = obstacles.clearance(spec.obstacles, pose[..., :2])
+    hit = travelling & (gap < sim.obstacle_radius)
+    collided = travelling & close | hit
 
     to_goal = pose[..., :2] - spec.goal
     near_goal = jnp.sum(to_goal * to_goal, axis=-1) <= sim.goal_tolerance**2
@@ -376,6 +392,9 @@ def step(
         finish_time=jnp.where(collided | reached, now, stats.finish_time),
         min_separation=jnp.minimum(stats.min_separation, jnp.sqrt(jnp.min(
             jnp.where(arena, nearest2, jnp.inf), axis=-1))),
+        hit_obstacle=stats.hit_obstacle | hit,
+        min_clearance=jnp.minimum(stats.min_clearance,
+                                  jnp.min(jnp.where(travelling, gap, jnp.inf), axis=-1)),
     )
     waypoint = controllers.advance_waypoints(pose, spec.waypoints, state.waypoint, sim.lookahead,
                                              ring=wander, arrival=sim.goal_tolerance)

@@ -32,6 +32,7 @@ METRICS = (
     "success_rate",
     "team_success_rate",
     "collision_rate",
+    "obstacle_collision_rate",
     "timeout_rate",
     "restrictiveness",
     "extra_time_to_goal_s",
@@ -281,7 +282,8 @@ def _cell(r: EvalResult, metric: str) -> str:
 
 def format_table(results: list[EvalResult]) -> str:
     """A plain-text table, one row per result, mean ± std."""
-    head = ["policy", "scenario", "N", "success", "team succ.", "collision", "timeout", "restrict.",
+    head = ["policy", "scenario", "N", "success", "team succ.", "collision", "obstacle",
+            "timeout", "restrict.",
             "extra t [s]", "min sep [m]", "time [s]"]
     rows = [head]
     for r in results:
@@ -306,9 +308,9 @@ def text_table(rows: list[list[str]]) -> str:
 
 
 def format_markdown(results: list[EvalResult]) -> str:
-    lines = ["| policy | scenario | N | success | team success | collision | timeout | "
-             "restrictiveness | extra time [s] | min sep [m] |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| policy | scenario | N | success | team success | collision | of them obstacle | "
+             "timeout | restrictiveness | extra time [s] | min sep [m] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         cells = [_cell(r, m) for m in METRICS]
         lines.append(f"| {r.policy} | {r.scenario} | {r.agents} | " + " | ".join(cells) + " |")

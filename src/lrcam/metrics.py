@@ -11,7 +11,10 @@ Counted robots are those present and not frozen. Definitions:
   A wanderer travels until the time limit, so all its steps count, as for any robot.
 - extra time to goal: time to reach the goal minus the straight-line time at v_max, averaged over
   the robots that reached one [s] (wanderers have none and do not enter it).
-- minimum separation: closest centre distance of any two robots in the arena [m].
+- obstacle collision rate: the share of counted robots whose collision was with a static
+  obstacle of the scene (they are in the collision rate too).
+- minimum separation: closest centre distance of any two robots in the arena [m]; minimum
+  clearance: closest approach of a travelling robot's centre to an obstacle [m].
 - team success rate: share of the episodes in which every counted robot succeeded (what a
   multi-robot user watches: one collision spoils the whole episode).
 
@@ -42,6 +45,8 @@ class Summary:
     min_separation_m: float  # smallest over all episodes
     # Share of the episodes (with a counted robot) in which every counted robot succeeded.
     team_success_rate: float = float("nan")
+    obstacle_collision_rate: float = 0.0
+    min_clearance_m: float = float("inf")
 
     def as_dict(self) -> dict[str, float | int]:
         return asdict(self)
@@ -85,6 +90,8 @@ class Tally:
     min_separation_m: float
     teams: int = 0  # episodes with at least one counted robot
     teams_succeeded: int = 0  # of those, the episodes in which every counted robot succeeded
+    obstacle_collided: int = 0  # of the collided, those that hit a static obstacle
+    min_clearance_m: float = float("inf")
 
     def __add__(self, other: Tally) -> Tally:
         return Tally(
@@ -100,6 +107,8 @@ class Tally:
             min_separation_m=min(self.min_separation_m, other.min_separation_m),
             teams=self.teams + other.teams,
             teams_succeeded=self.teams_succeeded + other.teams_succeeded,
+            obstacle_collided=self.obstacle_collided + other.obstacle_collided,
+            min_clearance_m=min(self.min_clearance_m, other.min_clearance_m),
         )
 
     def summary(self) -> Summary:
@@ -122,6 +131,8 @@ class Tally:
             team_success_rate=(
                 self.teams_succeeded / self.teams if self.teams else float("nan")
             ),
+            obstacle_collision_rate=rate(self.obstacle_collided),
+            min_clearance_m=self.min_clearance_m,
         )
 
 
@@ -138,6 +149,8 @@ def tally(spec: EpisodeSpec, state: EnvState, mask: np.ndarray | None = None,
     ok = (status == REACHED) & c
     extra = np.asarray(stats.finish_time, np.float64) - np.asarray(spec.nominal_time, np.float64)
     sep = np.asarray(stats.min_separation)[rows]
+    gap = np.asarray(stats.min_clearance)[rows]
+    hit = (status == COLLIDED) & c & np.asarray(stats.hit_obstacle)
     return Tally(
         episodes=int(rows.sum()),
         robots=int(c.sum()),
@@ -151,6 +164,8 @@ def tally(spec: EpisodeSpec, state: EnvState, mask: np.ndarray | None = None,
         min_separation_m=float(np.min(sep)) if sep.size else float("inf"),
         teams=int(c.any(axis=1).sum()),
         teams_succeeded=int((c.any(axis=1) & ~(c & ~succeeded(status)).any(axis=1)).sum()),
+        obstacle_collided=int(hit.sum()),
+        min_clearance_m=float(np.min(gap)) if gap.size else float("inf"),
     )
 
 

@@ -55,6 +55,8 @@ from lrcam.evaluation import (
 )
 from lrcam.limits import MAX_AGENTS
 from lrcam.metrics import Summary, Tally, tally
+from lrcam.obstacles import empty as empty_obstacles
+from lrcam.obstacles import stack as stack_obstacles
 from lrcam.policies import Policy
 from lrcam.scenarios import custom
 from lrcam.scenarios.base import EpisodeSpec, ScenarioConfig, choose_filtered, finish_spec
@@ -256,8 +258,12 @@ def build_batches(paths: Sequence[str | Path], sim: SimConfig, trials: int,
             a = a[:, :n] if a.ndim >= 2 else a
             return jnp.asarray(a[:, :, :w] if a.ndim == 4 else a)
 
+        obs = jax.tree_util.tree_map(lambda a, rows=rows: jnp.asarray(np.asarray(a)[rows]),
+                                     derived.obstacles)
+        bare = derived._replace(obstacles=empty_obstacles(derived.num_envs))
+        spec = jax.tree_util.tree_map(take, bare)
         batches.append(SuiteBatch(n, [layouts[k][0] for k in ks],
-                                  jax.tree_util.tree_map(take, derived), trials))
+                                  spec._replace(obstacles=obs), trials))
     return batches
 
 
@@ -302,7 +308,8 @@ def _derived(sim: SimConfig, layouts: list[custom.Layout], stop_and_stay: bool) 
     return finish_spec(sim, jnp.asarray(start), jnp.asarray(goal),
                        jnp.asarray(controller), jnp.asarray(frozen), jnp.asarray(stay),
                        waypoints=jnp.asarray(waypoints), present=jnp.asarray(present),
-                       time_limit=limits)
+                       time_limit=limits,
+                       obstacles=stack_obstacles([lay.features() for lay in layouts]))
 
 
 def trial_keys(rollout_key: jax.Array, trials: int, files: int, stream: int = 1) -> jax.Array:
@@ -443,8 +450,8 @@ def _group_masks(spec: EpisodeSpec, groups: dict[str, list[Summary]]
 
 def format_suite_table(result: SuiteResult, worst: int = 5) -> str:
     """The pooled row and the ``worst`` files (lowest mean success, then most collisions)."""
-    head = ["", "N", "success", "team succ.", "collision", "timeout", "restrict.", "extra t [s]",
-            "min sep [m]"]
+    head = ["", "N", "success", "team succ.", "collision", "obstacle", "timeout", "restrict.",
+            "extra t [s]", "min sep [m]"]
     sizes = sorted(set(result.agents.values()))
     span = str(sizes[0]) if len(sizes) == 1 else f"{sizes[0]}..{sizes[-1]}"
     rows = [head, [f"pooled ({len(result.files)} files)", span,

@@ -22,6 +22,7 @@ from lrcam.checks import boolean
 from lrcam.config import SimConfig
 from lrcam.controllers import WANDERER
 from lrcam.limits import check_agents, check_coordinates, check_episode_steps
+from lrcam.obstacles import Obstacles, check_step, empty
 
 # Where absent (padding) robots are parked: far from everything and from each other.
 ABSENT_PARK_M = 1.0e4
@@ -53,6 +54,8 @@ class EpisodeSpec(NamedTuple):
             others get their default command whatever the policy says
             (:func:`lrcam.protocol.team_commands`) and are still seen by everyone. All present
             robots by default; padding is False.
+        obstacles: the scene's walls, polygon edges and pillars (:mod:`lrcam.obstacles`);
+            none (S = C = 0) on open floor.
     """
 
     start: Array
@@ -65,6 +68,7 @@ class EpisodeSpec(NamedTuple):
     time_limit: Array
     nominal_time: Array
     filtered: Array
+    obstacles: Obstacles
 
     @property
     def num_envs(self) -> int:
@@ -211,14 +215,17 @@ def finish_spec(
     present: Array | None = None,
     time_limit: float | np.ndarray | None = None,
     filtered: Array | None = None,
+    obstacles: Obstacles | None = None,
 ) -> EpisodeSpec:
     """Fill in the derived fields (waypoints, nominal times, the time limit) of a spec;
-    ``filtered`` defaults to every present robot.
+    ``filtered`` defaults to every present robot, ``obstacles`` to none.
 
     ``time_limit``: None (the rule: ``time_limit_factor`` x the longest nominal time of a moving
     robot, at least ``min_time_limit``), one limit for every episode [s], or one per episode
     [B] (NaN: that episode follows the rule)."""
     b, n = start.shape[:2]
+    if obstacles is not None and obstacles.num_features:
+        check_step(sim.profile.v_max * sim.dt, sim.obstacle_radius)
     if waypoints is None:
         waypoints = goal[:, :, None, :]
     if present is None:
@@ -250,6 +257,7 @@ def finish_spec(
         time_limit=jnp.asarray(limit, jnp.float32),
         nominal_time=jnp.asarray(nominal, jnp.float32),
         filtered=jnp.asarray(present if filtered is None else filtered & present, bool),
+        obstacles=empty(b) if obstacles is None else obstacles,
     )
 
 

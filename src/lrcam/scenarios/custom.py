@@ -19,9 +19,17 @@
     start = [0.0, 1.5, -1.57]
     frozen = true              # never moves; goal may be omitted
 
+    [[obstacle]]
+    circle = [x, y, r]                          # a pillar [m]
+    [[obstacle]]
+    polygon = [[x, y], [x, y], [x, y], ...]     # a solid polygon, convex or not (>= 3 vertices)
+    [[obstacle]]
+    wall = [[x, y], [x, y], ...]                # a polyline of zero thickness (>= 2 points)
+
 Every episode of a batch is the same layout (the observation noise differs). A layout that
 cannot run without a collision is refused (:func:`check_layout`): starts closer than the danger
-radius d, a goal within d of a frozen robot, and (with stop-and-stay) two goals within d.
+radius d, a goal within d of a frozen robot, (with stop-and-stay) two goals within d, and a
+moving robot's start or goal within the obstacle radius d/2 of an obstacle or inside a polygon.
 Numbers are numbers: ``true`` is not 1.
 
 Several files, or folders of them, make a fixed test suite (``lrcam evaluate --scenario custom
@@ -40,6 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from lrcam import obstacles
 from lrcam.checks import boolean, shown
 from lrcam.config import SimConfig
 from lrcam.controllers import controller_id
@@ -48,7 +57,8 @@ from lrcam.limits import check_coordinates
 from lrcam.scenarios.base import EpisodeSpec, ScenarioConfig, finish_spec
 
 _ROBOT_KEYS = {"start", "goal", "controller", "waypoints", "frozen"}
-_TOP_KEYS = {"robot", "time_limit", "stop_and_stay"}
+_TOP_KEYS = {"robot", "time_limit", "stop_and_stay", "obstacle"}
+_OBSTACLE_KINDS = ("circle", "polygon", "wall")
 
 
 @dataclass(frozen=True)
@@ -68,6 +78,43 @@ class Layout:
     frozen: np.ndarray  # [N]
     time_limit: float | None
     stop_and_stay: bool
+    obstacles: tuple[Obstacle, ...] = ()
+
+    def features(self) -> tuple[np.ndarray, np.ndarray]:
+        """The obstacles as (segments [S, 4], circles [C, 3]) (:mod:`lrcam.obstacles`)."""
+        seg = [o.segments() for o in self.obstacles if o.kind != "circle"]
+        circ = [o.points for o in self.obstacles if o.kind == "circle"]
+        return (np.concatenate(seg) if seg else np.zeros((0, 4)),
+                np.stack(circ) if circ else np.zeros((0, 3)))
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """One ``[[obstacle]]``: ``kind`` circle (points = [x, y, r]), polygon (points [V, 2],
+    V >= 3) or wall (points [P, 2], P >= 2)."""
+
+    kind: str
+    points: np.ndarray
+
+    def segments(self) -> np.ndarray:
+        if self.kind == "polygon":
+            return obstacles.polygon_segments(self.points)
+        return obstacles.polyline_segments(self.points)
+
+    def clearance(self, xy: np.ndarray) -> np.ndarray:
+        """Distance [P] of points [P, 2] to this obstacle (0 inside a polygon or pillar)."""
+        if self.kind == "circle":
+            x, y, r = self.points
+            return np.maximum(np.hypot(xy[:, 0] - x, xy[:, 1] - y) - r, 0.0)
+        seg = self.segments()
+        a, b = seg[None, :, :2], seg[None, :, 2:]
+        ab = b - a
+        t = np.clip(np.sum((xy[:, None] - a) * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-12),
+                    0.0, 1.0)
+        dist = np.min(np.linalg.norm(xy[:, None] - a - t[..., None] * ab, axis=-1), axis=1)
+        if self.kind == "polygon":
+            dist = np.where(obstacles.inside_polygon(xy, self.points), 0.0, dist)
+        return dist
 
 
 def _vector(where: str, value: Any, length: int) -> np.ndarray:
@@ -148,6 +195,7 @@ def load_layout(path: str | Path, name: str | None = None) -> Layout:
         raise ValueError(f"{label}: time_limit must be a positive number of seconds, got {tl!r}")
     sas = data.get("stop_and_stay", True)
     boolean(sas, f"{label}: stop_and_stay")
+    obs = _obstacles(data.get("obstacle", []), label)
     return Layout(
         start=np.stack(starts),
         goal=np.stack(goals),
@@ -156,7 +204,50 @@ def load_layout(path: str | Path, name: str | None = None) -> Layout:
         frozen=np.asarray(frozen),
         time_limit=None if tl is None else float(tl),
         stop_and_stay=sas,
+        obstacles=obs,
     )
+
+
+def _obstacles(entries: Any, label: str) -> tuple[Obstacle, ...]:
+    """The ``[[obstacle]]`` entries of a scene file, each one table with exactly one of
+    circle, polygon or wall (module docstring)."""
+    if not isinstance(entries, list):
+        raise ValueError(f"{label}: obstacle must be a list of [[obstacle]] tables, got "
+                         f"{shown(entries)}")
+    out = []
+    for k, e in enumerate(entries):
+        where = f"{label}: obstacle {k}"
+        if not isinstance(e, dict):
+            raise ValueError(f"{where} must be an [[obstacle]] table, got {shown(e)}")
+        kinds = [kind for kind in _OBSTACLE_KINDS if kind in e]
+        if set(e) - set(_OBSTACLE_KINDS) or len(kinds) != 1:
+            raise ValueError(f"{where} must hold exactly one of circle, polygon or wall, got "
+                             f"keys {sorted(e)}")
+        kind, value = kinds[0], e[kinds[0]]
+        if kind == "circle":
+            pts = _vector(f"{where}: circle", value, 3)
+            if not pts[2] > 0:
+                raise ValueError(f"{where}: circle radius must be positive, got {pts[2]:g}")
+        else:
+            least = 3 if kind == "polygon" else 2
+            if not isinstance(value, list) or len(value) < least:
+                raise ValueError(f"{where}: {kind} must be a list of at least {least} [x, y] "
+                                 f"points, got {shown(value)}")
+            pts = np.stack([_vector(f"{where}: {kind} point", v, 2) for v in value])
+            seg = (obstacles.polygon_segments(pts) if kind == "polygon"
+                   else obstacles.polyline_segments(pts))
+            if kind == "polygon" and abs(_area(pts)) < 1e-9:
+                raise ValueError(f"{where}: polygon has no area (its points lie on a line)")
+            if not np.sum(np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])) > 0:
+                raise ValueError(f"{where}: wall has no length (its points coincide)")
+        out.append(Obstacle(kind, pts))
+    return tuple(out)
+
+
+def _area(pts: np.ndarray) -> float:
+    """Signed area of a polygon [V, 2] (shoelace)."""
+    x, y = pts[:, 0], pts[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
 def _closest(a: np.ndarray, b: np.ndarray, pairs: np.ndarray) -> tuple[int, int, float] | None:
@@ -187,12 +278,27 @@ def check_layout(layout: Layout, d: float, stop_and_stay: bool, where: str) -> N
     if hit and hit[2] < d:
         raise ValueError(f"{where}: robot {hit[0]}'s goal is {hit[2]:.3f} m from frozen robot "
                          f"{hit[1]}, closer than d = {d:g} m (reaching it is a collision)")
+    _check_obstacles(layout, d / 2, where)
     hit = _closest(layout.goal, layout.goal, others & moving[:, None] & moving[None, :])
     if stop_and_stay and hit and hit[2] < d:
         raise ValueError(f"{where}: robots {hit[0]} and {hit[1]} have goals {hit[2]:.3f} m "
                          f"apart, closer than d = {d:g} m: with stop-and-stay they cannot both "
                          "stay on them (move a goal, or let finished robots leave: "
                          "stop_and_stay = false or --no-stop-and-stay)")
+
+
+def _check_obstacles(layout: Layout, radius: float, where: str) -> None:
+    """A moving robot's start or goal closer than ``radius`` (d/2) to an obstacle, or inside a
+    polygon, is a collision the layout cannot avoid."""
+    moving = np.flatnonzero(~layout.frozen)
+    for name, xy in (("start", layout.start[moving, :2]), ("goal", layout.goal[moving])):
+        for k, o in enumerate(layout.obstacles):
+            gap = o.clearance(xy)
+            i = int(np.argmin(gap))
+            if gap[i] < radius:
+                inside = "is inside" if gap[i] == 0 else f"is {gap[i]:.3f} m from"
+                raise ValueError(f"{where}: robot {moving[i]}'s {name} {inside} obstacle {k} "
+                                 f"({o.kind}), closer than d/2 = {radius:g} m (a collision)")
 
 
 def validate(cfg: CustomConfig, sim: SimConfig) -> None:
@@ -229,6 +335,7 @@ def sample(key: Array, cfg: CustomConfig, sim: SimConfig, num_envs: int) -> Epis
         stop_and_stay,
         waypoints=rep(lay.waypoints.astype(np.float32)),
         time_limit=lay.time_limit,
+        obstacles=obstacles.stack([lay.features()] * num_envs),
     )
 
 

@@ -1,0 +1,166 @@
+"""Static obstacles in scenes: the loader, the geometry and the simulator's collisions."""
+
+from __future__ import annotations
+
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from lrcam import env, obstacles
+from lrcam.cli import main
+from lrcam.config import SimConfig
+from lrcam.metrics import summarise
+from lrcam.scenarios import custom
+
+SIM = SimConfig()
+
+ROBOT = """
+[[robot]]
+start = [-1.5, 0.0, 0.0]
+goal = [1.5, 0.0]
+"""
+
+
+def _scene(tmp_path, body: str, robots: str = ROBOT) -> str:
+    p = tmp_path / "scene.toml"
+    p.write_text(robots + textwrap.dedent(body))
+    return str(p)
+
+
+def _run(spec, steps: int):
+    state = env.reset(SIM, spec, jax.random.key(0))
+    step = jax.jit(env.step, static_argnums=0)
+    for _ in range(steps):
+        cmd = env.default_commands(SIM, spec, state)
+        state, _ = step(SIM, spec, state, cmd, jnp.zeros(cmd.shape[:2], bool))
+    return state
+
+
+def test_a_scene_file_holds_circles_polygons_and_walls(tmp_path):
+    path = _scene(tmp_path, """
+        [[obstacle]]
+        circle = [0.0, 2.0, 0.3]
+        [[obstacle]]
+        polygon = [[2, 2], [3, 2], [3, 3], [2, 3]]
+        [[obstacle]]
+        wall = [[-3, -2], [0, -2], [0, -3]]
+        """)
+    lay = custom.load_layout(path)
+    assert [o.kind for o in lay.obstacles] == ["circle", "polygon", "wall"]
+    seg, circ = lay.features()
+    assert seg.shape == (4 + 2, 4) and circ.shape == (1, 3)
+    spec = custom.sample(jax.random.key(0), custom.CustomConfig(path=path), SIM, 3)
+    assert spec.obstacles.num_features == 7
+    got_seg, got_circ = obstacles.real(spec.obstacles, 2)
+    np.testing.assert_allclose(got_seg, seg, atol=1e-6)
+    np.testing.assert_allclose(got_circ, circ, atol=1e-6)
+
+
+@pytest.mark.parametrize("body, message", [
+    ("[[obstacle]]\ncircle = [0, 2, 0.3]\nwall = [[0, 0], [1, 0]]",
+     "obstacle 0 must hold exactly one of circle, polygon or wall, got keys ['circle', 'wall']"),
+    ("[[obstacle]]\nbox = [0, 2, 0.3]", "obstacle 0 must hold exactly one of"),
+    ("[[obstacle]]\ncircle = [0, 2, 0]", "obstacle 0: circle radius must be positive, got 0"),
+    ("[[obstacle]]\ncircle = [0, 2]", "obstacle 0: circle must be a list of 3 finite numbers"),
+    ("[[obstacle]]\npolygon = [[0, 2], [1, 2]]",
+     "obstacle 0: polygon must be a list of at least 3 [x, y] points"),
+    ("[[obstacle]]\npolygon = [[0, 2], [1, 2], [2, 2]]",
+     "obstacle 0: polygon has no area (its points lie on a line)"),
+    ("[[obstacle]]\nwall = [[0, 2], [0, 2]]", "obstacle 0: wall has no length"),
+    ("[[obstacle]]\nwall = [[0, 2], [0, true]]", "obstacle 0: wall point must be a list of 2"),
+    ("[[obstacle]]\nwall = [[0, 2], [0, nan]]", "obstacle 0: wall point must be a list of 2"),
+    ("[[obstacle]]\ncircle = [0, 3, 1]\n[[obstacle]]\nwall = [[-1.6, -1], [-1.6, 1]]",
+     "robot 0's start is 0.100 m from obstacle 1 (wall)"),
+    ("[[obstacle]]\nwall = [[1.4, -1], [1.4, 1]]",
+     "robot 0's goal is 0.100 m from obstacle 0 (wall), closer than d/2 = 0.15 m"),
+    ("[[obstacle]]\npolygon = [[1, -1], [2, -1], [2, 1], [1, 1]]",
+     "robot 0's goal is inside obstacle 0 (polygon)"),
+    ("[[obstacle]]\ncircle = [-1.5, 0.2, 0.1]", "robot 0's start is 0.100 m from obstacle 0"),
+])
+def test_a_bad_obstacle_is_one_line_naming_it(tmp_path, body, message):
+    path = _scene(tmp_path, body)
+    with pytest.raises(ValueError) as err:
+        custom.validate(custom.CustomConfig(path=path), SIM)
+    assert message in str(err.value) and "\n" not in str(err.value)
+    assert main(["simulate", "--scenario", "custom", "--scenario-file", path]) == 2
+
+
+def test_a_frozen_robot_may_stand_by_a_wall(tmp_path):
+    robots = ROBOT + "[[robot]]\nstart = [0.0, 1.05, 0.0]\nfrozen = true\n"
+    path = _scene(tmp_path, "[[obstacle]]\nwall = [[-1, 1.1], [1, 1.1]]", robots)
+    custom.validate(custom.CustomConfig(path=path), SIM)
+
+
+def test_clearance_matches_dense_sampling_of_the_features():
+    rng = np.random.default_rng(0)
+    seg = rng.uniform(-2, 2, (5, 4))
+    circ = np.c_[rng.uniform(-2, 2, (3, 2)), rng.uniform(0.1, 0.5, 3)]
+    obs = obstacles.stack([(seg, circ)])
+    xy = rng.uniform(-3, 3, (1, 200, 2))
+    got = np.asarray(obstacles.clearance(obs, jnp.asarray(xy)))[0]
+    t = np.linspace(0, 1, 20001)
+    a, b = seg[:, None, :2], seg[:, None, 2:]
+    pts = (a + t[None, :, None] * (b - a)).reshape(-1, 2)
+    d_seg = np.min(np.linalg.norm(xy[0, :, None] - pts[None], axis=-1), axis=1)
+    d_circ = np.min(np.linalg.norm(xy[0, :, None] - circ[None, :, :2], axis=-1) - circ[:, 2],
+                    axis=1)
+    np.testing.assert_allclose(got, np.minimum(d_seg, d_circ), atol=2e-4)
+
+
+def test_inside_polygon_of_a_non_convex_u():
+    u = np.array([[0, 0], [3, 0], [3, 3], [2, 3], [2, 1], [1, 1], [1, 3], [0, 3]], float)
+    pts = np.array([[0.5, 2.0], [1.5, 2.0], [2.5, 2.0], [1.5, 0.5], [-1, 1], [4, 1]])
+    np.testing.assert_array_equal(obstacles.inside_polygon(pts, u),
+                                  [True, False, True, True, False, False])
+
+
+def test_a_robot_driving_into_a_wall_stops_at_it_and_counts_as_an_obstacle_collision(tmp_path):
+    robots = ROBOT + """
+[[robot]]
+start = [-1.5, 3.0, 0.0]
+goal = [1.5, 3.0]
+[[robot]]
+start = [1.5, 3.0, 3.14159]
+goal = [-1.5, 3.0]
+"""
+    path = _scene(tmp_path, "[[obstacle]]\nwall = [[0, -1], [0, 1]]", robots)
+    spec = custom.sample(jax.random.key(0), custom.CustomConfig(path=path), SIM, 2)
+    state = _run(spec, 120)
+    status = np.asarray(state.status)
+    assert (status == env.COLLIDED).all()  # the wall, and the head-on pair
+    np.testing.assert_array_equal(np.asarray(state.stats.hit_obstacle),
+                                  [[True, False, False]] * 2)
+    x = float(state.pose[0, 0, 0])  # stopped where it first came within d/2
+    step = SIM.profile.v_max * SIM.dt
+    assert -SIM.obstacle_radius <= x < -SIM.obstacle_radius + step
+    s = summarise(spec, state)
+    assert s.collision_rate == 1.0 and s.obstacle_collision_rate == pytest.approx(1 / 3)
+    assert s.min_clearance_m == pytest.approx(-x, abs=1e-5)
+
+
+def test_a_robot_cannot_enter_a_polygon(tmp_path):
+    path = _scene(tmp_path, "[[obstacle]]\npolygon = [[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], "
+                            "[-0.5, 0.5]]")
+    spec = custom.sample(jax.random.key(0), custom.CustomConfig(path=path), SIM, 1)
+    state = _run(spec, 100)
+    assert int(state.status[0, 0]) == env.COLLIDED and bool(state.stats.hit_obstacle[0, 0])
+    assert float(state.pose[0, 0, 0]) < -0.5
+
+
+def test_open_floor_has_no_obstacle_features():
+    from lrcam import scenarios
+    spec = scenarios.sample(jax.random.key(0), scenarios.make_config("difficult", num_agents=4),
+                            SIM, 2)
+    assert spec.obstacles.num_features == 0
+    state = _run(spec, 5)
+    assert np.isinf(np.asarray(state.stats.min_clearance)).all()
+
+
+def test_a_step_longer_than_the_obstacle_radius_is_refused(tmp_path):
+    path = _scene(tmp_path, "[[obstacle]]\ncircle = [0, 2, 0.3]")
+    with pytest.raises(ValueError, match="a robot moves 0.176 m per control period, not less "
+                                         "than the obstacle radius 0.15 m"):
+        custom.sample(jax.random.key(0), custom.CustomConfig(path=path), SimConfig(dt=0.8), 1)
