@@ -9,6 +9,8 @@ Typical use::
     table = hj.load_table(PROFILES["burger"])          # shipped 101^3 table, no solve
     v, g = hj.value_and_grad(table, x_ij)               # x_ij [..., 3] -> [...], [..., 3]
     w = hj.avoid_turn(table, x_ij, PROFILES["burger"])  # the one-step-optimal avoidance turn
+    wall = hj.load_or_solve_obstacle("burger")          # shipped half-plane table, radius d/2
+    v_o = hj.obstacle_value(wall, s, phi)               # robot vs a static obstacle feature
 
 See docs/hj.md for the conventions, the grid, the eps choice and the discrete-time rule.
 """
@@ -37,6 +39,20 @@ from lrcam.reachability.lookup import (
     signed_distance,
     value_and_grad,
     values,
+)
+from lrcam.reachability.obstacle import (
+    ObstacleMeta,
+    ObstacleSolveConfig,
+    ObstacleTable,
+    WallDynamics,
+    converge_tube,
+    load_or_solve_obstacle,
+    obstacle_cache_path,
+    obstacle_grid,
+    obstacle_value,
+    read_obstacle_table,
+    save_obstacle_table,
+    solve_obstacle_value,
 )
 from lrcam.reachability.solve import (
     ConvergenceError,
@@ -78,11 +94,15 @@ __all__ = [
     "CacheWarning",
     "ConvergenceError",
     "DomainError",
+    "ObstacleMeta",
+    "ObstacleSolveConfig",
+    "ObstacleTable",
     "SolveConfig",
     "SolveResult",
     "TableError",
     "TableMeta",
     "ValueTable",
+    "WallDynamics",
     "avoid_turn",
     "command_worst_values",
     "cache_dir",
@@ -91,25 +111,33 @@ __all__ = [
     "cached_file",
     "check_states",
     "compute_table",
+    "converge_tube",
     "eps_from_drop",
     "filter_eps",
     "interpolate",
     "is_shipped",
+    "load_or_solve_obstacle",
     "load_table",
     "lookup",
     "make_dynamics",
     "make_grid",
     "max_one_step_drop",
+    "obstacle_cache_path",
+    "obstacle_grid",
+    "obstacle_value",
     "one_step_worst_values",
     "outside_grid",
     "pairwise_values",
     "optimal_turn",
+    "read_obstacle_table",
     "read_table",
     "read_user_table",
     "relative_step",
+    "save_obstacle_table",
     "save_table",
     "shipped_path",
     "signed_distance",
+    "solve_obstacle_value",
     "solve_value",
     "table_from_result",
     "value_and_grad",
