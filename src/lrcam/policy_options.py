@@ -80,7 +80,8 @@ class OrcaConfig:
         neighbor_dist: ORCA considers other agents within this centre distance [m].
         max_neighbors: ... and at most this many of them, the nearest first.
         time_horizon: ORCA keeps agents collision-free for this long [s].
-        time_horizon_obst: same against static robots (obstacles) [s].
+        time_horizon_obst: same against obstacles: static robots and the scene's walls,
+            polygons and pillars [s].
         radius_margin: ORCA radius = d/2 + this [m] (a pair keeps d + 2 * margin apart), for the
             unicycle's lag behind ORCA's velocity and the observation noise.
         turn_fraction: w = turn_fraction * heading error / dt, clipped to w_max (1: turn as far
@@ -89,7 +90,9 @@ class OrcaConfig:
         tol_w: ... and this of its w [rad/s] is the default (not overriding).
         static_as: robots that are not travelling enter ORCA as ``"obstacle"`` (polygons, full
             responsibility) or ``"agent"`` (zero-velocity agents, half responsibility).
-        obstacle_sides: sides of the regular polygon circumscribing a static robot's ORCA disc.
+        obstacle_sides: sides of the regular polygon circumscribing a static robot's ORCA disc,
+            and the fewest of the one circumscribing a pillar (more where a large pillar needs
+            them to stand out at most 1 cm).
         full_speed: drive at v_max always and take only ORCA's direction (the HJ methods' and
             the paper's constant-speed robots); off by default: ORCA may slow down and stop.
     """

@@ -4,14 +4,26 @@ pyrvo (RVO2), with its holonomic velocity turned into a unicycle command.
 Contract: a host policy (``jittable=False``) with the one policy call. Each step ORCA sees every
 robot in the arena at its observed position (:func:`lrcam.env.observe`); travelling robots are
 agents whose preferred velocity is what their default command implies, the others stand still
-(zero-velocity agents, or polygons with ``static_as="obstacle"``). ORCA's velocity becomes
-``(v, w)`` within the profile's limits; a robot overrides only when that differs from its default
-by more than ``tol_v`` / ``tol_w``, and a robot with nobody within ORCA's reach gets its default
-without a call into ORCA. Its options and their defaults: :class:`lrcam.policy_options.OrcaConfig`.
+(zero-velocity agents, or polygons with ``static_as="obstacle"``). The scene's static obstacles
+(:mod:`lrcam.obstacles`) are RVO2 obstacles of every episode's simulator: each wall piece and
+polygon edge a line segment (a 2-vertex obstacle), each pillar the regular polygon
+circumscribing it. ORCA's velocity becomes ``(v, w)`` within the profile's limits; a robot
+overrides only when that differs from its default by more than ``tol_v`` / ``tol_w``, and a
+robot with nobody and no obstacle within ORCA's reach gets its default without a call into
+ORCA; an open-floor batch never enters the obstacle code. Its options and their defaults:
+:class:`lrcam.policy_options.OrcaConfig`.
 
 The unicycle conversion, the reasons for each default (sweeps on seeds 777/778), the speed-up of
 keeping one ``RVOSimulator`` per episode and the caveats of a holonomic method on Dubins cars are
 in docs/baselines.md ("`orca`: how it is built and why").
+
+Obstacles and radii: RVO2 keeps an agent's disc, of ORCA's radius d/2 + ``radius_margin``, off an
+obstacle, so it keeps the centre that far from the obstacle's surface: the obstacle radius d/2
+(``SimConfig.obstacle_radius``, where the simulator counts a hit) plus the margin robots keep
+from each other. Walls are therefore given as they are (zero thickness), and a pillar of radius
+r as a polygon whose inscribed circle is r (its corners stand out at most
+:data:`_PILLAR_OVERHANG_M`). Were the obstacle radius ever larger than d/2, every feature would
+be inflated by the difference (pillars grow, segments become rectangles around them).
 """
 
 from __future__ import annotations
@@ -25,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 import pyrvo
 
-from lrcam import env
+from lrcam import env, obstacles
 from lrcam.angles import wrap_angle
 from lrcam.config import SimConfig
 from lrcam.env import TRAVELLING
@@ -37,6 +49,11 @@ from lrcam.scenarios.base import EpisodeSpec
 
 # ORCA velocities shorter than this count as "stop" (no direction to turn to) [m/s].
 _MIN_SPEED = 1e-6
+# A pillar's polygon has enough sides (at least ``obstacle_sides``) for its corners to stand out
+# at most this far beyond the pillar [m].
+_PILLAR_OVERHANG_M = 0.01
+# Features smaller than this (a zero-length wall piece) become a pillar of this radius [m].
+_MIN_FEATURE_M = 1e-3
 
 
 @partial(jax.jit, static_argnums=0)
@@ -68,6 +85,51 @@ def _grid_near(xy: jax.Array, arena: jax.Array, reach: float, capacity: int) -> 
     return jnp.any(sl.valid & (jnp.sum(diff * diff, axis=-1) < reach**2), axis=-1)
 
 
+def _clearance(xy: np.ndarray, segments: np.ndarray, circles: np.ndarray) -> np.ndarray:
+    """Distance [B, N] of points ``xy`` [B, N, 2] to the nearest feature surface, from the
+    padded features (segments [B, S, 4], circles [B, C, 3]; float64, on the host)."""
+    p = xy[:, :, None, :]
+    gap = np.full(xy.shape[:-1], np.inf)
+    if segments.shape[1]:
+        a = segments[:, None, :, :2]
+        ab = segments[:, None, :, 2:] - a
+        t = np.clip(np.sum((p - a) * ab, axis=-1)
+                    / np.maximum(np.sum(ab * ab, axis=-1), 1e-12), 0.0, 1.0)
+        gap = np.minimum(gap, np.min(np.linalg.norm(p - a - t[..., None] * ab, axis=-1), -1))
+    if circles.shape[1]:
+        to_c = np.linalg.norm(p - circles[:, None, :, :2], axis=-1) - circles[:, None, :, 2]
+        gap = np.minimum(gap, np.min(to_c, axis=-1))
+    return gap
+
+
+def _pillar_polygon(x: float, y: float, r: float, min_sides: int) -> list[list[float]]:
+    """The regular polygon (counter-clockwise, RVO2's order) whose inscribed circle is the pillar
+    (x, y, r): at least ``min_sides`` sides, enough for its corners to stand out at most
+    :data:`_PILLAR_OVERHANG_M`."""
+    r = max(r, _MIN_FEATURE_M)
+    sides = max(min_sides, math.ceil(math.pi / math.acos(r / (r + _PILLAR_OVERHANG_M))))
+    circum = r / math.cos(math.pi / sides)
+    angles = 2 * math.pi * np.arange(sides) / sides
+    return np.stack([x + circum * np.cos(angles), y + circum * np.sin(angles)], -1).tolist()
+
+
+def _segment_obstacle(seg: np.ndarray, inflate: float, min_sides: int) -> list[list[float]]:
+    """RVO2's obstacle for one wall piece or polygon edge (x0, y0, x1, y1): the segment itself
+    (a 2-vertex obstacle, avoided from both sides), or with ``inflate`` > 0 the rectangle
+    (counter-clockwise) around every point within ``inflate`` of it."""
+    a, b = seg[:2].astype(np.float64), seg[2:].astype(np.float64)
+    length = float(np.hypot(*(b - a)))
+    if length < _MIN_FEATURE_M:
+        mid = 0.5 * (a + b)
+        return _pillar_polygon(float(mid[0]), float(mid[1]), 0.5 * length + inflate, min_sides)
+    if inflate <= 0:
+        return [a.tolist(), b.tolist()]
+    u = (b - a) / length * inflate
+    n = np.array([-u[1], u[0]])
+    return [(a - u - n).tolist(), (b + u - n).tolist(), (b + u + n).tolist(),
+            (a - u + n).tolist()]
+
+
 class _Episode:
     """One episode's RVOSimulator and which robot slot each of its agents is."""
 
@@ -88,6 +150,10 @@ class OrcaPolicy:
         self._spec: EpisodeSpec | None = None
         self._episodes: dict[int, _Episode] = {}
         self._speed: np.ndarray | None = None  # last applied speed [B, N]
+        # The scene's padded features on the host (segments, circles; float64), None for open
+        # floor, and each episode's RVO2 obstacles once built (episode -> vertex lists).
+        self._features: tuple[np.ndarray, np.ndarray] | None = None
+        self._scene: dict[int, list[list[list[float]]]] = {}
 
     def _setup(self, sim: SimConfig) -> None:
         cfg, p = self.cfg, sim.profile
@@ -103,6 +169,12 @@ class OrcaPolicy:
         if cfg.static_as == "obstacle":
             reach = max(reach, cfg.time_horizon_obst * p.v_max + self.radius + circum)
         self.reach = reach + 1e-3
+        # The obstacle radius beyond ORCA's (0 while it is d/2): every feature grows by it.
+        self.inflate = max(0.0, sim.obstacle_radius + cfg.radius_margin - self.radius)
+        # Beyond this distance from every feature's surface no obstacle (whose RVO2 polygon
+        # stands out up to sqrt(2) inflate + the pillar overhang) enters ORCA's constraints.
+        self.reach_obst = (cfg.time_horizon_obst * p.v_max + self.radius
+                           + math.sqrt(2) * self.inflate + _PILLAR_OVERHANG_M + 1e-3)
 
     # -- Policy interface ------------------------------------------------------------------
 
@@ -112,6 +184,10 @@ class OrcaPolicy:
         self._spec = spec
         self._episodes = {}
         self._speed = None
+        obs = spec.obstacles
+        self._features = None if obs.num_features == 0 else (
+            np.asarray(obs.segments, np.float64), np.asarray(obs.circles, np.float64))
+        self._scene = {}
 
     def act(self, params: Any, inp: PolicyInput, memory: Any, key: jax.Array
             ) -> tuple[jax.Array, jax.Array, Any]:
@@ -150,7 +226,10 @@ class OrcaPolicy:
         speed = np.where(travelling, self._speed, 0.0)
 
         xy = observed[..., :2].astype(np.float64)
-        need = travelling & _near_any(sim, xy, arena, self.reach)
+        near = _near_any(sim, xy, arena, self.reach)
+        if self._features is not None:
+            near |= _clearance(xy, *self._features) < self.reach_obst
+        need = travelling & near
         if filtered is not None:
             need &= filtered
 
@@ -195,7 +274,7 @@ class OrcaPolicy:
         signature = as_agent.tobytes() + arena.tobytes()
         ep = self._episodes.get(e)
         if ep is None or ep.signature != signature:
-            ep = self._build(signature, as_agent, travelling, arena, xy)
+            ep = self._build(e, signature, as_agent, arena, xy)
             self._episodes[e] = ep
         rvo = ep.rvo
         xy_l, vel_l, pref_l = xy.tolist(), vel.tolist(), pref.tolist()
@@ -210,9 +289,9 @@ class OrcaPolicy:
 
     def _build(
         self,
+        e: int,
         signature: bytes,
         as_agent: np.ndarray,
-        travelling: np.ndarray,
         arena: np.ndarray,
         xy: np.ndarray,
     ) -> _Episode:
@@ -225,9 +304,26 @@ class OrcaPolicy:
         static = np.flatnonzero(arena & ~as_agent)
         for i in static.tolist():
             rvo.add_obstacle((self._polygon + xy[i]).tolist())
-        if static.size:
+        scene = self._scene_obstacles(e)
+        for vertices in scene:
+            rvo.add_obstacle(vertices)
+        if static.size or scene:
             rvo.process_obstacles()
         return _Episode(rvo, signature, agents)
+
+    def _scene_obstacles(self, e: int) -> list[list[list[float]]]:
+        """Episode ``e``'s RVO2 obstacles (vertex lists), made once per episode: its segments,
+        then its pillars; none on open floor."""
+        if self._features is None or self._spec is None:
+            return []
+        if e not in self._scene:
+            segments, circles = obstacles.real(self._spec.obstacles, e)
+            sides = self.cfg.obstacle_sides
+            self._scene[e] = (
+                [_segment_obstacle(sg, self.inflate, sides) for sg in segments]
+                + [_pillar_polygon(float(x), float(y), float(r) + self.inflate, sides)
+                   for x, y, r in circles])
+        return self._scene[e]
 
     def _unicycle(
         self, sim: SimConfig, u: np.ndarray, theta: np.ndarray, v_d: np.ndarray, w_d: np.ndarray
