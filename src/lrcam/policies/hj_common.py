@@ -1,5 +1,6 @@
 """What the HJ baselines share beyond the HJ frame (:mod:`lrcam.shield.frame`): their run-time
-parameters and the one-step avoidance command against the most critical neighbour."""
+parameters, the one-step avoidance command against the most critical neighbour, and their last
+stage against the scene's obstacles."""
 
 from __future__ import annotations
 
@@ -10,8 +11,14 @@ from jax import Array
 
 from lrcam import reachability as hj
 from lrcam.config import SimConfig
+from lrcam.env import TRAVELLING, EnvState
 from lrcam.policy_options import HJOptions
+from lrcam.scenarios.base import EpisodeSpec
 from lrcam.shield.frame import check_threshold, load_hj
+from lrcam.shield.scene import has_obstacles, keep_clear
+
+# What an HJ baseline may drive to keep clear of the scene's obstacles: its avoidance turns.
+AVOID_COMMANDS = tuple((1.0, w) for w in hj.TURN_LEVELS)
 
 
 def filter_margin(sim: SimConfig, opts: HJOptions) -> tuple[hj.ValueTable, float]:
@@ -38,3 +45,15 @@ def avoid_command(sim: SimConfig, table: hj.ValueTable, x_j: Array) -> Array:
     p = sim.profile
     w = hj.avoid_turn(table, x_j, p, sim.dt)
     return jnp.stack([jnp.full_like(w, p.v_max), w], axis=-1)
+
+
+def clear_of_obstacles(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: hj.ValueTable,
+                       x_j: Array, command: Array, overriding: Array) -> tuple[Array, Array]:
+    """``(command, overriding)`` kept clear of the scene's obstacles: where a travelling
+    robot's command is not, the clear avoidance turn with the best one-step worst case against
+    the robot at x_j [B, N, 3] (:func:`lrcam.shield.scene.keep_clear`); open floor: as given."""
+    if not has_obstacles(spec):
+        return command, overriding
+    score = hj.command_worst_values(table, x_j, sim.profile, sim.dt, AVOID_COMMANDS)
+    return keep_clear(sim, spec, state.pose, command, overriding,
+                      state.status == TRAVELLING, score, AVOID_COMMANDS)

@@ -29,11 +29,12 @@ from lrcam import reachability as hj
 from lrcam.config import SimConfig
 from lrcam.env import TRAVELLING, EnvState
 from lrcam.policies import Policy
-from lrcam.policies.hj_common import HJParams, filter_margin
+from lrcam.policies.hj_common import HJParams, clear_of_obstacles, filter_margin
 from lrcam.policy_options import HJOptions
 from lrcam.protocol import PolicyInput
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.shield.frame import pair_states
+from lrcam.shield.scene import has_obstacles
 
 NO_ASSIGNMENT = -1
 
@@ -171,6 +172,13 @@ def _turns_against(params: HJParams, sim: SimConfig, x: Array, target: Array) ->
     return hj.avoid_turn(params.table, x_j, sim.profile, sim.dt)
 
 
+@partial(jax.jit, static_argnums=(1,))
+def _keep_clear(params: HJParams, sim: SimConfig, spec: EpisodeSpec, state: EnvState, x: Array,
+                target: Array, command: Array, overriding: Array) -> tuple[Array, Array]:
+    x_j = jnp.take_along_axis(x, target[..., None, None], axis=-2)[..., 0, :]
+    return clear_of_obstacles(sim, spec, state, params.table, x_j, command, overriding)
+
+
 class MipPolicy:
     """The host side of ``hj-mip``: one HiGHS instance reused for every solve."""
 
@@ -189,9 +197,9 @@ class MipPolicy:
         conflict = (v <= params.eps) & acting[:, :, None]
         command = np.array(default, copy=True)
         overriding = conflict.any(axis=-1)
-        if not overriding.any():
-            return command, overriding, memory
         nearest = np.argmin(v, axis=-1)
+        if not overriding.any():
+            return (*self._clear(params, inp, x, nearest, command, overriding), memory)
         target = np.full(overriding.shape, NO_ASSIGNMENT)
         for e in np.flatnonzero(overriding.any(axis=1)):
             target[e] = self._assign(v[e], conflict[e], nearest[e])
@@ -199,7 +207,19 @@ class MipPolicy:
         w = np.asarray(_turns_against(params, sim, x, jnp.asarray(np.maximum(target, 0))))
         command[assigned, 0] = sim.profile.v_max
         command[assigned, 1] = w[assigned]
-        return command, overriding, memory
+        return (*self._clear(params, inp, x, np.where(assigned, target, nearest), command,
+                             overriding), memory)
+
+    @staticmethod
+    def _clear(params: HJParams, inp: PolicyInput, x: Array, target: np.ndarray,
+               command: np.ndarray, overriding: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The commands kept clear of the scene's obstacles (open floor: as they are), the
+        worst case weighed against each robot's assigned (else most critical) neighbour."""
+        if not has_obstacles(inp.spec):
+            return command, overriding
+        c, o = _keep_clear(params, inp.sim, inp.spec, inp.state, x, jnp.asarray(target),
+                           jnp.asarray(command), jnp.asarray(overriding))
+        return np.asarray(c), np.asarray(o)
 
     def _assign(self, v: np.ndarray, c: np.ndarray, nearest: np.ndarray) -> np.ndarray:
         """One episode's assignment [N] (robot index or NO_ASSIGNMENT) from V [N, N], its

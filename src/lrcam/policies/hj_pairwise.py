@@ -1,5 +1,6 @@
 """``hj-pairwise``: each robot watches min_j V_ij; at or below eps it avoids its most critical
-neighbour with the one-step-optimal HJ turn, otherwise it follows its default controller.
+neighbour with the one-step-optimal HJ turn, otherwise it follows its default controller; in
+a scene with obstacles no command of it goes into one (:func:`hj_common.clear_of_obstacles`).
 
 This is the "extension of pairwise collision avoidance to multi-vehicle collision avoidance" that
 Chen et al. (2016) compare their MIP logic with. It guarantees safety for two robots only: a
@@ -16,7 +17,7 @@ from jax import Array
 from lrcam.config import SimConfig
 from lrcam.env import TRAVELLING
 from lrcam.policies import Policy
-from lrcam.policies.hj_common import HJParams, avoid_command, filter_margin
+from lrcam.policies.hj_common import HJParams, avoid_command, clear_of_obstacles, filter_margin
 from lrcam.policy_options import HJOptions
 from lrcam.protocol import PolicyInput
 from lrcam.shield.frame import most_critical, pair_states
@@ -28,7 +29,9 @@ def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
     _, v_min, x_j = most_critical(x, v)
     overriding = (v_min <= params.eps) & (inp.state.status == TRAVELLING)
     safe = avoid_command(inp.sim, params.table, x_j)
-    return jnp.where(overriding[..., None], safe, inp.default), overriding, memory
+    command = jnp.where(overriding[..., None], safe, inp.default)
+    return (*clear_of_obstacles(inp.sim, inp.spec, inp.state, params.table, x_j, command,
+                                overriding), memory)
 
 
 def make(sim: SimConfig, opts: HJOptions) -> Policy:

@@ -2,6 +2,7 @@
 
 When min_j V_ij <= tau a robot turns clockwise at full rate (action 2, [v_max, -w_max]: to its
 right under REP-103, as ships turn to starboard); otherwise it follows its default controller.
+In a scene with obstacles no command of it goes into one (:func:`hj_common.clear_of_obstacles`).
 Because everyone turns the same way, two robots in conflict rotate around each other instead of
 mirroring each other into a deadlock. It is the simple answer a reviewer will ask LR-CAM to beat.
 
@@ -20,19 +21,22 @@ from jax import Array
 from lrcam.config import SimConfig
 from lrcam.env import TRAVELLING
 from lrcam.policies import Policy
-from lrcam.policies.hj_common import HJParams
+from lrcam.policies.hj_common import HJParams, clear_of_obstacles
 from lrcam.policy_options import HJRuleOptions
 from lrcam.protocol import PolicyInput
-from lrcam.shield.frame import check_threshold, load_hj, pair_states
+from lrcam.shield.frame import check_threshold, load_hj, most_critical, pair_states
 
 
 def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
         ) -> tuple[Array, Array, Any]:
-    v = pair_states(inp.sim, inp.spec, inp.state, params.table).v
-    overriding = (jnp.min(v, axis=-1) <= params.eps) & (inp.state.status == TRAVELLING)
+    x, v, _ = pair_states(inp.sim, inp.spec, inp.state, params.table)
+    _, v_min, x_j = most_critical(x, v)
+    overriding = (v_min <= params.eps) & (inp.state.status == TRAVELLING)
     p, default = inp.sim.profile, inp.default
     turn = jnp.broadcast_to(jnp.array([p.v_max, -p.w_max], default.dtype), default.shape)
-    return jnp.where(overriding[..., None], turn, default), overriding, memory
+    command = jnp.where(overriding[..., None], turn, default)
+    return (*clear_of_obstacles(inp.sim, inp.spec, inp.state, params.table, x_j, command,
+                                overriding), memory)
 
 
 def make(sim: SimConfig, opts: HJRuleOptions) -> Policy:

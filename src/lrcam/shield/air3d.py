@@ -11,6 +11,7 @@ from lrcam.config import SimConfig
 from lrcam.env import EnvState
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.shield.frame import most_critical, pair_states
+from lrcam.shield.scene import keep_clear
 
 # A rule's commands, as fractions (of v_max, of w_max), in tie-break order.
 Commands = tuple[tuple[float, float], ...]
@@ -22,11 +23,15 @@ def shield_air3d(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: hj.V
     """``(command [B, N, 2], guard [B, N])``: wherever ``active`` and min_j V_ij <= eps, the
     candidate of ``commands`` with the best one-step worst-case V against the most critical
     neighbour (:func:`lrcam.reachability.command_worst_values`; ties: the earlier), else
-    ``command`` unchanged."""
+    ``command`` unchanged; then, in a scene with obstacles, kept clear of them
+    (:func:`lrcam.shield.scene.keep_clear`)."""
     x, v, _ = pair_states(sim, spec, state, table)
     _, v_min, x_j = most_critical(x, v)
     guard = (v_min <= eps) & active
     worst = hj.command_worst_values(table, x_j, sim.profile, sim.dt, commands)  # [B, N, K]
     c = jnp.asarray(commands, jnp.float32)[jnp.argmax(worst, axis=-1)]
     safe = c * jnp.asarray([sim.profile.v_max, sim.profile.w_max], jnp.float32)
-    return jnp.where(guard[..., None], safe, command), guard
+    command = jnp.where(guard[..., None], safe, command)
+    # The scene's obstacles: a choice that is not clear of them is replaced by the clear
+    # candidate with the best worst case against the robot (lrcam.shield.scene).
+    return keep_clear(sim, spec, state.pose, command, guard, active, worst, commands)

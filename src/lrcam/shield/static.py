@@ -1,8 +1,9 @@
 """The shield with stationary neighbours as obstacles, not air3d players (``ShieldConfig``'s
 ``static_obstacles``): the air3d test covers the robots that move, and against the stationary
 ones (parked, frozen, wrecks: :func:`lrcam.env.stationary`) the shield acts only when the
-command would end the step within d + margin of one (:func:`static_bound`), or would go into a
-gap between two of them narrower than twice that (:func:`_wall_margin`). No candidate it drives
+command would end the step within d + margin of one (:func:`static_bound`), would go into a
+gap between two of them narrower than twice that (:func:`_wall_margin`), or would not keep
+clear of the scene's obstacles (:mod:`lrcam.shield.scene`). No candidate it drives
 ends there (where all would, it stops); among the others it drives, under the mover's guard,
 the best against the mover, else the one closest to the command (:func:`_stop_away`) that keeps
 the mover's test too (docs/lrcam.md, "The shield"). It needs a rule with stops.
@@ -24,6 +25,7 @@ from lrcam.env import EnvState
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.shield.air3d import Commands
 from lrcam.shield.frame import INF, most_critical
+from lrcam.shield.scene import can_stop, candidates, scene_margins
 
 # Stationary neighbours as obstacles: the margin on the distance one step ahead, in standard
 # deviations of the observed position's noise (SimConfig.pos_noise): 4 sigma leaves a chance of
@@ -51,23 +53,26 @@ def shield_static(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: hj.
     v = jnp.where(nb.mask & ~still, hj.values(table, nb.x), INF)  # the movers'
     _, v_min, x_j = most_critical(nb.x, v)
     bound = static_bound(sim)
+    scene = scene_margins(sim, spec, state.pose, candidates(sim, commands, command),
+                          circling=not can_stop(commands))
     if nb.robot.shape[-1] == nb.robot.shape[-2]:  # every pair: every robot, as always
         x_s = _nearest_still(nb, still)
         return _decide(sim, table, eps, commands, bound, v_min, x_j, nb.x, nb.dist, still,
-                       x_s, command, active)
+                       x_s, command, active, scene)
     # A fleet: the robots that may need the shield, each against every stationary robot for
     # the tie-break (as with every pair), and against its slots for the rest.
     b, n = active.shape
     e, i = jnp.meshgrid(jnp.arange(b), jnp.arange(n), indexing="ij")
     seen = env.observe(sim, state)
-    rows = (v_min, x_j, nb.x, nb.dist, still, command, active, e, i)
+    rows = (v_min, x_j, nb.x, nb.dist, still, command, active, e, i, scene)
 
     def decide(r: tuple[Array, ...]) -> tuple[Array, Array]:
-        vm, xj, x, dist, st, cmd, act, ee, ii = r
+        vm, xj, x, dist, st, cmd, act, ee, ii, sc = r
         x_s = _nearest_still_of(state.pose[ee, ii], seen[ee], stationary[ee], ii)
-        return _decide(sim, table, eps, commands, bound, vm, xj, x, dist, st, x_s, cmd, act)
+        return _decide(sim, table, eps, commands, bound, vm, xj, x, dist, st, x_s, cmd, act,
+                       sc)
 
-    need = _may_act(sim, eps, bound, v_min, nb.dist, still, active)
+    need = _may_act(sim, eps, bound, v_min, nb.dist, still, active) | (scene[..., -1] < 0)
     flat = tuple(a.reshape(b * n, *a.shape[2:]) for a in rows)
     cmd, guard = compacted(decide, flat, need.reshape(b * n),
                            (command.reshape(b * n, 2), jnp.zeros(b * n, bool)))
@@ -87,9 +92,11 @@ def _may_act(sim: SimConfig, eps: Array | float, bound: float, v_min: Array, dis
 
 def _decide(sim: SimConfig, table: hj.ValueTable, eps: Array | float, commands: Commands,
             bound: float, v_min: Array, x_j: Array, x: Array, dist: Array, still: Array,
-            x_s: Array, command: Array, active: Array) -> tuple[Array, Array]:
+            x_s: Array, command: Array, active: Array, scene: Array) -> tuple[Array, Array]:
     """The shield's choice for robots [..., ] from their most critical mover (its V and x_j),
-    their slots (x, dist, which are stationary), the nearest stationary x_s and the command."""
+    their slots (x, dist, which are stationary), the nearest stationary x_s, the command and
+    the margins of the candidates and the command to the scene's obstacles ``scene``
+    [..., K + 1] (:func:`lrcam.shield.scene.scene_margins`)."""
     guard_m = v_min <= eps
     worst = hj.command_worst_values(table, x_j, sim.profile, sim.dt, commands)  # [..., K]
     c = jnp.asarray(commands, jnp.float32)
@@ -103,7 +110,7 @@ def _decide(sim: SimConfig, table: hj.ValueTable, eps: Array | float, commands: 
     disc = jnp.hypot(x[..., None, :, 0] - ends[..., :, None, 0],
                      x[..., None, :, 1] - ends[..., :, None, 1])  # [..., K + 1, M]
     margin = jnp.minimum(jnp.min(jnp.where(still[..., None, :], disc, INF), axis=-1) - bound,
-                         _wall_margin(x, dist, still, bound, ends))
+                         jnp.minimum(_wall_margin(x, dist, still, bound, ends), scene))
     obstacle, guard_s = margin[..., :-1], margin[..., -1] < 0
     # Hard: no candidate may end within d + margin of a stationary robot (where every one
     # would, inside it already or by the noise, the stops: a stop never brings one closer).

@@ -1,0 +1,147 @@
+"""The safety layers against the scene's static obstacles (walls, polygon edges, pillars:
+:mod:`lrcam.obstacles`): which of a robot's candidate commands keep it clear of them.
+
+A candidate is scored by the obstacle value V_o at the pose where it ends the step: for every
+feature, the half-plane game of a Dubins car against the feature's tangent at its nearest
+point (:mod:`lrcam.reachability.obstacle`: V_o(s, phi) = the least distance the car keeps when
+it turns away at full rate, less the obstacle radius d/2), the least over the features. For a
+straight wall it is exact; for a convex feature (a pillar, a polygon's corner) it is a lower
+bound of the true value (the feature lies on the far side of its tangent, and as the robot
+passes, the bearing to it turns in the robot's favour: docs/hj.md, "Static obstacles"). A
+stopped robot (a candidate of zero speed) keeps its distance for ever: its V_o is the distance
+less d/2.
+
+The rule (:func:`scene_margins`, then each layer's choice): a command that is not *clear* is
+overridden by a clear candidate of the layer's rule (where none is, the least bad).
+
+- A layer that can stop (the shield's ``stop`` rule, LR-CAM's deployed default): a moving
+  candidate is clear when its V_o is at least :data:`OBSTACLE_EPS`, a stop when it ends at
+  least d/2 from every obstacle. A stop is always clear, so no robot that starts clear ever
+  reaches an obstacle, and V_o lets it drive as close as one wall allows.
+- A layer that cannot stop (the ``turn`` rule, the HJ baselines): V_o of each feature on its
+  own is not enough where two features meet (in a concave corner the turn away from one wall
+  is the turn into the other; measured: robots trapped in the doorway's corners). There a
+  candidate is clear when one of the two circles the robot drives at a full turn from where it
+  ends keeps d/2 from every obstacle (the *circle test*: the clearance of the circle's centre
+  is at least rho + d/2, rho = v_max / w_max). That full turn is a candidate of every rule and
+  stays on the same circle, so the test holds on every later step: exact, in any room. Against
+  one wall it is the V_o test where the robot approaches the wall (both say
+  s - d/2 >= rho (1 - |sin phi|)), and stricter where it heads away.
+
+Open floor (no features) skips all of it when the program is traced.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from lrcam import obstacles
+from lrcam import reachability as hj
+from lrcam.angles import wrap_angle
+from lrcam.config import SimConfig
+from lrcam.dynamics import unicycle_step
+from lrcam.scenarios.base import EpisodeSpec
+
+# The margin on V_o [m]: the table's interpolation error (under 1 mm at the shipped grid) and
+# float32 rounding of poses metres from the origin, with room to spare.
+OBSTACLE_EPS = 0.01
+# The circle test's margin [m]: float32 rounding only (a full turn stays on its circle exactly).
+CIRCLE_EPS = 1e-3
+INF = jnp.float32(jnp.inf)
+
+
+@functools.lru_cache(maxsize=8)
+def _table(v_max: float, w_max: float, radius: float) -> hj.ObstacleTable:
+    with jax.ensure_compile_time_eval():  # a constant of the program, not a value of the trace
+        return hj.load_or_solve_obstacle((v_max, w_max), radius, progress=False)
+
+
+def obstacle_table(sim: SimConfig) -> hj.ObstacleTable:
+    """The obstacle value table of the simulator's profile and obstacle radius (shipped for
+    burger, else solved in seconds and cached); read once per process."""
+    p = sim.profile
+    return _table(p.v_max, p.w_max, sim.obstacle_radius)
+
+
+def has_obstacles(spec: EpisodeSpec) -> bool:
+    """Whether the batch holds any obstacle feature (a static shape: decided when traced)."""
+    return spec.obstacles.num_features > 0
+
+
+def scene_margins(sim: SimConfig, spec: EpisodeSpec, pose: Array, command: Array,
+                  circling: bool = False) -> Array:
+    """The margin [..., K] to the obstacles at the end of one period of each command
+    ``command`` [B, N, K, 2] (absolute v, w) from the robots' true poses ``pose`` [B, N, 3];
+    +inf without obstacles. A clear command has a margin >= 0. ``circling`` (layers that cannot
+    stop): the circle margin instead of V_o (module docstring)."""
+    if not has_obstacles(spec):
+        return jnp.full(command.shape[:-1], INF)
+    b, n, k = command.shape[:3]
+    ends = unicycle_step(jnp.broadcast_to(pose[..., None, :], (b, n, k, 3)), command[..., 0],
+                         command[..., 1], sim.dt)
+    flat = ends.reshape(b, n * k, 3)
+    if circling:
+        return _circle_margins(sim, spec, flat).reshape(b, n, k)
+    dist, near = obstacles.nearest_points(spec.obstacles, flat[..., :2])  # [B, NK, F]
+    to = near - flat[..., None, :2]
+    phi = wrap_angle(flat[..., None, 2] - jnp.arctan2(to[..., 1], to[..., 0]))
+    value = hj.obstacle_value(obstacle_table(sim), dist, phi)
+    stopped = (command[..., 0] <= 0).reshape(b, n * k)[..., None]
+    value = jnp.where(stopped, dist - sim.obstacle_radius, value)
+    return jnp.min(value, axis=-1).reshape(b, n, k) - OBSTACLE_EPS
+
+
+def _circle_margins(sim: SimConfig, spec: EpisodeSpec, ends: Array) -> Array:
+    """[B, M]: for poses ``ends`` [B, M, 3], how far the freer of the two full-turn circles
+    keeps from the obstacles beyond the obstacle radius: the clearance of the circle's centre
+    (rho to the left or right) less rho + d/2, less CIRCLE_EPS."""
+    rho = sim.profile.turning_radius_m
+    side = jnp.stack([-jnp.sin(ends[..., 2]), jnp.cos(ends[..., 2])], axis=-1) * rho
+    centres = jnp.concatenate([ends[..., :2] + side, ends[..., :2] - side], axis=1)
+    gap = obstacles.clearance(spec.obstacles, centres)  # [B, 2M]
+    m = ends.shape[1]
+    return jnp.maximum(gap[:, :m], gap[:, m:]) - rho - sim.obstacle_radius - CIRCLE_EPS
+
+
+def candidates(sim: SimConfig, commands: tuple[tuple[float, float], ...], command: Array
+               ) -> Array:
+    """A rule's ``commands`` (fractions of v_max, w_max) and ``command`` [B, N, 2] as absolute
+    commands [B, N, K + 1, 2], the given command last."""
+    c = jnp.asarray(commands, jnp.float32) * jnp.asarray(
+        [sim.profile.v_max, sim.profile.w_max], jnp.float32)
+    rule = jnp.broadcast_to(c, command.shape[:-1] + c.shape)
+    return jnp.concatenate([rule, command[..., None, :]], axis=-2)
+
+
+def can_stop(commands: tuple[tuple[float, float], ...]) -> bool:
+    """Whether a rule's commands hold a stop (the V_o test), else the circle test."""
+    return any(speed == 0 for speed, _ in commands)
+
+
+def clear_of(margin: Array) -> Array:
+    """Which candidates [..., K] are clear; where none is, the least bad ones."""
+    clear = margin >= 0
+    best = margin >= jnp.max(margin, axis=-1, keepdims=True) - 1e-6
+    return jnp.where(jnp.any(clear, axis=-1, keepdims=True), clear, best)
+
+
+def keep_clear(sim: SimConfig, spec: EpisodeSpec, pose: Array, command: Array,
+               overriding: Array, active: Array, score: Array,
+               commands: tuple[tuple[float, float], ...]) -> tuple[Array, Array]:
+    """A layer's last stage against the obstacles (the HJ baselines'): where an ``active``
+    robot's ``command`` [B, N, 2] is not clear, the clear candidate of ``commands`` with the
+    best ``score`` [B, N, K] (e.g. its one-step worst-case V against the most critical robot);
+    ``(command, overriding)`` unchanged elsewhere and on open floor."""
+    if not has_obstacles(spec):
+        return command, overriding
+    cand = candidates(sim, commands, command)
+    margin = scene_margins(sim, spec, pose, cand, circling=not can_stop(commands))
+    guard = (margin[..., -1] < 0) & active
+    clear = clear_of(margin[..., :-1])
+    pick = jnp.argmax(jnp.where(clear, score, -INF), axis=-1)
+    chosen = jnp.take_along_axis(cand, pick[..., None, None], axis=-2)[..., 0, :]
+    return jnp.where(guard[..., None], chosen, command), overriding | guard
