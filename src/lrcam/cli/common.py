@@ -111,7 +111,9 @@ def add_scenario_args(p: argparse.ArgumentParser, team_sizes: bool = False) -> N
     g = p.add_argument_group("scenario")
     g.add_argument("--scenario", default="difficult",
                    help="difficult, moderate, crossing (2 robots), random (a square), warehouse "
-                   "(a fleet on the lanes of a floor) or custom")
+                   "(a fleet on the lanes of a floor), custom; with walls: corridor, doorway "
+                   "(two rooms), pillars, clutter (random rectangles), shelves (the warehouse "
+                   "with its shelves)")
     g.add_argument("--scenario-file", nargs="+", metavar="FILE",
                    help="TOML layout for --scenario custom; evaluate also takes several files "
                    "or folders (searched recursively for *.toml): a fixed test suite")
@@ -120,7 +122,8 @@ def add_scenario_args(p: argparse.ArgumentParser, team_sizes: bool = False) -> N
                        help="comma-separated agent counts (3,4,5,6)")
     else:
         g.add_argument("--agents", type=positive_int, default=None,
-                       help="robots per episode (6; crossing: 2; random: 8)")
+                       help="robots per episode (the scenario's default: 6; crossing 2, "
+                       "random 8, warehouse 64, corridor, doorway and clutter 8, shelves 16)")
     g.add_argument("--radius", type=positive_float, help="difficult: circle radius r [m] (1.7)")
     g.add_argument("--preset", help="random: sparse (0.056 robots/m^2, the default) or dense "
                    "(0.22 robots/m^2)")
@@ -175,8 +178,7 @@ def scenario_config(args: argparse.Namespace, num_agents: int | None = None) -> 
     else:
         if args.scenario_file:
             raise CliError(f"--scenario-file is only for --scenario custom, not {name!r}")
-        default_n = {"crossing": 2, "random": 8, "warehouse": 64}.get(name, 6)
-        options["num_agents"] = default_n if agents is None else agents
+        options["num_agents"] = agents  # None: the scenario's own default
         for flag, scenes in _SCENE_OPTIONS.items():
             value = getattr(args, flag)
             if value is None:
@@ -194,8 +196,9 @@ def scenario_config(args: argparse.Namespace, num_agents: int | None = None) -> 
 # Options of one scenario only: the flag (its dest) and the scenario. The value keeps the
 # scenario config's field name.
 _SCENE_OPTIONS = {"radius": ("difficult",), "preset": ("random",),
-                  "density": ("random", "warehouse"), "side": ("random",),
-                  "heading": ("random",), "controllers": ("random",), "lanes": ("warehouse",)}
+                  "density": ("random", "warehouse", "shelves"), "side": ("random", "clutter"),
+                  "heading": ("random",), "controllers": ("random",),
+                  "lanes": ("warehouse", "shelves")}
 
 
 def check_custom(args: argparse.Namespace) -> None:

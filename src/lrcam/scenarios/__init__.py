@@ -1,5 +1,6 @@
 """Scenarios: one module each (``difficult``, ``moderate``, ``crossing``, ``random``,
-``warehouse``, ``custom``) with the same hooks.
+``warehouse``, ``custom``; indoors, with walls: ``corridor`` and ``doorway`` (both
+:mod:`~lrcam.scenarios.rooms`), ``pillars``, ``clutter``, ``shelves``) with the same hooks.
 
 A new scenario is one new module with a frozen config dataclass (deriving
 :class:`~lrcam.scenarios.base.ScenarioConfig`), ``validate(cfg, sim)`` and
@@ -16,7 +17,18 @@ import jax
 from jax import Array
 
 from lrcam.config import SimConfig
-from lrcam.scenarios import crossing, custom, difficult, moderate, random, warehouse
+from lrcam.scenarios import (
+    clutter,
+    crossing,
+    custom,
+    difficult,
+    moderate,
+    pillars,
+    random,
+    rooms,
+    shelves,
+    warehouse,
+)
 from lrcam.scenarios.base import (
     EpisodeSpec,
     ScenarioConfig,
@@ -36,6 +48,11 @@ SCENARIOS: dict[str, tuple[type[ScenarioConfig], ModuleType]] = {
     "random": (random.RandomConfig, random),
     "warehouse": (warehouse.WarehouseConfig, warehouse),
     "custom": (custom.CustomConfig, custom),
+    "corridor": (rooms.CorridorConfig, rooms),
+    "doorway": (rooms.DoorwayConfig, rooms),
+    "pillars": (pillars.PillarsConfig, pillars),
+    "clutter": (clutter.ClutterConfig, clutter),
+    "shelves": (shelves.ShelvesConfig, shelves),
 }
 
 

@@ -128,12 +128,13 @@ class ScenarioConfig:
 
 
 def place_apart(cand: Array, min_sep: float, avoid: Array | None = None,
-                min_avoid: float | Array = 0.0, blocked: Array | None = None
-                ) -> tuple[Array, Array]:
+                min_avoid: float | Array = 0.0, blocked: Array | None = None,
+                allowed: Array | None = None) -> tuple[Array, Array]:
     """Per robot slot k in turn, the first of its M candidates ``cand[:, k]`` that is >= min_sep
     from the points picked for the slots before it, >= min_avoid from ``avoid[b, k]`` (e.g. its
     own start) and >= min_sep from every point ``j`` with ``blocked[b, j]`` set (then ``avoid``
     holds those points too: e.g. the starts of frozen robots, which a goal must not sit on).
+    ``allowed`` [B, N, M]: which candidates may be taken at all (e.g. clear of the obstacles).
     One ``lax.scan`` over slots, every episode and candidate at once.
     cand [B, N, M, 2] -> (points [B, N, 2], ok [B]: every slot found a candidate)."""
     b, n, m, _ = cand.shape
@@ -144,6 +145,8 @@ def place_apart(cand: Array, min_sep: float, avoid: Array | None = None,
         gap = jnp.linalg.norm(c[:, :, None, :] - placed[:, None, :, :], axis=-1)  # [B, M, N]
         earlier = jnp.arange(n) < k
         good = jnp.all((gap >= min_sep) | ~earlier, axis=-1)
+        if allowed is not None:
+            good &= allowed[:, k]
         if avoid is not None:
             good &= jnp.linalg.norm(c - avoid[:, k][:, None, :], axis=-1) >= min_avoid
             if blocked is not None:

@@ -1,6 +1,6 @@
 """The *warehouse* scenario: a fleet on the aisles of a warehouse floor, path-following robots
-on a grid of lanes (the traffic of a sortation or goods-to-person floor; the shelves between the
-lanes are not obstacles yet, only the traffic pattern is).
+on a grid of lanes (the traffic of a sortation or goods-to-person floor; the open floor: the
+``shelves`` scenario puts the shelves between the lanes).
 
 The floor is a square of side L = sqrt(N / density) with ``lanes`` east-west lanes and as many
 north-south cross-aisles, evenly spaced and ``L / lanes`` apart. Every robot starts on an
@@ -81,7 +81,7 @@ def _lane_points(key: Array, shape: tuple[int, ...], side: float, lanes: int) ->
     return jnp.stack([x, (lane + 0.5) * side / lanes], axis=-1)
 
 
-def _sample_geometry(key: Array, n: int, d: float, side: float, lanes: int, travel: float,
+def sample_geometry(key: Array, n: int, d: float, side: float, lanes: int, travel: float,
                      frozen: Array) -> tuple[Array, Array, Array, Array]:
     """(start [B, N, 3], goal [B, N, 2], waypoints [B, N, 3, 2], ok [B])."""
     k_s, k_g, k_a = jax.random.split(key, 3)
@@ -110,7 +110,7 @@ def sample(key: Array, cfg: WarehouseConfig, sim: SimConfig, num_envs: int) -> E
     seed = int(jax.random.randint(k_frozen, (), 0, 2**31 - 1))
     frozen = jnp.asarray(random_frozen(np.random.default_rng(seed), num_envs, n, cfg.num_frozen))
     start, goal, waypoints = redraw_failures(
-        lambda k: _sample_geometry(k, n, sim.danger_radius, side, lanes, travel, frozen),
+        lambda k: sample_geometry(k, n, sim.danger_radius, side, lanes, travel, frozen),
         k_place, f"{n} robots on {lanes} lanes of a {side:.1f} m floor",
         "lower the density or add lanes")
     controller = jnp.full((num_envs, n), controller_id("path"), jnp.int32)
