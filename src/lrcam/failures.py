@@ -15,6 +15,12 @@ Per failed robot the record gives:
   checks) and its ``type`` just before the contact: ``travelling``, ``parked`` (reached its goal
   and stayed), ``frozen``, ``collided`` (a wreck of an earlier collision), or ``not filtered``
   (travelling without the safety layer in a mixed team: the spec's ``filtered`` is False);
+  where the collision was with a static obstacle of the scene (its centre within the obstacle
+  radius d/2 of one: ``EpisodeStats.hit_obstacle``), a partner of ``type`` ``obstacle``
+  (``robot`` null) naming the nearest feature: ``feature`` (``wall segment``, a wall piece or a
+  polygon's edge, or ``pillar``), its ``index`` among the scene's segments or pillars
+  (:func:`lrcam.obstacles.real`), its ``geometry`` (x0, y0, x1, y1 or x, y, r), the
+  ``nearest_point`` on it and the ``distance_m`` of the robot's centre from it;
 - ``min_value_last_1s``: the smallest pairwise HJ safety value min_j V_ij over the last second
   of decisions before the failure (the shipped table, on true poses; the policy saw noisy ones,
   0.01 m and 0.01 rad off), ``value_at_last_decision``, and the same against the partner;
@@ -41,6 +47,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from lrcam import obstacles
 from lrcam import reachability as hj
 from lrcam.angles import wrap_angle
 from lrcam.config import SimConfig
@@ -100,9 +107,10 @@ class FailureRecorder:
         if not len(rows):
             return
         spec, state, traj, pos = self._rerun(batch, rows)
+        hit = np.asarray(state.stats.hit_obstacle)
         for row, p in zip(rows, pos, strict=True):
             reproduced = _same_outcome(batch.state, np.array([row]), state, np.array([p]))
-            self._write(batch, int(row), spec, traj, int(p), reproduced)
+            self._write(batch, int(row), spec, traj, int(p), reproduced, hit[p])
 
     def _rerun(self, batch: EvaluatedBatch, rows: np.ndarray
                ) -> tuple[EpisodeSpec, EnvState, Trajectory, np.ndarray]:
@@ -120,7 +128,7 @@ class FailureRecorder:
         return sub, state, traj, pos
 
     def _write(self, batch: EvaluatedBatch, row: int, spec: EpisodeSpec, traj: Trajectory, e: int,
-               reproduced: bool) -> None:
+               reproduced: bool, hit_obstacle: np.ndarray | None = None) -> None:
         from lrcam import plotting
 
         k = len(self.records)
@@ -135,7 +143,7 @@ class FailureRecorder:
             "time_limit_s": float(np.asarray(spec.time_limit)[e]),
             "reproduced": reproduced,
             "figure": f"{stem}.png",
-            "failures": self._describe(spec, traj, e),
+            "failures": self._describe(spec, traj, e, hit_obstacle),
         }
         self.out.mkdir(parents=True, exist_ok=True)
         where = f"{label['file']} trial {label['trial']}" if label else f"episode {row}"
@@ -155,7 +163,11 @@ class FailureRecorder:
         present = np.asarray(spec.present)[e]
         return None if flags[present].all() else flags
 
-    def _describe(self, spec: EpisodeSpec, traj: Trajectory, e: int) -> list[dict[str, Any]]:
+    def _describe(self, spec: EpisodeSpec, traj: Trajectory, e: int,
+                  hit_obstacle: np.ndarray | None = None) -> list[dict[str, Any]]:
+        """One record per failed robot of episode e; ``hit_obstacle`` [N]: whose collision was
+        with a static obstacle (the rerun's ``EpisodeStats.hit_obstacle``; None: from the
+        recorded poses, as the simulator checks)."""
         sim = self.sim
         pose = np.asarray(traj.pose[:, e], np.float64)  # [T+1, N, 3]
         status = np.asarray(traj.status[:, e])  # [T+1, N]
@@ -195,6 +207,10 @@ class FailureRecorder:
             if final[i] == COLLIDED:
                 rec["partners"] = self._partners(pose, status, over, values[:, row], filtered, i,
                                                  k, lo)
+                wall = obstacle_partner(spec, e, pose[k, i, :2], sim.obstacle_radius,
+                                        None if hit_obstacle is None else bool(hit_obstacle[i]))
+                if wall is not None:
+                    rec["partners"].append(wall)
             else:
                 rec["distance_to_goal_m"] = _num(
                     np.linalg.norm(pose[k, i, :2] - np.asarray(spec.goal[e, i], np.float64)))
@@ -264,6 +280,34 @@ class FailureRecorder:
                 for r in gated)
         write_json(self.out / "summary.json", summary)
         return summary
+
+
+def obstacle_partner(spec: EpisodeSpec, e: int, xy: np.ndarray, radius: float,
+                     hit: bool | None = None) -> dict[str, Any] | None:
+    """The ``obstacle`` partner of a robot of episode e that collided at ``xy`` (module
+    docstring), or None where its collision was not with an obstacle: ``hit`` says whether
+    it was (None: its centre within ``radius`` of a feature, the simulator's check)."""
+    seg, circ = obstacles.real(spec.obstacles, e)
+    if not len(seg) + len(circ) or hit is False:
+        return None
+    obs = obstacles.Obstacles(jnp.asarray(seg[None], jnp.float32),
+                              jnp.asarray(circ[None], jnp.float32))
+    p = jnp.asarray(np.asarray(xy, np.float32)[None, None])
+    dist, nearest = (np.asarray(a, np.float64)[0, 0] for a in obstacles.nearest_points(obs, p))
+    f = int(np.argmin(dist))
+    if hit is None and not dist[f] < radius:
+        return None
+    pillar = f >= len(seg)
+    geometry = circ[f - len(seg)] if pillar else seg[f]
+    return {
+        "robot": None,
+        "type": "obstacle",
+        "feature": "pillar" if pillar else "wall segment",
+        "index": f - len(seg) if pillar else f,
+        "geometry": [_num(v) for v in np.asarray(geometry, np.float64)],
+        "nearest_point": [_num(v) for v in nearest[f]],
+        "distance_m": _num(dist[f]),
+    }
 
 
 def _gate(v_i: np.ndarray, over_i: np.ndarray, gate: float, lo: int, k: int, dt: float

@@ -143,4 +143,4 @@ def check_step(step_m: float, radius_m: float) -> None:
     if not step_m < radius_m:
         raise ValueError(f"a robot moves {step_m:.3g} m per control period, not less than the "
                          f"obstacle radius {radius_m:.3g} m: it could pass through a wall "
-                         f"(shorten --dt)")
+                         f"(take a shorter control period, SimConfig.dt)")

@@ -1,6 +1,8 @@
 """Figures: trajectories as in the paper's Fig. 4/5 (one colour per robot, opacity growing with
-time, start and goal marked, yellow dots where a robot did not follow its default controller),
-and an animated GIF of the same episode."""
+time, start and goal marked, yellow dots where a robot did not follow its default controller,
+each robot's number at both ends of its path, the scene's obstacles, the legend beside the axes),
+an animated GIF of the same episode (:mod:`lrcam.animation`), and the bar charts, heat map and
+curves of evaluations, training and benchmarks."""
 
 from __future__ import annotations
 
@@ -12,47 +14,74 @@ matplotlib.use("Agg")  # files only; never needs a display
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
-from matplotlib.colors import to_rgba  # noqa: E402
-from matplotlib.patches import Circle  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.ticker import FormatStrFormatter, LogLocator  # noqa: E402
 
+from lrcam.animation import animate_trajectories  # noqa: E402
 from lrcam.config import SimConfig  # noqa: E402
+from lrcam.drawing import (  # noqa: E402
+    FROZEN_COLOUR,
+    OVERRIDE_COLOUR,
+    colours,
+    discs,
+    draw_obstacles,
+    episode_arrays,
+    figure_size,
+    legend_outside,
+    number_size,
+    numbered,
+    obstacle_handles,
+    robot_number,
+    scene_limits,
+    setup_axes,
+)
 from lrcam.env import ABSENT, COLLIDED, FROZEN  # noqa: E402
-from lrcam.episodes import Trajectory
+from lrcam.episodes import Trajectory  # noqa: E402
 from lrcam.io import atomic_write, read_jsonl  # noqa: E402
 from lrcam.scenarios.base import EpisodeSpec  # noqa: E402
 
-OVERRIDE_COLOUR = "gold"
+__all__ = ["OVERRIDE_COLOUR", "animate_trajectories", "plot_cost_curve", "plot_grouped_bars",
+           "plot_heat_map", "plot_metric_bars", "plot_sweep", "plot_training",
+           "plot_trajectories", "trajectory_figure"]
 
 
-def _colours(n: int) -> list[tuple[float, float, float, float]]:
-    cmap = plt.get_cmap("tab10" if n <= 10 else "tab20")
-    return [to_rgba(cmap(i % cmap.N)) for i in range(n)]
-
-
-def _episode_arrays(traj: Trajectory, episode: int) -> tuple[np.ndarray, ...]:
-    pose = np.asarray(traj.pose[:, episode])  # [T+1, N, 3]
-    over = np.asarray(traj.overriding[:, episode])  # [T, N]
-    status = np.asarray(traj.status[:, episode])  # [T+1, N]
-    # Drop the idle tail once every robot has finished.
-    moving = np.any(np.abs(np.diff(pose[..., :2], axis=0)).sum(-1) > 0, axis=1)
-    last = int(np.flatnonzero(moving)[-1]) + 2 if moving.any() else 1
-    return pose[:last], over[: last - 1], status[:last]
-
-
-def _setup_axes(ax: plt.Axes, spec: EpisodeSpec, episode: int, pose: np.ndarray) -> None:
-    present = np.asarray(spec.present[episode])
-    goals = np.asarray(spec.goal[episode])[present]
-    pts = np.concatenate([pose[:, present, :2].reshape(-1, 2), goals])
-    lo, hi = pts.min(0) - 0.4, pts.max(0) + 0.4
-    ax.set_xlim(lo[0], hi[0])
-    ax.set_ylim(lo[1], hi[1])
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.grid(alpha=0.25)
+def trajectory_figure(
+    sim: SimConfig,
+    spec: EpisodeSpec,
+    traj: Trajectory,
+    episode: int = 0,
+    title: str | None = None,
+) -> Figure:
+    """One episode of a recorded rollout as a figure (the caller saves and closes it): each
+    robot's path in its colour, start and goal marked, its number at both ends of its path,
+    the obstacles with their d/2 band (:mod:`lrcam.drawing`), the legend beside the axes."""
+    pose, over, status = episode_arrays(traj, episode)
+    n = pose.shape[1]
+    cols = np.asarray(colours(n))
+    lo, hi = scene_limits(spec, episode, pose, sim.obstacle_radius)
+    fig, ax = plt.subplots(figsize=figure_size(lo, hi, 6.4, 2.4, 120), dpi=120)
+    setup_axes(ax, lo, hi)
+    draw_obstacles(ax, spec, episode, sim.obstacle_radius)
+    present = status[0] != ABSENT
+    frozen = np.flatnonzero(present & (status[0] == FROZEN))
+    moving = np.flatnonzero(present & (status[0] != FROZEN))
+    r = sim.danger_radius / 2
+    discs(ax, pose[0, frozen, :2], r, facecolors=FROZEN_COLOUR, alpha=0.6, zorder=4)
+    _paths(ax, pose[:, moving, :2], cols[moving])
+    _markers(ax, spec, episode, pose, over, status, cols, moving)
+    discs(ax, pose[-1, moving, :2], r, facecolors="none", edgecolors=cols[moving],
+          linewidths=0.8, zorder=4)
+    size = number_size(len(frozen) + len(moving))
+    for i in np.flatnonzero(numbered(status)):
+        c = FROZEN_COLOUR if status[0, i] == FROZEN else cols[i]
+        robot_number(ax, int(i), pose[0, i, :2], c, f"robot-{i}-start", size)
+        if np.any(pose[-1, i, :2] != pose[0, i, :2]):
+            robot_number(ax, int(i), pose[-1, i, :2], c, f"robot-{i}-end", size)
+    ax.set_title(title or f"{n} robots, {(pose.shape[0] - 1) * sim.dt:.1f} s")
+    legend_outside(ax, _figure_handles(spec, episode, bool(len(frozen))))
+    fig.tight_layout()
+    return fig
 
 
 def plot_trajectories(
@@ -63,131 +92,60 @@ def plot_trajectories(
     episode: int = 0,
     title: str | None = None,
 ) -> None:
-    """Draw one episode of a recorded rollout to a PNG."""
-    pose, over, status = _episode_arrays(traj, episode)
-    n = pose.shape[1]
-    colours = _colours(n)
-    fig, ax = plt.subplots(figsize=(6.4, 6.4), dpi=120)
-    _setup_axes(ax, spec, episode, pose)
-    t = pose.shape[0]
-    alpha = np.linspace(0.15, 1.0, max(t - 1, 1))
-    for i in range(n):
-        if status[0, i] == ABSENT:
-            continue
-        c = colours[i]
-        xy = pose[:, i, :2]
-        if status[0, i] == FROZEN:
-            ax.add_patch(
-                Circle(
-                    (float(xy[0, 0]), float(xy[0, 1])),
-                    sim.danger_radius / 2,
-                    color="0.4",
-                    alpha=0.6,
-                )
-            )
-            ax.annotate(
-                f"{i}",
-                (float(xy[0, 0]), float(xy[0, 1])),
-                ha="center",
-                va="center",
-                fontsize=7,
-                color="w",
-            )
-            continue
-        segs = np.stack([xy[:-1], xy[1:]], axis=1)
-        rgba = np.tile(c, (len(segs), 1))
-        rgba[:, 3] = alpha[: len(segs)]
-        # Wide, faint band = the robot's footprint ("tube"), thin line = its centre.
-        ax.add_collection(LineCollection(list(segs), colors=rgba * [1, 1, 1, 0.35], linewidths=9))
-        ax.add_collection(LineCollection(list(segs), colors=rgba, linewidths=1.6))
-        ov = np.flatnonzero(over[:, i])
-        if ov.size:
-            ax.scatter(xy[ov + 1, 0], xy[ov + 1, 1], s=6, c=OVERRIDE_COLOUR, zorder=4, lw=0)
-        ax.scatter(
-            xy[0, 0],
-            xy[0, 1],
-            marker="o",
-            s=60,
-            facecolors="none",
-            edgecolors=[c],
-            lw=1.5,
-            zorder=5,
-        )
-        g = np.asarray(spec.goal[episode, i])
-        ax.scatter(g[0], g[1], marker="*", s=110, c=[c], zorder=5)
-        if status[-1, i] == COLLIDED:
-            ax.scatter(xy[-1, 0], xy[-1, 1], marker="x", s=70, c="red", zorder=6, lw=2)
-        ax.add_patch(
-            Circle(
-                (float(xy[-1, 0]), float(xy[-1, 1])),
-                sim.danger_radius / 2,
-                fill=False,
-                ec=c,
-                lw=0.8,
-            )
-        )
+    """Draw one episode of a recorded rollout to a PNG (:func:`trajectory_figure`)."""
+    fig = trajectory_figure(sim, spec, traj, episode, title)
+    try:
+        atomic_write(path, lambda p: fig.savefig(p, format="png"))
+    finally:
+        plt.close(fig)
+
+
+def _paths(ax: plt.Axes, xy: np.ndarray, cols: np.ndarray) -> None:
+    """The moving robots' paths ``xy`` [T, M, 2], opacity growing with time: a wide, faint band
+    (the robot's footprint, its "tube") and a thin line (its centre)."""
+    t, m = xy.shape[:2]
+    if t < 2 or not m:
+        return
+    segs = np.stack([xy[:-1], xy[1:]], axis=2).transpose(1, 0, 2, 3).reshape(-1, 2, 2)
+    rgba = np.repeat(cols, t - 1, axis=0)
+    rgba[:, 3] = np.tile(np.linspace(0.15, 1.0, t - 1), m)
+    ax.add_collection(LineCollection(list(segs), colors=rgba * [1, 1, 1, 0.35], linewidths=9))
+    ax.add_collection(LineCollection(list(segs), colors=rgba, linewidths=1.6))
+
+
+def _markers(ax: plt.Axes, spec: EpisodeSpec, episode: int, pose: np.ndarray, over: np.ndarray,
+             status: np.ndarray, cols: np.ndarray, moving: np.ndarray) -> None:
+    """Overrides (gold dots), starts (rings), goals (stars) and collisions (red crosses) of the
+    moving robots."""
+    steps, who = np.nonzero(over[:, moving])
+    if steps.size:
+        xy = pose[steps + 1, moving[who], :2]
+        ax.scatter(xy[:, 0], xy[:, 1], s=6, c=OVERRIDE_COLOUR, zorder=4, lw=0)
+    if not len(moving):
+        return
+    ax.scatter(pose[0, moving, 0], pose[0, moving, 1], marker="o", s=60, facecolors="none",
+               edgecolors=cols[moving], lw=1.5, zorder=5)
+    g = np.asarray(spec.goal[episode])[moving]
+    ax.scatter(g[:, 0], g[:, 1], marker="*", s=110, c=cols[moving], zorder=5)
+    hit = moving[status[-1, moving] == COLLIDED]
+    if hit.size:
+        ax.scatter(pose[-1, hit, 0], pose[-1, hit, 1], marker="x", s=70, c="red", zorder=6, lw=2)
+
+
+def _figure_handles(spec: EpisodeSpec, episode: int, frozen: bool) -> list:
     handles = [
         plt.Line2D([], [], marker="o", ls="", mfc="none", mec="k", label="start"),
         plt.Line2D([], [], marker="*", ls="", c="k", ms=10, label="goal"),
-        plt.Line2D([], [], marker="o", ls="", c=OVERRIDE_COLOUR, ms=4, label="overridden"),
+        plt.Line2D([], [], marker="o", ls="", mfc="none", mec="k", ms=11,
+                   label="end (disc of d/2)"),
+        plt.Line2D([], [], marker="$0$", ls="", c="k", ms=7, label="robot number"),
+        plt.Line2D([], [], marker="o", ls="", c=OVERRIDE_COLOUR, ms=4, label="overriding"),
         plt.Line2D([], [], marker="x", ls="", c="red", ms=7, mew=2, label="collision"),
     ]
-    ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.8)
-    ax.set_title(title or f"{n} robots, {(t - 1) * sim.dt:.1f} s")
-    fig.tight_layout()
-    atomic_write(path, lambda p: fig.savefig(p, format="png"))
-    plt.close(fig)
-
-
-def animate_trajectories(
-    sim: SimConfig,
-    spec: EpisodeSpec,
-    traj: Trajectory,
-    path: str | Path,
-    episode: int = 0,
-    fps: int = 20,
-    max_frames: int = 200,
-) -> None:
-    """An animated GIF of one episode (robots as discs of radius d/2, trails behind them)."""
-    pose, over, status = _episode_arrays(traj, episode)
-    t, n = pose.shape[:2]
-    colours = _colours(n)
-    frames = np.unique(np.linspace(0, t - 1, min(t, max_frames)).astype(int))
-    fig, ax = plt.subplots(figsize=(5, 5), dpi=80)
-    _setup_axes(ax, spec, episode, pose)
-    shown = [i for i in range(n) if status[0, i] != ABSENT]
-    for i in shown:
-        g = np.asarray(spec.goal[episode, i])
-        ax.scatter(g[0], g[1], marker="*", s=80, c=[colours[i]])
-    trails = {i: ax.plot([], [], c=colours[i], lw=1.2)[0] for i in shown}
-    discs = {
-        i: Circle(
-            (float(pose[0, i, 0]), float(pose[0, i, 1])),
-            sim.danger_radius / 2,
-            color=colours[i],
-            alpha=0.7,
-        )
-        for i in shown
-    }
-    for disc in discs.values():
-        ax.add_patch(disc)
-    label = ax.set_title("")
-
-    def draw(k: int) -> list:
-        for i in shown:
-            trails[i].set_data(pose[: k + 1, i, 0], pose[: k + 1, i, 1])
-            discs[i].center = tuple(pose[k, i, :2])
-            overridden = k > 0 and over[k - 1, i]
-            discs[i].set_edgecolor(OVERRIDE_COLOUR if overridden else colours[i])
-            discs[i].set_linewidth(3 if overridden else 0.5)
-            if status[k, i] == COLLIDED:
-                discs[i].set_facecolor("red")
-        label.set_text(f"t = {k * sim.dt:.1f} s")
-        return [*trails.values(), *discs.values(), label]
-
-    anim = FuncAnimation(fig, draw, frames=frames, blit=False)
-    atomic_write(path, lambda p: anim.save(p, writer=PillowWriter(fps=fps)))
-    plt.close(fig)
+    if frozen:
+        handles.append(plt.Line2D([], [], marker="o", ls="", c=FROZEN_COLOUR, alpha=0.6, ms=10,
+                                  label="frozen robot"))
+    return handles + obstacle_handles(spec, episode)
 
 
 def plot_metric_bars(
@@ -256,7 +214,7 @@ def plot_grouped_bars(
     width_in = min(13.0, max(6.4, 0.34 * n_bars + 0.5 * len(groups) + 2.8))
     fig, ax = plt.subplots(figsize=(width_in, 4.6), dpi=120)
     width = 0.8 / max(len(names), 1)
-    colours = _colours(len(names))
+    cols = colours(len(names))
     tops = []
     for k, name in enumerate(names):
         cells = series[name]
@@ -264,7 +222,7 @@ def plot_grouped_bars(
         std_arr = np.array([0.0 if s is None else s for _, s in cells], float)
         x = np.arange(len(groups)) + (k - (len(names) - 1) / 2) * width
         ax.bar(x, np.nan_to_num(mean_arr), width * 0.92, yerr=std_arr, capsize=2.5,
-               label=name, color=colours[k], error_kw={"lw": 0.9})
+               label=name, color=cols[k], error_kw={"lw": 0.9})
         top = np.where(np.isfinite(mean_arr), np.nan_to_num(mean_arr) + std_arr, 0.0)
         tops.extend(top.tolist())
         for xi, m, t in zip(x, mean_arr, top, strict=True):

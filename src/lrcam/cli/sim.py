@@ -35,6 +35,9 @@ def register(sub: Any) -> None:
     add_policy_args(p)
     p.add_argument("--plot", help="write the trajectories to this PNG")
     p.add_argument("--gif", help="write an animation to this GIF")
+    p.add_argument("--gif-speed", type=_gif_speed, default=None, metavar="X",
+                   help="playback speed of --gif, X times real time (default: 2, faster where "
+                   "an episode is longer than 20 s: a GIF holds at most 200 frames)")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("evaluate", help="success, collisions, restrictiveness over trials")
@@ -81,6 +84,15 @@ def add_policy_args(p: argparse.ArgumentParser) -> None:
         else:
             kwargs["type"] = _reader(o.spec.read)
         g.add_argument(flag(o.name), **kwargs)
+
+
+def _gif_speed(text: str) -> float:
+    """--gif-speed: a playback speed (x real time) within lrcam.animation's bounds."""
+    from lrcam.animation import check_speed
+    from lrcam.checks import read_number
+    from lrcam.cli.common import argument
+
+    return argument(lambda t: check_speed(read_number(t)), text)
 
 
 def _reader(read: Any) -> Any:
@@ -139,6 +151,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     check_output(args.plot, "--plot", ".png")
     check_output(args.gif, "--gif", ".gif")
+    if args.gif_speed is not None and args.gif is None:
+        raise CliError("--gif-speed applies only with --gif FILE")
     _check_agents(args.agents)
     sim = sim_config(args)
     cfg = scenario_config(args)
@@ -159,13 +173,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.plot or args.gif:
         from lrcam import plotting
 
-        title = f"{args.scenario}, {spec.num_agents} robots, seed {args.seed}, {args.policy}"
+        scene = f"{args.scenario}, {spec.num_agents} robots, seed {args.seed}"
         if args.plot:
-            plotting.plot_trajectories(sim, spec, traj, args.plot, title=title)
+            plotting.plot_trajectories(sim, spec, traj, args.plot, title=f"{scene}, {args.policy}")
             print(f"wrote {args.plot}")
         if args.gif:
-            plotting.animate_trajectories(sim, spec, traj, args.gif)
-            print(f"wrote {args.gif}")
+            plan = plotting.animate_trajectories(sim, spec, traj, args.gif, speed=args.gif_speed,
+                                                 policy=args.policy, title=scene)
+            print(f"wrote {args.gif} ({len(plan.frames)} frames, {plan.explain(sim.dt)})")
     return 0
 
 
