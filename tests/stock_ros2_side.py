@@ -8,7 +8,9 @@ in the graph and to use its parameters and services), ``groups`` {name: [[x, y, 
 (robots ``<name><i>``; a name ending in ``_off`` is driven straight on ``cmd_vel``, bypassing the
 node), ``stuck`` [[x, y, yaw], ...] (robots ``t<i>`` whose odometry stands still),
 ``faults`` {ns: [x, y, yaw]} (``f0`` goes silent, ``f1`` sends NaN positions), ``v``,
-``stamped`` (the node's commands are TwistStamped), ``trial_s``.
+``stamped`` (the node's commands are TwistStamped), ``trial_s``, and optionally ``map``
+{"origin": [x, y], "resolution": r, "width": w, "height": h, "occupied": [[row, col], ...]}:
+an OccupancyGrid published once on /map, transient local, as Nav2's map_server does.
 """
 
 from __future__ import annotations
@@ -23,13 +25,13 @@ import time
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist, TwistStamped
-from nav_msgs.msg import Odometry
+from nav_msgs.msg import OccupancyGrid, Odometry
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 from std_srvs.srv import SetBool
 from visualization_msgs.msg import MarkerArray
@@ -123,6 +125,11 @@ class Side(Node):
                                      lambda m, ns=ns: self.status.__setitem__(ns, m.data),
                                      RELIABLE)
         self.create_timer(STEP_S, self.step)
+        if "map" in spec:
+            latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            self.map_pub = self.create_publisher(OccupancyGrid, "/map", latched)
+            self.map_pub.publish(occupancy(spec["map"]))
 
     def keep(self, key: str, msg) -> None:
         with self.lock:
@@ -224,6 +231,20 @@ def operator(side: Side, out: dict) -> None:
         got.values[0].string_value
 
 
+def occupancy(spec: dict) -> OccupancyGrid:
+    msg = OccupancyGrid()
+    msg.header.frame_id = "map"
+    msg.info.resolution = float(spec["resolution"])
+    msg.info.width, msg.info.height = int(spec["width"]), int(spec["height"])
+    msg.info.origin.position.x, msg.info.origin.position.y = map(float, spec["origin"])
+    msg.info.origin.orientation.w = 1.0
+    data = [0] * (msg.info.width * msg.info.height)
+    for row, col in spec["occupied"]:
+        data[row * msg.info.width + col] = 100
+    msg.data = data
+    return msg
+
+
 def report_views(side: Side, out: dict) -> None:
     with side.lock:
         markers = side.latest.get("markers")
@@ -271,6 +292,9 @@ def main() -> int:
     out["groups"] = {g: closest(side, [f"{g}{i}" for i in range(len(p))], t0, t1)
                      for g, p in spec["groups"].items()}
     out["faults"] = {ns: [side.status.get(ns), side.robots[ns].cmd] for ns in spec["faults"]}
+    with side.lock:  # how far each robot got in x (a wall across its way: how close it came)
+        out["max_x"] = {ns: max(p[1] for p in r.track) for ns, r in side.robots.items()
+                        if r.track}
     with side.lock:
         out["state_after_trial"] = side.states[-1] if side.states else None
         out["steps"] = len([p for p in side.robots["head_off0"].track if t0 <= p[0] <= t1])

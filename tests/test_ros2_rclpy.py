@@ -40,12 +40,25 @@ def _spec(offset: float, graph: bool) -> dict:
         return [[x + dx, y, th] for x, y, th in poses]
 
     head = [[-R, 0.0, 0.0], [R, 0.02, math.pi]]
-    return {"graph": graph, "v": V, "stamped": True, "trial_s": 11.0,
-            "groups": {"head": at(head, offset), "head_off": at(head, offset + 20),
-                       "circle": at(CIRCLE, offset + 40)},
+    groups = {"head": at(head, offset), "head_off": at(head, offset + 20),
+              "circle": at(CIRCLE, offset + 40)}
+    extra = {}
+    if graph:  # the rclpy backend reads /map: a robot driving at a wall of the map
+        groups["wall"] = [[offset + WALL_X - 1.2, 0.0, 0.0]]
+        cell = 0.05  # a wall 2 cells thick from y = -1 to 1 at x = WALL_X (map origin -1, -1)
+        col = round((offset + WALL_X + 1.0) / cell)
+        extra["map"] = {"origin": [-1.0, -1.0], "resolution": cell,
+                        "width": col + 4, "height": 41,
+                        "occupied": [[r, c] for r in range(41) for c in (col, col + 1)]}
+    return {"graph": graph, "v": V, "stamped": True, "trial_s": 11.0, **extra,
+            "groups": groups,
             # Standing face to face, closer than the layer lets them come: overridden for ever.
             "stuck": at([[-0.3, 0.0, 0.0], [0.3, 0.0, math.pi]], offset + 60),
             "faults": {"f0": [offset + 80, 0.0, 0.0], "f1": [offset + 85, 0.0, 0.0]}}
+
+
+# Where the map's wall stands (beyond the other groups, which are 20 m apart).
+WALL_X = 100.0
 
 
 def _run(tmp: Path, backend: str, spec: dict, domain: int) -> tuple[dict, str]:
@@ -186,3 +199,14 @@ def test_cyclone_backend_state_topic_reaches_rclpy(stock):
     out, log = stock["cyclone"]
     assert out["state"] is not None and {r["robot"] for r in out["state"]["robots"]} >= {"t0"}
     assert "least separation" in log
+
+
+def test_the_map_on_slash_map_keeps_a_robot_off_its_wall(stock):
+    """A stock map_server-style /map (transient local, published before the node looks):
+    the robot that drives at the map's wall is kept d/2 off it, and the log says the map."""
+    out, log = stock["rclpy"]
+    assert "map on /map: " in log and "wall segments" in log
+    wall_face = WALL_X  # the wall's west face (cells from x = WALL_X on)
+    reach = out["max_x"]["wall0"]
+    assert reach <= wall_face - 0.15 + 0.02, reach
+    assert reach > wall_face - 1.2 + 0.5  # it drove towards the wall: the test is real

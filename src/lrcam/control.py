@@ -10,7 +10,9 @@ This is what a robot integration (the ROS node, or your own loop) calls::
 ``default_commands`` [N, 2] the (v, w) each robot's own controller wants. It returns the
 commands to send, who was overridden, and each robot's smallest pairwise safety value. Robots
 marked inactive (stale or broken odometry) get a zero command and stay in the picture as static
-obstacles at their last pose. Measured poses are used as they are: no simulated noise. After a
+obstacles at their last pose. Static obstacles (walls, a map: :meth:`ControlStep.set_obstacles`)
+are kept clear of as in simulation (:mod:`lrcam.shield.scene`). Measured poses are used as
+they are: no simulated noise. After a
 call, ``step.neighbour`` [N] names each robot's most critical neighbour (the j of its smallest
 V_ij; -1 when there is no other robot), the partner its safety value belongs to.
 """
@@ -29,6 +31,9 @@ from lrcam import reachability as hj
 from lrcam.checks import positive_int
 from lrcam.config import SimConfig
 from lrcam.env import FROZEN, TRAVELLING, EnvState, EpisodeStats
+from lrcam.obstacles import Obstacles
+from lrcam.obstacles import pad as pad_obstacles
+from lrcam.obstacles import stack as stack_obstacles
 from lrcam.policies import make_policy
 from lrcam.protocol import PolicyInput
 from lrcam.scenarios.base import finish_spec
@@ -74,16 +79,39 @@ class ControlStep:
         # One compiled call per control step: state, policy and safety values together, from
         # one neighbour search.
         def fused(params: Any, poses: jax.Array, default: jax.Array, active: jax.Array,
-                  key: jax.Array, memory: Any) -> tuple:
+                  key: jax.Array, memory: Any, obs: Obstacles) -> tuple:
             state = state_of(poses, active, key)
+            here = spec._replace(obstacles=obs)
             with env.sharing_neighbours():
-                cmd, over, memory = act(params, PolicyInput(sim, spec, state, default[None]),
+                cmd, over, memory = act(params, PolicyInput(sim, here, state, default[None]),
                                         memory, key)
                 return cmd[0], over[0], safety_of(state), memory
 
         self._fused = jax.jit(fused) if p.jittable else None
         self._state_of = state_of
         self._safety = jax.jit(safety_of)
+
+    def set_obstacles(self, segments: Any = (), circles: Any = ()) -> None:
+        """The static obstacles the layer keeps the robots clear of from now on (walls and
+        polygon edges [S, 4], pillars [C, 3], world frame; :mod:`lrcam.obstacles`), replacing
+        the previous ones; none: robots against each other only. The features are padded to a
+        power of two (at least 16), so a map that changes a little compiles nothing new; a
+        new size is compiled here, before the obstacles take over, so a call from another
+        thread never holds up the control steps (they go on with the old obstacles)."""
+        seg = np.asarray(segments, np.float64).reshape(-1, 4)
+        circ = np.asarray(circles, np.float64).reshape(-1, 3)
+        for name, a in (("obstacle segments", seg), ("pillars", circ)):
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"{name} must be finite numbers")
+        obs = stack_obstacles([(seg, circ)])
+        if len(seg) or len(circ):
+            obs = pad_obstacles(obs, _capacity(len(seg)), _capacity(len(circ)))
+        if self._fused is not None:  # compile for the new shapes, off the control steps
+            n, p = self.n, self.policy
+            far = jnp.stack([jnp.arange(n) * 1e3, jnp.zeros(n), jnp.zeros(n)], axis=1)
+            self._fused(p.params, far.astype(jnp.float32), jnp.zeros((n, 2), jnp.float32),
+                        jnp.ones(n, bool), jax.random.key(0), self.memory, obs)
+        self.spec = self.spec._replace(obstacles=obs)
 
     def reset(self) -> None:
         """Forget the policy's history (call when the team restarts)."""
@@ -106,7 +134,7 @@ class ControlStep:
         if self._fused is not None:
             cmd, over, safety, self.memory = self._fused(
                 p.params, pj, jnp.asarray(default, jnp.float32), jnp.asarray(act), sub,
-                self.memory)
+                self.memory, self.spec.obstacles)
         else:
             state = self._state_of(pj, jnp.asarray(act), sub)
             inp = PolicyInput(self.sim, self.spec, state, jnp.asarray(default[None], jnp.float32))
@@ -121,3 +149,8 @@ class ControlStep:
         cmd[:, 1] = np.clip(cmd[:, 1], -lim.w_max, lim.w_max)
         cmd[~act] = 0.0
         return cmd, over, np.asarray(safety, np.float64)
+
+
+def _capacity(count: int) -> int:
+    """Feature slots for ``count`` features: a power of two, at least 16 (none: 0)."""
+    return 0 if count == 0 else max(16, 1 << (count - 1).bit_length())

@@ -21,11 +21,12 @@ from typing import Any
 import numpy as np
 import rospy
 from geometry_msgs.msg import Twist
-from nav_msgs.msg import Odometry
+from nav_msgs.msg import OccupancyGrid, Odometry
 from std_msgs.msg import Bool, Float32, String
 
 from lrcam.ros import settings, topic
 from lrcam.ros.loop import exit_code_on_shutdown, spin_at
+from lrcam.ros.mapping import MapInput
 from lrcam.ros.team import TeamFilter, Throttle, build_team, rate_warning, warm_up
 
 STATS_PERIOD_S = 60.0
@@ -64,6 +65,10 @@ class TeamNode:
         self.orphaned: dict[tuple[int, str], int] = {}
         self.thread = threading.Thread(target=self._loop, name="lrcam-control", daemon=True)
         self.last_stats = time.monotonic()
+        self.map = MapInput(team, str(cfg["map_topic"]), int(cfg["map_threshold"]), time.time())
+        if cfg["map_topic"]:  # a latched topic: the last map comes on subscribing
+            self.map_sub = rospy.Subscriber(cfg["map_topic"], OccupancyGrid, self._on_map,
+                                            queue_size=1)
 
     def _subscribe(self, key: tuple[int, str]) -> Any:
         name, cls, callback = self.inputs[key]
@@ -133,6 +138,10 @@ class TeamNode:
         self.thread.start()
         self.watchdog = rospy.Timer(rospy.Duration(1.0), self._watch_connections)
 
+    def _on_map(self, msg: Any) -> None:
+        ok, text = self.map.take(msg)
+        (rospy.loginfo if ok else rospy.logwarn)(text)
+
     def _loop(self) -> None:
         spin_at(self.rate, self.tick)
 
@@ -149,6 +158,9 @@ class TeamNode:
                 rospy.logwarn(text)
             for text in res.infos:
                 rospy.loginfo(text)
+            missing = self.map.missing(time.time()) if self.cfg["map_topic"] else None
+            if missing:
+                rospy.logwarn(missing)
             if time.monotonic() - self.last_stats > STATS_PERIOD_S:
                 self.last_stats = time.monotonic()
                 rospy.loginfo(self.team.compute_summary())

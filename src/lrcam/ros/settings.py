@@ -52,6 +52,26 @@ def topic_name(value: Any) -> str:
     return name
 
 
+def map_topic(value: Any) -> str:
+    """The map's topic: a legal ROS name, absolute or not; "" or "none": no map."""
+    name = read_text(value)
+    if name.lower() in ("", "none"):
+        return ""
+    if not _NAME.match(name.lstrip("/")):
+        raise ValueError(f"{name!r} is not a legal ROS topic name")
+    return name
+
+
+def obstacle_file(value: Any) -> str | None:
+    """A scene-style TOML file of [[obstacle]] entries; "" or "none": no file."""
+    name = read_text(value)
+    return None if name.lower() in ("", "none") else name
+
+
+def map_threshold(value: Any) -> int:
+    return checks.int_in(checks.read_int(value), "map_threshold", 1, 100)
+
+
 def number(value: Any) -> float:
     return checks.finite_float(checks.read_number(value))
 
@@ -193,6 +213,14 @@ TEAM: list[Option] = [
     Option("safety_topic", "lrcam/safety_value", topic_name,
            "smallest pairwise safety value (std_msgs/Float32)"),
     Option("status_topic", "lrcam/status", topic_name, "'ok' or the fault (std_msgs/String)"),
+    Option("obstacles", None, obstacle_file,
+           "static obstacles in the shared frame: a TOML file of [[obstacle]] entries (circle, "
+           "polygon, wall), as in scene files"),
+    Option("map_topic", "/map", map_topic,
+           "nav_msgs/OccupancyGrid whose occupied cells are obstacles, in the shared frame "
+           "('' or none: no map)"),
+    Option("map_threshold", 65, map_threshold,
+           "occupancy (1..100) at or above which a map cell is an obstacle"),
     *POLICY,
 ]
 

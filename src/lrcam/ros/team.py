@@ -133,6 +133,19 @@ class TeamFilter:
         self.compute_times: deque[float] = deque(maxlen=6000)
         self.team_enabled = True
         self.robot_enabled = np.ones(self.n, bool)
+        self.obstacles: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self.obstacle_lock = threading.Lock()
+
+    def set_obstacles(self, source: str, segments: Any = (), circles: Any = ()) -> None:
+        """The static obstacles from ``source`` ("file", "map"), replacing that source's last
+        ones; the layer keeps the robots clear of all sources' together."""
+        seg = np.asarray(segments, np.float64).reshape(-1, 4)
+        circ = np.asarray(circles, np.float64).reshape(-1, 3)
+        with self.obstacle_lock:  # one change at a time; the ticks go on meanwhile
+            self.obstacles[source] = (seg, circ)
+            every = list(self.obstacles.values())
+            self.control.set_obstacles(np.concatenate([s for s, _ in every]),
+                                       np.concatenate([c for _, c in every]))
 
     def set_enabled(self, on: bool, robot: str | int | None = None) -> None:
         """Switch the layer on or off for the whole team (``robot`` None) or for one robot; a
@@ -397,10 +410,15 @@ def build_team(cfg: dict[str, Any]) -> TeamFilter:
 
     sim = SimConfig(profile=load_profile(cfg["profile"], cfg["v_max"], cfg["w_max"]))
     options = {o.name: cfg[o.name] for o in POLICY if cfg.get(o.name) is not None}
-    return TeamFilter(sim, cfg["robots"], cfg["policy"], odom_timeout=cfg["odom_timeout"],
+    team = TeamFilter(sim, cfg["robots"], cfg["policy"], odom_timeout=cfg["odom_timeout"],
                       default_timeout=cfg["default_timeout"], extrapolate=cfg["extrapolate"],
                       latency=cfg["latency"], warn_period=cfg["warn_period"],
                       origins=cfg["origins"], policy_options=options)
+    if cfg.get("obstacles"):
+        from lrcam.scenarios.custom import load_obstacle_file
+
+        team.set_obstacles("file", *load_obstacle_file(cfg["obstacles"]))
+    return team
 
 
 def warm_up(team: TeamFilter) -> float:

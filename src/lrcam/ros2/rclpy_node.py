@@ -26,7 +26,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, Twist, TwistStamped
-from nav_msgs.msg import Odometry
+from nav_msgs.msg import OccupancyGrid, Odometry
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
@@ -38,6 +38,7 @@ from std_msgs.msg import Bool, ColorRGBA, Float32, String
 from std_srvs.srv import SetBool
 from visualization_msgs.msg import Marker, MarkerArray
 
+from lrcam.ros.mapping import MapInput
 from lrcam.ros.monitor import Monitor, Report, diagnostics
 from lrcam.ros.settings import Option
 from lrcam.ros.team import TeamFilter, Throttle, TickResult, build_team, rate_warning, warm_up
@@ -49,6 +50,10 @@ RUNTIME = ("enabled", "disabled", "summary_period", "warn_period", "odom_timeout
 # keeping the newest sample (they connect to reliable and best-effort publishers alike).
 WRITER_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                         depth=10, durability=DurabilityPolicy.VOLATILE)
+# The map: as Nav2's map_server publishes it (reliable, transient local: a late subscriber
+# still gets the last map).
+MAP_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                     depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 READER_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
                         history=HistoryPolicy.KEEP_LAST, depth=1,
                         durability=DurabilityPolicy.VOLATILE)
@@ -140,6 +145,9 @@ class TeamNode(Node):
         self.marker_pub = self.create_publisher(MarkerArray, "~/markers", WRITER_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", WRITER_QOS)
         self.last_diag = -math.inf
+        self.map = MapInput(team, str(cfg["map_topic"]), int(cfg["map_threshold"]), time.time())
+        if cfg["map_topic"]:
+            self.create_subscription(OccupancyGrid, str(cfg["map_topic"]), self._on_map, MAP_QOS)
         self.timer = self.create_timer(1.0 / float(cfg["rate"]), self.tick)
 
     # ------------------------------------------------------------------------------------------
@@ -237,11 +245,18 @@ class TeamNode(Node):
     # ------------------------------------------------------------------------------------------
     # one tick
 
+    def _on_map(self, msg: Any) -> None:
+        ok, text = self.map.take(msg)
+        (self.get_logger().info if ok else self.get_logger().warn)(text)
+
     def tick(self) -> None:
         now = time.time()
         res = self.team.tick(now)
         report = self.send(res, now)
         log = self.get_logger()
+        missing = self.map.missing(now) if self.cfg["map_topic"] else None
+        if missing:
+            log.warn(missing)
         for text in res.errors:
             log.error(text)
         for text in res.warnings:

@@ -208,6 +208,25 @@ def load_layout(path: str | Path, name: str | None = None) -> Layout:
     )
 
 
+def load_obstacle_file(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """The ``[[obstacle]]`` entries of a scene-style file (a scene file, or one that holds only
+    obstacles) as (segments [S, 4], circles [C, 3]); a file without any is refused."""
+    p = Path(path)
+    try:
+        data = read_toml(p, "obstacle file")
+    except OSError as err:
+        raise ValueError(f"obstacle file {str(p)!r} cannot be read: {err.strerror}") from None
+    unknown = set(data) - _TOP_KEYS
+    if unknown:
+        raise ValueError(f"obstacle file {str(p)!r}: unknown keys {sorted(unknown)}")
+    obs = _obstacles(data.get("obstacle", []), p.name)
+    if not obs:
+        raise ValueError(f"obstacle file {str(p)!r} has no [[obstacle]] entries")
+    lay = Layout(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0, int), np.zeros((0, 1, 2)),
+                 np.zeros(0, bool), None, True, obs)
+    return lay.features()
+
+
 def _obstacles(entries: Any, label: str) -> tuple[Obstacle, ...]:
     """The ``[[obstacle]]`` entries of a scene file, each one table with exactly one of
     circle, polygon or wall (module docstring)."""
