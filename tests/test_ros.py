@@ -35,7 +35,7 @@ try:
     import genpy
     import rospy
     from geometry_msgs.msg import Twist
-    from nav_msgs.msg import Odometry
+    from nav_msgs.msg import OccupancyGrid, Odometry
     from std_msgs.msg import Bool, Float32, String
 
     ROS_MISSING = None if shutil.which("rosmaster") else "rosmaster is not on PATH"
@@ -450,6 +450,23 @@ TEAMS = {"head+": "hj-pairwise", "circle+": "hj-rule"}
 if HAVE_LRCAM:
     GROUPS["lrcam+"] = CIRCLE
     TEAMS["lrcam+"] = "lrcam"
+# A robot driving at the wall of a map (a latched OccupancyGrid on /test_map, as map_server
+# publishes it), through a team node that reads it; the wall's face is at the group's x = 0.
+GROUPS["wall+"] = [(-1.2, 0.0, 0.0)]
+TEAMS["wall+"] = "hj-pairwise"
+MAP_TOPIC = "/test_map"
+
+
+def _map(ox: float, oy: float) -> OccupancyGrid:
+    """A wall two 5 cm cells thick from x = ox, y in [oy - 1, oy + 1.05]."""
+    msg = OccupancyGrid()
+    msg.info.resolution, msg.info.width, msg.info.height = 0.05, 20, 41
+    msg.info.origin.position.x, msg.info.origin.position.y = ox - 0.5, oy - 1.0
+    msg.info.origin.orientation.w = 1.0
+    data = np.zeros((41, 20), np.int8)
+    data[:, 10:12] = 100
+    msg.data = data.ravel().tolist()
+    return msg
 TRIAL_S = 11.0
 GOAL = (0.6, 0.4)
 
@@ -476,9 +493,13 @@ def nodes(ros):
     poses.append("goal0=-40,0,1.0")
     procs = {"sim": ros.lrcam("sim", "ros-sim", "--robots", ",".join(names), "--poses",
                               ";".join(poses))}
+    latched = rospy.Publisher(MAP_TOPIC, OccupancyGrid, queue_size=1, latch=True)
+    latched.publish(_map(*_offset(list(GROUPS).index("wall+"))))
+    ros.pubs[MAP_TOPIC, "map"] = latched
     for group, policy in TEAMS.items():
+        extra = ["--map-topic", MAP_TOPIC] if group == "wall+" else []
         procs[group] = ros.lrcam(f"team_{group[:-1]}", "ros", "--robots",
-                                 ",".join(_names(group)), "--policy", policy)
+                                 ",".join(_names(group)), "--policy", policy, *extra)
     # No extrapolation here: the test's odometry stands still whatever the command, so moving it
     # along the command would make f1 flicker in and out of overriding.
     procs["faults"] = ros.lrcam("faults", "ros", "--robots", "f0,f1,f2", "--policy",
@@ -514,8 +535,10 @@ def trials(ros, nodes):
     timer = rospy.Timer(rospy.Duration(STEP_S), lambda _: [p.publish(go) for p in pubs])
     time.sleep(TRIAL_S)
     t_end = rospy.get_time()
-    gaps, travelled = {}, {}
+    gaps, travelled, reach = {}, {}, {}
     with ros.lock:
+        for ns in _names("wall+"):
+            reach[ns] = max(x for stamp, x, _, _ in ros.odom[ns] if t0 <= stamp <= t_end)
         for group in GROUPS:
             ns = _names(group)
             by_stamp: dict[float, dict] = defaultdict(dict)
@@ -531,8 +554,16 @@ def trials(ros, nodes):
             gaps[group] = float(dist.min())
             travelled[group] = float(np.linalg.norm(np.diff(xy, axis=0), axis=-1).sum(0).min())
     print(f"closest approach [m]: {gaps}; least distance travelled [m]: {travelled}")
-    yield {"gaps": gaps, "travelled": travelled}
+    yield {"gaps": gaps, "travelled": travelled, "reach": reach}
     timer.shutdown()
+
+
+def test_a_latched_map_keeps_a_robot_off_its_wall(trials, ros):
+    ox = _offset(list(GROUPS).index("wall+"))[0]
+    reach = trials["reach"][_names("wall+")[0]]
+    assert reach <= ox - SIM.obstacle_radius + 0.02, reach  # the wall's face is at x = ox
+    assert reach > ox - 1.2 + 0.5  # it drove towards it: the test is real
+    assert f"map on {MAP_TOPIC}: 20 x 41 cells of 0.05 m, 4 wall segments" in ros.log("team_wall")
 
 
 def test_head_on_pair_collides_without_the_node(trials):
