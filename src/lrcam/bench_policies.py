@@ -79,7 +79,7 @@ def check_agent_counts(agents: Any) -> list[int]:
 
 def bench_policy(policies: Any = ("lrcam",), agents: Any = (8,), repeats: int = 30,
                  density: float = POLICY_DENSITY, checkpoint: str | None = None,
-                 seed: int = 0) -> dict[str, Any]:
+                 seed: int = 0, obstacles: int = 0) -> dict[str, Any]:
     """Latency of one :class:`~lrcam.control.ControlStep` call (``ControlStep(SimConfig(),
     policy=P, num_robots=N)``) for every policy P and robot count N, all in this process.
 
@@ -88,7 +88,9 @@ def bench_policy(policies: Any = ("lrcam",), agents: Any = (8,), repeats: int = 
     every policy, so no call repeats an input. Each policy's first call (on the start poses)
     compiles and is timed alone (``first_call_s``); then ``repeats`` timed calls per policy,
     the policies taking turns call by call so all see the same machine load. ``checkpoint``
-    goes to the policies that take one (lrcam, lrcam-shield).
+    goes to the policies that take one (lrcam, lrcam-shield). ``obstacles``: that many solid
+    rectangles (sides 0.3 to 1 m, any rotation: 4 wall segments each, the ``clutter`` scene's)
+    strewn over the square, the same for every policy (:meth:`ControlStep.set_obstacles`).
 
     Returns ``cells`` (one per (policy, N): policy, agents, median_ms, p99_ms, first_call_s,
     repeats, in the order N then policy) with the policies, counts, repeats, density,
@@ -98,14 +100,18 @@ def bench_policy(policies: Any = ("lrcam",), agents: Any = (8,), repeats: int = 
     names = check_policy_names(policies)
     counts = check_agent_counts(agents)
     positive_int(repeats, "repeats")
+    if isinstance(obstacles, bool) or not isinstance(obstacles, int) or obstacles < 0:
+        raise ValueError(f"number of obstacles must be an integer >= 0, got {obstacles!r}")
     options = _checkpoint_options(names, checkpoint)
     sim = SimConfig()
     cells: list[dict[str, Any]] = []
     for n in counts:
         poses = policy_poses(n, density, sim.danger_radius, seed)
-        cells.extend(_policy_cells(sim, names, poses, repeats, options, seed))
+        walls = _rectangles(obstacles, math.sqrt(n / density), seed)
+        cells.extend(_policy_cells(sim, names, poses, repeats, options, seed, walls))
     return {
         "cells": cells,
+        "obstacles": obstacles,
         "policies": names,
         "agents": counts,
         "repeats": repeats,
@@ -130,8 +136,23 @@ def _checkpoint_options(names: list[str], checkpoint: str | None) -> dict[str, d
             for p in names}
 
 
+def _rectangles(k: int, side: float, seed: int) -> np.ndarray:
+    """``k`` random solid rectangles in a square of ``side`` centred on the origin, as wall
+    segments [4 k, 4]."""
+    from lrcam.scenarios.indoor import rectangle
+
+    rng = np.random.default_rng(seed + 2)
+    size = rng.uniform(0.3, 1.0, (k, 2))
+    centre = rng.uniform(-side / 2, side / 2, (k, 2))
+    angle = rng.uniform(0, math.pi, k)
+    parts = [rectangle(centre[i, 0], centre[i, 1], size[i, 0], size[i, 1], angle[i])
+             for i in range(k)]
+    return np.concatenate(parts) if parts else np.zeros((0, 4))
+
+
 def _policy_cells(sim: SimConfig, names: list[str], poses: np.ndarray, repeats: int,
-                  options: dict[str, dict[str, Any]], seed: int) -> list[dict[str, Any]]:
+                  options: dict[str, dict[str, Any]], seed: int,
+                  walls: np.ndarray) -> list[dict[str, Any]]:
     """The cells of one robot count: every policy's ControlStep built and its first call timed
     alone, then ``repeats`` timed calls each, the policies in turn (one :func:`time_calls`)."""
     n = len(poses)
@@ -141,6 +162,8 @@ def _policy_cells(sim: SimConfig, names: list[str], poses: np.ndarray, repeats: 
     for _ in range(repeats):
         walk.append(walk[-1] + rng.normal(0, 0.01, poses.shape))
     steps = [ControlStep(sim, policy=p, num_robots=n, **options[p]) for p in names]
+    for step in steps:
+        step.set_obstacles(walls)
 
     def first_call(step: ControlStep) -> float:  # it compiles: timed alone
         return time_calls(lambda: step(walk[0], default), 1, warmup=0).times[0]
@@ -186,7 +209,9 @@ def policy_table(result: dict[str, Any]) -> str:
     m = result["machine"]
     return "\n".join([
         f"control-step latency, median (p99) of {result['repeats']} timed calls; random poses, "
-        f"{result['density']:g} robots/m^2, at least {result['min_distance_m']:g} m apart",
+        f"{result['density']:g} robots/m^2, at least {result['min_distance_m']:g} m apart"
+        + (f"; {result['obstacles']} rectangles ({4 * result['obstacles']} wall segments)"
+           if result.get("obstacles") else ""),
         line(rows[0]),
         "| " + " | ".join("-" * (w - 1) + ":" for w in widths) + " |",
         *(line(r) for r in rows[1:]),

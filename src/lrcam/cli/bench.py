@@ -7,7 +7,7 @@ import argparse
 import json
 from typing import Any
 
-from lrcam.cli.common import positive_float, positive_int, print_result
+from lrcam.cli.common import non_negative_int, positive_float, positive_int, print_result
 
 
 def register(sub: Any) -> None:
@@ -38,6 +38,8 @@ def register(sub: Any) -> None:
     b.add_argument("--density", type=positive_float, default=None,
                    help="robots per m^2 of the random poses (0.22, the random dense preset)")
     b.add_argument("--checkpoint", help="lrcam: policy checkpoint (default: the shipped one)")
+    b.add_argument("--obstacles", type=non_negative_int, default=0,
+                   help="random rectangles among the robots, 4 wall segments each (0)")
     b.add_argument("--plot", metavar="PNG", help="also draw the cost against the robot count, "
                    "one line per policy (a PNG file)")
     _add_json(b)
@@ -121,7 +123,8 @@ def cmd_bench_policy(args: argparse.Namespace) -> int:
     from lrcam.bench_policies import POLICY_DENSITY, bench_policy, policy_table
 
     density = POLICY_DENSITY if args.density is None else args.density
-    result = bench_policy(args.policy, args.agents, args.repeats, density, args.checkpoint)
+    result = bench_policy(args.policy, args.agents, args.repeats, density, args.checkpoint,
+                          obstacles=args.obstacles)
     print(json.dumps(result) if args.json else policy_table(result))
     if args.plot:
         from lrcam.plotting import plot_cost_curve

@@ -54,6 +54,10 @@ def positive_int(text: str) -> int:
     return argument(lambda t: checks.positive_int(checks.read_int(t)), text)
 
 
+def non_negative_int(text: str) -> int:
+    return argument(lambda t: checks.int_in(checks.read_int(t), "", 0), text)
+
+
 def seed_value(text: str) -> int:
     return argument(lambda t: checks.seed(checks.read_int(t)), text)
 
