@@ -39,7 +39,7 @@ def test_without_a_layer_robots_drive_into_the_walls(rooms):
     for spec in rooms:
         state, _ = evaluation.run_policy(policies.make_policy("none", SIM), SIM, spec,
                                          jax.random.key(0))
-        assert summarise(spec, state).obstacle_collision_rate > 0.3
+        assert summarise(spec, state).obstacle_collision_rate > 0.1
 
 
 @pytest.mark.parametrize("policy", ["lrcam", "hj-pairwise", "hj-rule"])

@@ -22,6 +22,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -127,6 +128,77 @@ def nearest_points(obs: Obstacles, xy: Array) -> tuple[Array, Array]:
     on_circ = p + unit * (r_c - c[..., 2])[..., None]
     return (jnp.concatenate([d_seg, r_c - c[..., 2]], axis=-1),
             jnp.concatenate([on_seg, jnp.broadcast_to(on_circ, unit.shape)], axis=-2))
+
+
+def _cross(u: Array, v: Array) -> Array:
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def _to_segment(p: Array, a: Array, b: Array) -> Array:
+    """Distance of points p to the segments a-b (broadcast) [...]."""
+    ab = b - a
+    t = jnp.clip(jnp.sum((p - a) * ab, axis=-1) / jnp.maximum(jnp.sum(ab * ab, axis=-1), 1e-12),
+                 0.0, 1.0)
+    return jnp.linalg.norm(p - a - t[..., None] * ab, axis=-1)
+
+
+def segment_clearance(obs: Obstacles, a: Array, b: Array) -> Array:
+    """Distance [B, ...] from each straight segment ``a`` -> ``b`` [B, ..., 2] to the nearest
+    obstacle surface (+inf without obstacles; 0 where it crosses a wall or an edge, negative
+    into a pillar). Exact: two segments that do not cross are nearest at an end of one."""
+    if obs.num_features == 0:
+        return jnp.full(a.shape[:-1], jnp.inf)
+    extra = (1,) * (a.ndim - 2)
+    seg = obs.segments.reshape(obs.segments.shape[:1] + extra + obs.segments.shape[1:])
+    circ = obs.circles.reshape(obs.circles.shape[:1] + extra + obs.circles.shape[1:])
+    p0, p1 = a[..., None, :], b[..., None, :]
+    q0, q1 = seg[..., :2], seg[..., 2:]
+    crossing = ((_cross(p1 - p0, q0 - p0) * _cross(p1 - p0, q1 - p0) < 0)
+                & (_cross(q1 - q0, p0 - q0) * _cross(q1 - q0, p1 - q0) < 0))
+    ends = jnp.minimum(jnp.minimum(_to_segment(p0, q0, q1), _to_segment(p1, q0, q1)),
+                       jnp.minimum(_to_segment(q0, p0, p1), _to_segment(q1, p0, p1)))
+    d_seg = jnp.where(crossing, 0.0, ends)
+    d_circ = _to_segment(circ[..., :2], p0, p1) - circ[..., 2]
+    return jnp.minimum(jnp.min(d_seg, axis=-1, initial=jnp.inf),
+                       jnp.min(d_circ, axis=-1, initial=jnp.inf))
+
+
+def capsules(obs: Obstacles) -> Array:
+    """Every feature as a capsule [B, F, 5]: a segment (x0, y0, x1, y1) and a radius, 0 for a
+    wall piece, r for a pillar (a segment of no length); segments first, as
+    :func:`nearest_points` orders them."""
+    seg = jnp.concatenate([obs.segments, jnp.zeros(obs.segments.shape[:-1] + (1,))], axis=-1)
+    c = obs.circles
+    circ = jnp.concatenate([c[..., :2], c[..., :2], c[..., 2:]], axis=-1)
+    return jnp.concatenate([seg, circ], axis=-2)
+
+
+def capsule_points(caps: Array, xy: Array) -> tuple[Array, Array]:
+    """Distance [..., F] from points ``xy`` [..., 2] to the capsules ``caps`` [..., F, 5]
+    (broadcast against the points' leading axes) and the nearest point on each [..., F, 2]."""
+    a, b, r = caps[..., :2], caps[..., 2:4], caps[..., 4]
+    p = xy[..., None, :]
+    ab = b - a
+    t = jnp.clip(jnp.sum((p - a) * ab, axis=-1) / jnp.maximum(jnp.sum(ab * ab, axis=-1), 1e-12),
+                 0.0, 1.0)
+    axis = a + t[..., None] * ab
+    off = p - axis
+    length = jnp.linalg.norm(off, axis=-1)
+    unit = off / jnp.maximum(length, 1e-9)[..., None]
+    return length - r, axis + unit * r[..., None]
+
+
+def nearest_capsules(caps: Array, xy: Array, k: int) -> tuple[Array, Array]:
+    """Each point's ``k`` nearest capsules [B, N, k, 5] of ``caps`` [B, F, 5] (points ``xy``
+    [B, N, 2]), and the distance of its k-th nearest [B, N] (+inf when F <= k: all taken)."""
+    f = caps.shape[1]
+    if f <= k:
+        return jnp.broadcast_to(caps[:, None], xy.shape[:2] + caps.shape[1:]), jnp.full(
+            xy.shape[:2], jnp.inf)
+    dist, _ = capsule_points(caps[:, None], xy)  # [B, N, F]
+    neg, idx = jax.lax.top_k(-dist, k)
+    picked = jnp.take_along_axis(caps[:, None], idx[..., None], axis=-2)
+    return picked, -neg[..., -1]
 
 
 def clearance(obs: Obstacles, xy: Array) -> Array:

@@ -51,6 +51,9 @@ from lrcam.scenarios.base import EpisodeSpec
 OBSTACLE_EPS = 0.01
 # The circle test's margin [m]: float32 rounding only (a full turn stays on its circle exactly).
 CIRCLE_EPS = 1e-3
+# Features each robot weighs at once: its nearest (all of them where more are near: see
+# scene_margins). A merged map outline puts a few within reach of a robot; 16 leave room.
+FEATURE_SLOTS = 16
 INF = jnp.float32(jnp.inf)
 
 
@@ -72,39 +75,57 @@ def has_obstacles(spec: EpisodeSpec) -> bool:
     return spec.obstacles.num_features > 0
 
 
+def feature_reach(sim: SimConfig) -> float:
+    """How far from a robot a feature can still decide a candidate [m]: a candidate ends
+    within v_max dt of it, V_o >= s - d/2 - rho, and the circle test looks 2 rho + d/2 out."""
+    p = sim.profile
+    return (sim.obstacle_radius + 2 * p.turning_radius_m + p.v_max * sim.dt + OBSTACLE_EPS
+            + CIRCLE_EPS)
+
+
 def scene_margins(sim: SimConfig, spec: EpisodeSpec, pose: Array, command: Array,
                   circling: bool = False) -> Array:
     """The margin [..., K] to the obstacles at the end of one period of each command
     ``command`` [B, N, K, 2] (absolute v, w) from the robots' true poses ``pose`` [B, N, 3];
     +inf without obstacles. A clear command has a margin >= 0. ``circling`` (layers that cannot
-    stop): the circle margin instead of V_o (module docstring)."""
+    stop): the circle margin instead of V_o (module docstring). Each robot weighs its
+    :data:`FEATURE_SLOTS` nearest features, all of them where more lie within
+    :func:`feature_reach` (the same margins' signs: the others are clear by far)."""
     if not has_obstacles(spec):
         return jnp.full(command.shape[:-1], INF)
     b, n, k = command.shape[:3]
     ends = unicycle_step(jnp.broadcast_to(pose[..., None, :], (b, n, k, 3)), command[..., 0],
                          command[..., 1], sim.dt)
-    flat = ends.reshape(b, n * k, 3)
+    stopped = command[..., 0] <= 0
+    caps = obstacles.capsules(spec.obstacles)
+    near, kth = obstacles.nearest_capsules(caps, pose[..., :2], FEATURE_SLOTS)
+
+    def margins(c: Array) -> Array:
+        return _margins(sim, c, ends, stopped, circling)
+
+    if caps.shape[1] <= FEATURE_SLOTS:
+        return margins(near)
+    every = jnp.broadcast_to(caps[:, None], (b, n) + caps.shape[1:])
+    return jax.lax.cond(jnp.all(kth > feature_reach(sim)), lambda: margins(near),
+                        lambda: margins(every))
+
+
+def _margins(sim: SimConfig, caps: Array, ends: Array, stopped: Array, circling: bool) -> Array:
+    """:func:`scene_margins` against the capsules ``caps`` [B, N, F, 5] of each robot, for the
+    step ends ``ends`` [B, N, K, 3] (``stopped`` [B, N, K]: candidates of zero speed)."""
     if circling:
-        return _circle_margins(sim, spec, flat).reshape(b, n, k)
-    dist, near = obstacles.nearest_points(spec.obstacles, flat[..., :2])  # [B, NK, F]
-    to = near - flat[..., None, :2]
-    phi = wrap_angle(flat[..., None, 2] - jnp.arctan2(to[..., 1], to[..., 0]))
+        rho = sim.profile.turning_radius_m
+        side = jnp.stack([-jnp.sin(ends[..., 2]), jnp.cos(ends[..., 2])], axis=-1) * rho
+        centres = jnp.stack([ends[..., :2] + side, ends[..., :2] - side], axis=-2)  # [B,N,K,2,2]
+        gap, _ = obstacles.capsule_points(caps[:, :, None, None], centres)  # [B, N, K, 2, F]
+        free = jnp.max(jnp.min(gap, axis=-1), axis=-1)
+        return free - rho - sim.obstacle_radius - CIRCLE_EPS
+    dist, near = obstacles.capsule_points(caps[:, :, None], ends[..., :2])  # [B, N, K, F]
+    to = near - ends[..., None, :2]
+    phi = wrap_angle(ends[..., None, 2] - jnp.arctan2(to[..., 1], to[..., 0]))
     value = hj.obstacle_value(obstacle_table(sim), dist, phi)
-    stopped = (command[..., 0] <= 0).reshape(b, n * k)[..., None]
-    value = jnp.where(stopped, dist - sim.obstacle_radius, value)
-    return jnp.min(value, axis=-1).reshape(b, n, k) - OBSTACLE_EPS
-
-
-def _circle_margins(sim: SimConfig, spec: EpisodeSpec, ends: Array) -> Array:
-    """[B, M]: for poses ``ends`` [B, M, 3], how far the freer of the two full-turn circles
-    keeps from the obstacles beyond the obstacle radius: the clearance of the circle's centre
-    (rho to the left or right) less rho + d/2, less CIRCLE_EPS."""
-    rho = sim.profile.turning_radius_m
-    side = jnp.stack([-jnp.sin(ends[..., 2]), jnp.cos(ends[..., 2])], axis=-1) * rho
-    centres = jnp.concatenate([ends[..., :2] + side, ends[..., :2] - side], axis=1)
-    gap = obstacles.clearance(spec.obstacles, centres)  # [B, 2M]
-    m = ends.shape[1]
-    return jnp.maximum(gap[:, :m], gap[:, m:]) - rho - sim.obstacle_radius - CIRCLE_EPS
+    value = jnp.where(stopped[..., None], dist - sim.obstacle_radius, value)
+    return jnp.min(value, axis=-1) - OBSTACLE_EPS
 
 
 def candidates(sim: SimConfig, commands: tuple[tuple[float, float], ...], command: Array
