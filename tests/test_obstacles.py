@@ -12,6 +12,7 @@ import pytest
 from lrcam import env, obstacles
 from lrcam.cli import main
 from lrcam.config import SimConfig
+from lrcam.controllers import controller_id
 from lrcam.metrics import summarise
 from lrcam.scenarios import custom
 
@@ -21,6 +22,13 @@ ROBOT = """
 [[robot]]
 start = [-1.5, 0.0, 0.0]
 goal = [1.5, 0.0]
+"""
+# The same robot told to drive straight through (a path robot: no planned way round).
+STRAIGHT = """
+[[robot]]
+start = [-1.5, 0.0, 0.0]
+controller = "path"
+waypoints = [[1.5, 0.0]]
 """
 
 
@@ -118,7 +126,7 @@ def test_inside_polygon_of_a_non_convex_u():
 
 
 def test_a_robot_driving_into_a_wall_stops_at_it_and_counts_as_an_obstacle_collision(tmp_path):
-    robots = ROBOT + """
+    robots = STRAIGHT + """
 [[robot]]
 start = [-1.5, 3.0, 0.0]
 goal = [1.5, 3.0]
@@ -143,7 +151,7 @@ goal = [-1.5, 3.0]
 
 def test_a_robot_cannot_enter_a_polygon(tmp_path):
     path = _scene(tmp_path, "[[obstacle]]\npolygon = [[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], "
-                            "[-0.5, 0.5]]")
+                            "[-0.5, 0.5]]", STRAIGHT)
     spec = custom.sample(jax.random.key(0), custom.CustomConfig(path=path), SIM, 1)
     state = _run(spec, 100)
     assert int(state.status[0, 0]) == env.COLLIDED and bool(state.stats.hit_obstacle[0, 0])
@@ -164,3 +172,14 @@ def test_a_step_longer_than_the_obstacle_radius_is_refused(tmp_path):
     with pytest.raises(ValueError, match="a robot moves 0.176 m per control period, not less "
                                          "than the obstacle radius 0.15 m"):
         custom.sample(jax.random.key(0), custom.CustomConfig(path=path), SimConfig(dt=0.8), 1)
+
+
+def test_a_goal_robot_goes_round_the_wall_on_its_planned_path(tmp_path):
+    """A goal robot in a scene with obstacles follows the planned path: round the wall's end,
+    never within d/2 of it, and reaches its goal (no safety layer)."""
+    path = _scene(tmp_path, "[[obstacle]]\nwall = [[0, -1], [0, 1]]")
+    spec = custom.sample(jax.random.key(0), custom.CustomConfig(path=path), SIM, 1)
+    assert int(spec.controller[0, 0]) == controller_id("planned")
+    state = _run(spec, 400)
+    assert int(state.status[0, 0]) == env.REACHED
+    assert float(state.stats.min_clearance[0]) >= SIM.obstacle_radius

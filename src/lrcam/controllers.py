@@ -83,6 +83,14 @@ def pure_pursuit(inp: ControllerInput) -> Array:
     return jnp.stack([jnp.full_like(w, p.v_max), w], axis=-1)
 
 
+def planned(inp: ControllerInput) -> Array:
+    """Follow a planned path by line of sight: steer as :func:`goal_reaching` does, for the
+    farthest waypoint of the path that the robot sees (``target``: :func:`lrcam.env`'s
+    :func:`~lrcam.env.controller_input` picks it), so a robot pushed off its path by a safety
+    layer heads for the point of the path it can reach straight, never through a wall."""
+    return goal_reaching(inp._replace(goal=inp.target))
+
+
 def stationary(inp: ControllerInput) -> Array:
     """Stand still (a parked robot, or a human who lets go of the joystick)."""
     return jnp.zeros(inp.pose.shape[:-1] + (2,), inp.pose.dtype)
@@ -96,8 +104,10 @@ _REGISTRY: list[tuple[str, ControllerFn]] = [
     ("path", pure_pursuit),
     ("stationary", stationary),
     ("wanderer", goal_reaching),
+    ("planned", planned),
 ]
 WANDERER = 3  # the wanderer's id (the simulator treats it apart)
+PLANNED = 4  # a planned path, followed by line of sight (the simulator picks its target)
 
 
 def controller_names() -> list[str]:
@@ -177,6 +187,16 @@ def lookahead_point(
     s = (-b + jnp.sqrt(jnp.maximum(disc, 0.0))) / a  # the far intersection along the segment
     on_path = (disc >= 0) & (s >= 0) & (s <= 1)
     return jnp.where(on_path[..., None], seg_start + s[..., None] * d, end)
+
+
+def visible_waypoint(pose: Array, waypoints: Array, gap: Array, fallback: Array) -> Array:
+    """The farthest waypoint [B, N, 2] of each path whose straight segment from the robot is
+    clear (``gap`` [B, N, W] the segments' clearance, already tested: True = clear), else
+    ``fallback`` [B, N, 2]."""
+    w = waypoints.shape[-2]
+    k = jnp.max(jnp.where(gap, jnp.arange(w), -1), axis=-1)
+    far = current_waypoint(waypoints, jnp.maximum(k, 0))
+    return jnp.where((k >= 0)[..., None], far, fallback)
 
 
 def default_command(inp: ControllerInput, controller: Array) -> Array:

@@ -329,6 +329,9 @@ def controller_input(
         # A single waypoint padded into a longer batch: as above.
         target = jnp.where((controllers.last_waypoint(spec.waypoints) == 0)[..., None],
                            spec.goal, ahead)
+        if spec.obstacles.num_features:  # planned paths: the farthest waypoint in sight
+            target = jnp.where((spec.controller == controllers.PLANNED)[..., None],
+                               _waypoint_in_sight(sim, spec, state.pose, target), target)
     return controllers.ControllerInput(
         pose=state.pose,
         goal=goal,
@@ -336,6 +339,23 @@ def controller_input(
         t=state.step.astype(jnp.float32) * sim.dt,
         sim=sim,
     )
+
+
+# A waypoint is in sight when the straight segment to it keeps this share of the way from d/2
+# to d (the planner's clearance) from every obstacle: 0.225 m for burger.
+SIGHT_SHARE = 0.5
+
+
+def _waypoint_in_sight(sim: SimConfig, spec: EpisodeSpec, pose: Array, fallback: Array
+                       ) -> Array:
+    """The farthest waypoint of each path that the robot reaches in a straight line keeping
+    clear of the obstacles (:func:`lrcam.controllers.visible_waypoint`)."""
+    wp = spec.waypoints
+    gap = obstacles.segment_clearance(
+        spec.obstacles, jnp.broadcast_to(pose[..., None, :2], wp.shape), wp)
+    r = sim.obstacle_radius
+    return controllers.visible_waypoint(pose, wp, gap >= r + SIGHT_SHARE * (sim.danger_radius - r),
+                                        fallback)
 
 
 def default_commands(sim: SimConfig, spec: EpisodeSpec, state: EnvState) -> Array:

@@ -130,7 +130,8 @@ def nearest_points(obs: Obstacles, xy: Array) -> tuple[Array, Array]:
             jnp.concatenate([on_seg, jnp.broadcast_to(on_circ, unit.shape)], axis=-2))
 
 
-def _cross(u: Array, v: Array) -> Array:
+def cross2d(u: Array, v: Array) -> Array:
+    """The z of u x v for vectors [..., 2]."""
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
 
 
@@ -142,25 +143,31 @@ def _to_segment(p: Array, a: Array, b: Array) -> Array:
     return jnp.linalg.norm(p - a - t[..., None] * ab, axis=-1)
 
 
+def segment_gap(segments: Array, circles: Array, a: Array, b: Array) -> Array:
+    """Exact distance [...] from each segment ``a`` -> ``b`` [..., 2] to the nearest feature
+    surface (+inf without any; 0 where it crosses a wall or an edge, negative into a pillar),
+    for features ``segments`` [..., S, 4] and ``circles`` [..., C, 3] that broadcast against
+    the points' leading axes. Two segments that do not cross are nearest at an end of one."""
+    p0, p1 = a[..., None, :], b[..., None, :]
+    q0, q1 = segments[..., :2], segments[..., 2:]
+    crossing = ((cross2d(p1 - p0, q0 - p0) * cross2d(p1 - p0, q1 - p0) < 0)
+                & (cross2d(q1 - q0, p0 - q0) * cross2d(q1 - q0, p1 - q0) < 0))
+    ends = jnp.minimum(jnp.minimum(_to_segment(p0, q0, q1), _to_segment(p1, q0, q1)),
+                       jnp.minimum(_to_segment(q0, p0, p1), _to_segment(q1, p0, p1)))
+    d_seg = jnp.where(crossing, 0.0, ends)
+    d_circ = _to_segment(circles[..., :2], p0, p1) - circles[..., 2]
+    return jnp.minimum(jnp.min(d_seg, axis=-1, initial=jnp.inf),
+                       jnp.min(d_circ, axis=-1, initial=jnp.inf))
+
+
 def segment_clearance(obs: Obstacles, a: Array, b: Array) -> Array:
-    """Distance [B, ...] from each straight segment ``a`` -> ``b`` [B, ..., 2] to the nearest
-    obstacle surface (+inf without obstacles; 0 where it crosses a wall or an edge, negative
-    into a pillar). Exact: two segments that do not cross are nearest at an end of one."""
+    """:func:`segment_gap` of a batch's obstacles for segments ``a`` -> ``b`` [B, ..., 2]."""
     if obs.num_features == 0:
         return jnp.full(a.shape[:-1], jnp.inf)
     extra = (1,) * (a.ndim - 2)
     seg = obs.segments.reshape(obs.segments.shape[:1] + extra + obs.segments.shape[1:])
     circ = obs.circles.reshape(obs.circles.shape[:1] + extra + obs.circles.shape[1:])
-    p0, p1 = a[..., None, :], b[..., None, :]
-    q0, q1 = seg[..., :2], seg[..., 2:]
-    crossing = ((_cross(p1 - p0, q0 - p0) * _cross(p1 - p0, q1 - p0) < 0)
-                & (_cross(q1 - q0, p0 - q0) * _cross(q1 - q0, p1 - q0) < 0))
-    ends = jnp.minimum(jnp.minimum(_to_segment(p0, q0, q1), _to_segment(p1, q0, q1)),
-                       jnp.minimum(_to_segment(q0, p0, p1), _to_segment(q1, p0, p1)))
-    d_seg = jnp.where(crossing, 0.0, ends)
-    d_circ = _to_segment(circ[..., :2], p0, p1) - circ[..., 2]
-    return jnp.minimum(jnp.min(d_seg, axis=-1, initial=jnp.inf),
-                       jnp.min(d_circ, axis=-1, initial=jnp.inf))
+    return segment_gap(seg, circ, a, b)
 
 
 def capsules(obs: Obstacles) -> Array:

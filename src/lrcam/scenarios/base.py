@@ -20,9 +20,10 @@ from jax import Array
 from lrcam import rng
 from lrcam.checks import boolean
 from lrcam.config import SimConfig
-from lrcam.controllers import WANDERER
+from lrcam.controllers import WANDERER, controller_id
 from lrcam.limits import check_agents, check_coordinates, check_episode_steps
 from lrcam.obstacles import Obstacles, check_step, empty
+from lrcam.planner import plan_paths
 
 # Where absent (padding) robots are parked: far from everything and from each other.
 ABSENT_PARK_M = 1.0e4
@@ -227,10 +228,15 @@ def finish_spec(
     robot, at least ``min_time_limit``), one limit for every episode [s], or one per episode
     [B] (NaN: that episode follows the rule)."""
     b, n = start.shape[:2]
-    if obstacles is not None and obstacles.num_features:
-        check_step(sim.profile.v_max * sim.dt, sim.obstacle_radius)
     if waypoints is None:
         waypoints = goal[:, :, None, :]
+    if obstacles is not None and obstacles.num_features:
+        check_step(sim.profile.v_max * sim.dt, sim.obstacle_radius)
+        moving = (jnp.ones((b, n), bool) if present is None else jnp.asarray(present)) & ~(
+            jnp.asarray(frozen))
+        controller, waypoints = plan_goals(sim, obstacles, jnp.asarray(start), jnp.asarray(goal),
+                                           jnp.asarray(controller), jnp.asarray(waypoints),
+                                           moving)
     if present is None:
         present = jnp.ones((b, n), bool)
     nominal, rule = _timing(sim, jnp.asarray(start), jnp.asarray(waypoints),
@@ -262,6 +268,32 @@ def finish_spec(
         filtered=jnp.asarray(present if filtered is None else filtered & present, bool),
         obstacles=empty(b) if obstacles is None else obstacles,
     )
+
+
+def plan_goals(sim: SimConfig, obs: Obstacles, start: Array, goal: Array, controller: Array,
+               waypoints: Array, moving: Array) -> tuple[Array, Array]:
+    """(controller, waypoints) with every moving ``goal`` robot given the shortest path to its
+    goal that keeps d from the obstacles (:func:`lrcam.planner.plan_paths`, once per episode,
+    as Nav2's global planner would), which it then follows by line of sight (controller
+    ``planned``, :func:`lrcam.controllers.planned`); a robot whose
+    shortest path is the straight line, or that has no such path, keeps heading straight for
+    its goal. Paths are padded to one length."""
+    goal_id, path_id = controller_id("goal"), controller_id("planned")
+    wants = np.asarray(moving & (controller == goal_id))
+    if not wants.any():
+        return controller, waypoints
+    plan = plan_paths(obs, start[..., :2], goal, sim.danger_radius)
+    # A straight plan stays with the goal controller, which turns to face the goal and drives
+    # the straight line (pure pursuit of a lone far waypoint swings out on an arc).
+    straight = jnp.all(plan.waypoints == goal[:, :, None, :], axis=(-2, -1))
+    use = jnp.asarray(wants) & plan.found & ~straight
+    w = max(waypoints.shape[2], plan.waypoints.shape[2])
+
+    def padded(a: Array) -> Array:
+        return jnp.concatenate([a, jnp.repeat(a[:, :, -1:], w - a.shape[2], axis=2)], axis=2)
+
+    waypoints = jnp.where(use[..., None, None], padded(plan.waypoints), padded(waypoints))
+    return jnp.where(use, path_id, controller), waypoints
 
 
 def check_spec(sim: SimConfig, spec: EpisodeSpec) -> None:
