@@ -5,8 +5,10 @@ it (``lrcam.evaluation``: the same seed gives the same episodes). The families a
 issue 13: the paper's circle (``difficult``), the paper's random annulus (``moderate``), random
 squares at two densities (``random``, presets ``sparse`` and ``dense``), frozen robots, mixed
 teams (only K robots run the safety layer), other default controllers (path following, the
-wanderer), and fleets of 256 and 1024 robots in the random squares, with fewer episodes per
-cell (:data:`FLEETS`). docs/scoreboard.md describes each and how long the matrix takes.
+wanderer), fleets of 256 and 1024 robots in the random squares, with fewer episodes per
+cell (:data:`FLEETS`), and rooms with walls (:data:`INDOOR`: a corridor, a doorway, a pillar
+field, random rectangles, warehouse shelves). docs/scoreboard.md describes each and how long
+the matrix takes.
 """
 
 from __future__ import annotations
@@ -68,6 +70,10 @@ def _row(name: str, family: str, scenario: str, agents: int, **options: Any) -> 
 FLEETS = ((256, (10, 1)), (1024, (2, 1)))
 
 
+# Indoor rows (issue 35): each family with walls at its default size (lrcam.scenarios).
+INDOOR = (("corridor", 8), ("doorway", 8), ("pillars", 6), ("clutter", 8), ("shelves", 16))
+
+
 def rows(quick: bool = False) -> list[Row]:
     """The matrix: every row of the full scoreboard, or one or two per family (``quick``)."""
     out: list[Row] = []
@@ -95,10 +101,12 @@ def rows(quick: bool = False) -> list[Row]:
         for preset in ("sparse", "dense"):
             out.append(Row(f"random {preset} N={n} ({trials} x {repeats})", "fleet", "random", n,
                            (("preset", preset),), (trials, repeats)))
+    for scenario, n in INDOOR:
+        out.append(_row(f"{scenario} N={n}", "indoor", scenario, n))
     if quick:
         keep = {"difficult N=2", "difficult N=6", "moderate N=4", "random sparse N=8",
                 "random dense N=16", "frozen 1, difficult N=6", "mixed K=3, difficult N=6",
                 "path, random sparse N=16", "wanderer, random sparse N=16",
-                "random sparse N=256 (10 x 1)"}
+                "random sparse N=256 (10 x 1)", "pillars N=6"}
         out = [r for r in out if r.name in keep]
     return out
