@@ -70,7 +70,7 @@ def test_bad_custom_file_from_the_shell_gives_no_traceback(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
         "lrcam: error: bad.toml: robot 0: unknown controller 'warp' (known: goal, path, "
-        "stationary, wanderer)"
+        "stationary, wanderer, planned)"
     ]
     assert "Traceback" not in proc.stderr
 

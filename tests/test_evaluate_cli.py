@@ -152,7 +152,7 @@ def test_compare_runs_every_policy_on_the_same_episodes(tmp_path):
         (["evaluate", "--scenario", "random", "--preset", "dense", "--side", "9"],
          "give --preset, --density or --side, not two of them"),
         (["evaluate", "--scenario", "moderate", "--density", "0.1"],
-         "--density applies to the random and warehouse scenario, not 'moderate'"),
+         "--density applies to the random, warehouse and shelves scenarios, not 'moderate'"),
         (["evaluate", "--scenario", "random", "--controllers", "goal,fly"],
          "unknown controller 'fly' for the random scenario"),
         (["evaluate", "--trials", "0"], "--trials: must be >= 1, got 0"),

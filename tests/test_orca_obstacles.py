@@ -165,12 +165,14 @@ def test_a_scene_file_with_a_polygon_a_pillar_and_a_wall(tmp_path):
         start = [-2.0, 0.0, 0.0]
         controller = "path"
         waypoints = [[0.0, 0.45], [2.0, 0.0]]   # over a box, 0.15 m off its top edge
-        [[robot]]
+        [[robot]]                                # (path robots: no planned way round)
         start = [-2.0, 1.5, 0.0]
-        goal = [2.0, 1.5]                        # through a pillar's edge
+        controller = "path"
+        waypoints = [[2.0, 1.5]]                 # through a pillar's edge
         [[robot]]
         start = [2.0, -1.5, 3.14159]
-        goal = [-2.0, -1.5]                      # past a wall's end, 0.1 m off it
+        controller = "path"
+        waypoints = [[-2.0, -1.5]]               # past a wall's end, 0.1 m off it
         [[obstacle]]
         polygon = [[-0.4, -0.6], [0.4, -0.6], [0.4, 0.3], [-0.4, 0.3]]
         [[obstacle]]

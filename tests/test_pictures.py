@@ -20,15 +20,18 @@ from lrcam.scenarios import custom
 
 SIM = SimConfig()
 
-# Robot 0 drives into a wall of two pieces, robot 1 into a pillar, robot 2 reaches its goal
-# below them, robots 3 and 4 meet head on far from any obstacle.
+# Robot 0 drives into a wall of two pieces, robot 1 into a pillar (path robots told to go
+# straight: no planned way round), robot 2 reaches its goal below them, robots 3 and 4 meet
+# head on far from any obstacle.
 SCENE = """
 [[robot]]
 start = [-1.0, 0.0, 0.0]
-goal = [1.0, 0.0]
+controller = "path"
+waypoints = [[1.0, 0.0]]
 [[robot]]
 start = [-1.0, 1.5, 0.0]
-goal = [1.0, 1.5]
+controller = "path"
+waypoints = [[1.0, 1.5]]
 [[robot]]
 start = [1.0, -1.2, 3.14159]
 goal = [-1.0, -1.2]

@@ -65,5 +65,5 @@ def test_the_cli_takes_the_warehouse_and_its_flags(capsys):
                  "--density", "0.1", "--policy", "none"]) == 0
     assert "success" in capsys.readouterr().out
     assert main(["simulate", "--scenario", "difficult", "--lanes", "3"]) == 2
-    assert "--lanes applies to the warehouse scenario, not 'difficult'" in \
+    assert "--lanes applies to the warehouse and shelves scenarios, not 'difficult'" in \
         capsys.readouterr().err

@@ -188,7 +188,7 @@ def scenario_config(args: argparse.Namespace, num_agents: int | None = None) -> 
             if value is None:
                 continue
             if name not in scenes:
-                raise CliError(f"--{flag} applies to the {' and '.join(scenes)} scenario, "
+                raise CliError(f"--{flag} applies to {_scenes(scenes)}, "
                                f"not {name!r}")
             options[flag] = value
         if args.preset is not None and (args.density is not None or args.side is not None):
@@ -205,6 +205,13 @@ _SCENE_OPTIONS = {"radius": ("difficult",), "preset": ("random",),
                   "lanes": ("warehouse", "shelves")}
 
 
+def _scenes(names: tuple[str, ...]) -> str:
+    """'the warehouse scenario', 'the random, warehouse and shelves scenarios'."""
+    if len(names) == 1:
+        return f"the {names[0]} scenario"
+    return f"the {', '.join(names[:-1])} and {names[-1]} scenarios"
+
+
 def check_custom(args: argparse.Namespace) -> None:
     """The options of ``--scenario custom`` that need no file read."""
     if not args.scenario_file:
@@ -213,7 +220,7 @@ def check_custom(args: argparse.Namespace) -> None:
         raise CliError("--frozen does not apply to custom scenarios (set frozen in the file)")
     for flag, scenes in _SCENE_OPTIONS.items():
         if getattr(args, flag) is not None:
-            raise CliError(f"--{flag} applies to the {' and '.join(scenes)} scenario, not "
+            raise CliError(f"--{flag} applies to {_scenes(scenes)}, not "
                            "'custom'")
 
 
