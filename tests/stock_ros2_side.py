@@ -280,6 +280,9 @@ def main() -> int:
     filtered = [ns for ns, r in side.robots.items() if not r.direct]
     out["commands_came"] = wait("the node's first commands", lambda: all(
         side.robots[ns].cmd is not None for ns in filtered), 90)
+    if "map" in spec:  # the node compiles the map's obstacles off its ticks: wait for them
+        out["map_in_use"] = wait("the map in use", lambda: bool(
+            side.states and side.states[-1].get("obstacles", 0) > 0), 90)
     with side.lock:
         side.go = True
     t0 = time.time()

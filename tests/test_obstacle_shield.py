@@ -10,29 +10,51 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lrcam import evaluation, obstacles, policies, scenarios
+from lrcam import evaluation, obstacles, policies
 from lrcam.config import SimConfig
 from lrcam.controllers import controller_id
 from lrcam.dynamics import unicycle_step
 from lrcam.metrics import summarise
+from lrcam.scenarios import indoor
+from lrcam.scenarios import rooms as rooms_module
+from lrcam.scenarios.base import finish_spec
 from lrcam.shield import scene
 
 SIM = SimConfig()
 
 
-def _straight_through(name: str, num_envs: int, seed: int, **options):
-    """A family's rooms with every robot driving straight at its goal, walls or not."""
-    cfg = scenarios.make_config(name, **options)
-    spec = scenarios.sample(jax.random.key(seed), cfg, SIM, num_envs)
-    straight = jnp.full(spec.controller.shape, controller_id("path"), jnp.int32)
-    return spec._replace(controller=straight, waypoints=spec.goal[:, :, None, :],
-                         time_limit=jnp.minimum(spec.time_limit, 40.0))
+def _straight_through(features, num_envs: int, n: int, side: float, seed: int):
+    """Rooms of the indoor families' kind (``features(rng)``: one episode's walls), starts and
+    goals drawn as theirs are, and every robot driving straight at its goal, walls or not (a
+    path robot: nothing is planned)."""
+    rng = np.random.default_rng(seed)
+    obs = obstacles.stack([features(rng) for _ in range(num_envs)])
+    box = jnp.broadcast_to(jnp.asarray([-side, -side / 2, side, side / 2], jnp.float32),
+                           (num_envs, n, 4))
+    start, goal, ok = indoor._draw(jax.random.key(seed), obs, box, box, SIM.danger_radius,
+                                   indoor.place_clearance(SIM), 1.5,
+                                   jnp.zeros((num_envs, n), bool))
+    assert bool(jnp.all(ok))
+    path = jnp.full((num_envs, n), controller_id("path"), jnp.int32)
+    return finish_spec(SIM, start, goal, path, jnp.zeros((num_envs, n), bool), True,
+                       time_limit=40.0, obstacles=obs)
+
+
+def _clutter(rng):
+    parts = [indoor.box_walls(-3, -1.5, 3, 1.5)] + [
+        indoor.rectangle(*rng.uniform([-2.5, -1.2], [2.5, 1.2]), *rng.uniform(0.3, 0.9, 2),
+                         rng.uniform(0, np.pi)) for _ in range(6)]
+    return np.concatenate(parts), np.zeros((0, 3))
+
+
+def _doorway(rng):
+    return rooms_module.walls(3.0, 0.0, 0.9), np.zeros((0, 3))
 
 
 @pytest.fixture(scope="module")
 def rooms():
-    return [_straight_through("clutter", 12, 1, num_agents=6, rectangles=10),
-            _straight_through("doorway", 12, 2, num_agents=6)]
+    return [_straight_through(_clutter, 12, 6, 3.0, 1),
+            _straight_through(_doorway, 12, 6, 3.0, 2)]
 
 
 def test_without_a_layer_robots_drive_into_the_walls(rooms):
@@ -56,9 +78,9 @@ def test_the_circle_test_is_kept_by_the_full_turn():
     """The circle test's invariance: a full turn keeps the robot on the circle it started on,
     so the margin of the end of every later step is at least that circle's margin at the
     start; over random poses in a cluttered room, 60 steps (more than a full circle)."""
-    spec = _straight_through("clutter", 4, 3, num_agents=1, rectangles=12)
+    spec = _straight_through(_clutter, 4, 1, 3.0, 3)
     key = jax.random.key(5)
-    xy = jax.random.uniform(key, (4, 2048, 2), minval=-3, maxval=3)
+    xy = jax.random.uniform(key, (4, 2048, 2), minval=-3, maxval=3) * jnp.asarray([1.0, 0.5])
     th = jax.random.uniform(jax.random.fold_in(key, 1), (4, 2048), minval=-np.pi,
                             maxval=np.pi)
     p, rho = SIM.profile, SIM.profile.turning_radius_m
@@ -68,10 +90,14 @@ def test_the_circle_test_is_kept_by_the_full_turn():
         own = obstacles.clearance(spec.obstacles, centre) - rho - SIM.obstacle_radius
         pose = jnp.concatenate([xy, th[..., None]], axis=-1)
         this_way = jnp.broadcast_to(jnp.asarray([[p.v_max, w]], jnp.float32), (4, 2048, 1, 2))
-        least = jnp.full(own.shape, jnp.inf)
-        for _ in range(60):
-            least = jnp.minimum(least, scene.scene_margins(SIM, spec, pose, this_way,
-                                                           circling=True)[..., 0])
-            pose = unicycle_step(pose, jnp.float32(p.v_max), jnp.float32(w), SIM.dt)
+        @jax.jit
+        def turn(carry, _, w=w, this_way=this_way):
+            pose, least = carry
+            m = scene.scene_margins(SIM, spec, pose, this_way, circling=True)[..., 0]
+            return (unicycle_step(pose, jnp.float32(p.v_max), jnp.float32(w), SIM.dt),
+                    jnp.minimum(least, m)), None
+
+        (_, least), _ = jax.lax.scan(turn, (pose, jnp.full(own.shape, jnp.inf)), None,
+                                     length=60)
         assert bool(jnp.all(least >= own - scene.CIRCLE_EPS - 1e-4))
         assert 0.2 < float(jnp.mean(own >= 0)) < 1.0  # the room is a real test

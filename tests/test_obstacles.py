@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lrcam import env, obstacles
+from lrcam import env, evaluation, obstacles, policies
 from lrcam.cli import main
 from lrcam.config import SimConfig
 from lrcam.controllers import controller_id
@@ -39,11 +39,11 @@ def _scene(tmp_path, body: str, robots: str = ROBOT) -> str:
 
 
 def _run(spec, steps: int):
-    state = env.reset(SIM, spec, jax.random.key(0))
-    step = jax.jit(env.step, static_argnums=0)
-    for _ in range(steps):
-        cmd = env.default_commands(SIM, spec, state)
-        state, _ = step(SIM, spec, state, cmd, jnp.zeros(cmd.shape[:2], bool))
+    """The final state after ``steps`` steps (or the episode's end) under the default
+    controllers (one compiled scan)."""
+    spec = spec._replace(time_limit=jnp.minimum(spec.time_limit, steps * SIM.dt))
+    state, _ = evaluation.run_policy(policies.make_policy("none", SIM), SIM, spec,
+                                     jax.random.key(0))
     return state
 
 

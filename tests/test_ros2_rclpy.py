@@ -206,6 +206,7 @@ def test_the_map_on_slash_map_keeps_a_robot_off_its_wall(stock):
     the robot that drives at the map's wall is kept d/2 off it, and the log says the map."""
     out, log = stock["rclpy"]
     assert "map on /map: " in log and "wall segments" in log
+    assert out["map_in_use"] and out["state"]["obstacles"] == 4  # the wall's outline
     wall_face = WALL_X  # the wall's west face (cells from x = WALL_X on)
     reach = out["max_x"]["wall0"]
     assert reach <= wall_face - 0.15 + 0.02, reach

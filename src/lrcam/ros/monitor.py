@@ -80,7 +80,8 @@ def overriding_reason(team: TeamFilter, res: TickResult, i: int) -> str:
 def state_record(team: TeamFilter, res: TickResult, mode: list[str], latch: Latch,
                  now: float) -> dict[str, Any]:
     """The state topic's content for one tick (JSON-ready): per robot its mode, most critical
-    neighbour and that pair's HJ value, its status and its latched event."""
+    neighbour and that pair's HJ value, its status and its latched event; ``obstacles``: the
+    static obstacle features the layer keeps the robots clear of now (file and map)."""
     robots = []
     for i, ns in enumerate(team.robots):
         j = int(res.neighbour[i])
@@ -95,7 +96,8 @@ def state_record(team: TeamFilter, res: TickResult, mode: list[str], latch: Latc
                                                    "reason": event[1]},
         })
     return {"stamp": round(now, 3), "enabled": bool(team.team_enabled),
-            "compute_ms": round(1e3 * res.compute_s, 3), "robots": robots}
+            "compute_ms": round(1e3 * res.compute_s, 3),
+            "obstacles": int(getattr(team, "obstacles_in_use", 0)), "robots": robots}
 
 
 @dataclass

@@ -135,6 +135,7 @@ class TeamFilter:
         self.robot_enabled = np.ones(self.n, bool)
         self.obstacles: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self.obstacle_lock = threading.Lock()
+        self.obstacles_in_use = 0  # features the layer holds now
 
     def set_obstacles(self, source: str, segments: Any = (), circles: Any = ()) -> None:
         """The static obstacles from ``source`` ("file", "map"), replacing that source's last
@@ -146,6 +147,7 @@ class TeamFilter:
             every = list(self.obstacles.values())
             self.control.set_obstacles(np.concatenate([s for s, _ in every]),
                                        np.concatenate([c for _, c in every]))
+            self.obstacles_in_use = sum(len(s) + len(c) for s, c in every)
 
     def set_enabled(self, on: bool, robot: str | int | None = None) -> None:
         """Switch the layer on or off for the whole team (``robot`` None) or for one robot; a
