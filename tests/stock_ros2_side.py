@@ -314,10 +314,11 @@ def main() -> int:
     time.sleep(0.3)
     out["last_commands"] = {ns: side.robots[ns].cmd for ns in heads}
     print(json.dumps(out), flush=True)
-    executor.shutdown()
-    side.destroy_node()
-    rclpy.shutdown()
-    return 0
+    # The measurements are out. Leave without rclpy's teardown: with the executor's threads
+    # still spinning it can abort in Fast DDS ("terminate called without an active
+    # exception"), which says nothing about the node under test.
+    sys.stderr.flush()
+    os._exit(0)
 
 
 if __name__ == "__main__":

@@ -25,6 +25,8 @@ TABLES = (
     ("team_success_rate", "Team success (share of episodes in which every robot succeeded)",
      True),
     ("collision_rate", "Collision rate (per robot)", False),
+    ("obstacle_collision_rate", "Obstacle collision rate (per robot; within the collision rate; "
+     "- for cells run before obstacles existed)", False),
     ("timeout_rate", "Timeout rate (per robot)", False),
     ("restrictiveness", "Restrictiveness factor", False),
     ("extra_time_to_goal_s", "Extra time to goal [s]", False),
