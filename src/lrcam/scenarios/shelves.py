@@ -10,17 +10,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
 from lrcam import obstacles
 from lrcam.checks import number_in
 from lrcam.config import SimConfig
-from lrcam.controllers import controller_id
 from lrcam.scenarios import warehouse
-from lrcam.scenarios.base import EpisodeSpec, finish_spec, random_frozen, redraw_failures
+from lrcam.scenarios.base import EpisodeSpec
 from lrcam.scenarios.indoor import box_walls, place_clearance, rectangle
 
 # The floor's wall stands this far beyond the lanes' ends [m].
@@ -53,16 +50,5 @@ def validate(cfg: ShelvesConfig, sim: SimConfig) -> None:
 
 def sample(key: Array, cfg: ShelvesConfig, sim: SimConfig, num_envs: int) -> EpisodeSpec:
     validate(cfg, sim)
-    n, side, lanes = cfg.num_agents, cfg.side_length(), cfg.lane_count()
-    travel = cfg.min_travel_fraction * side
-    k_place, k_frozen = jax.random.split(key)
-    seed = int(jax.random.randint(k_frozen, (), 0, 2**31 - 1))
-    frozen = jnp.asarray(random_frozen(np.random.default_rng(seed), num_envs, n, cfg.num_frozen))
-    start, goal, waypoints = redraw_failures(
-        lambda k: warehouse.sample_geometry(k, n, sim.danger_radius, side, lanes, travel, frozen),
-        k_place, f"{n} robots on {lanes} lanes of a {side:.1f} m floor",
-        "lower the density or add lanes")
-    controller = jnp.full((num_envs, n), controller_id("path"), jnp.int32)
-    obs = obstacles.stack([cfg.features()] * num_envs)
-    return finish_spec(sim, start, goal, controller, frozen, cfg.stop_and_stay,
-                       waypoints=waypoints, obstacles=obs)
+    return warehouse.sample(key, cfg, sim, num_envs,
+                            obstacles.stack([cfg.features()] * num_envs))

@@ -24,6 +24,7 @@ from jax import Array
 from lrcam.checks import int_in, non_negative_float, number_in
 from lrcam.config import SimConfig
 from lrcam.controllers import controller_id
+from lrcam.obstacles import Obstacles
 from lrcam.scenarios.base import (
     EpisodeSpec,
     ScenarioConfig,
@@ -102,7 +103,10 @@ def sample_geometry(key: Array, n: int, d: float, side: float, lanes: int, trave
     return start, goals, waypoints, ok_s & ok_g
 
 
-def sample(key: Array, cfg: WarehouseConfig, sim: SimConfig, num_envs: int) -> EpisodeSpec:
+def sample(key: Array, cfg: WarehouseConfig, sim: SimConfig, num_envs: int,
+           obstacles: Obstacles | None = None) -> EpisodeSpec:
+    """The warehouse's episodes; ``obstacles``: what stands on its floor (the ``shelves``
+    scenario's shelves and wall), none by default."""
     validate(cfg, sim)
     n, side, lanes = cfg.num_agents, cfg.side_length(), cfg.lane_count()
     travel = cfg.min_travel_fraction * side
@@ -115,4 +119,4 @@ def sample(key: Array, cfg: WarehouseConfig, sim: SimConfig, num_envs: int) -> E
         "lower the density or add lanes")
     controller = jnp.full((num_envs, n), controller_id("path"), jnp.int32)
     return finish_spec(sim, start, goal, controller, frozen, cfg.stop_and_stay,
-                       waypoints=waypoints)
+                       waypoints=waypoints, obstacles=obstacles)
