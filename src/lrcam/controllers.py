@@ -189,7 +189,7 @@ def lookahead_point(
     return jnp.where(on_path[..., None], seg_start + s[..., None] * d, end)
 
 
-def visible_waypoint(pose: Array, waypoints: Array, gap: Array, fallback: Array) -> Array:
+def visible_waypoint(waypoints: Array, gap: Array, fallback: Array) -> Array:
     """The farthest waypoint [B, N, 2] of each path whose straight segment from the robot is
     clear (``gap`` [B, N, W] the segments' clearance, already tested: True = clear), else
     ``fallback`` [B, N, 2]."""

@@ -354,7 +354,7 @@ def _waypoint_in_sight(sim: SimConfig, spec: EpisodeSpec, pose: Array, fallback:
     gap = obstacles.segment_clearance(
         spec.obstacles, jnp.broadcast_to(pose[..., None, :2], wp.shape), wp)
     r = sim.obstacle_radius
-    return controllers.visible_waypoint(pose, wp, gap >= r + SIGHT_SHARE * (sim.danger_radius - r),
+    return controllers.visible_waypoint(wp, gap >= r + SIGHT_SHARE * (sim.danger_radius - r),
                                         fallback)
 
 
