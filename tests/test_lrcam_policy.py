@@ -225,6 +225,10 @@ def test_parked_robots_do_not_open_the_gate_unless_asked():
      "static_obstacles needs the shield rule stop"),
     (["--policy", "lrcam", "--circle-turns", "0"], "must be a positive number or inf, got 0"),
     (["--policy", "hj-rule", "--circle-turns", "2"], "--circle-turns applies to --policy lrcam"),
+    (["--policy", "lrcam", "--standoff-s", "-1"], "must be a positive number or inf, got -1"),
+    (["--policy", "orca", "--standoff-s", "12"], "--standoff-s applies to --policy lrcam"),
+    (["--policy", "lrcam", "--static-obstacles", "off", "--standoff-s", "12"],
+     "standoff_s makes a yielding robot a stationary obstacle of the shield"),
     (["--policy", "lrcam", "--checkpoint", str(data_path("lrcam_burger_paper.msgpack")),
       "--circle-turns", "2"], "circle_turns hands a circling robot to its default behind"),
 ])

@@ -183,3 +183,25 @@ def test_a_goal_robot_goes_round_the_wall_on_its_planned_path(tmp_path):
     state = _run(spec, 400)
     assert int(state.status[0, 0]) == env.REACHED
     assert float(state.stats.min_clearance[0]) >= SIM.obstacle_radius
+
+
+@pytest.mark.parametrize("name", ["corridor", "doorway"])
+def test_the_two_rooms_swap_groups_and_nobody_starts_or_parks_in_the_passage(name):
+    """Even robots start in the west room and park in the east one, odd ones the other way;
+    every start and goal keeps the planner's clearance from the walls and ``mouth`` from the
+    wall the passage opens in (a robot parked in its mouth would close it for good)."""
+    from lrcam import scenarios
+    from lrcam.scenarios.indoor import place_clearance
+
+    cfg = scenarios.make_config(name)
+    spec = scenarios.sample(jax.random.key(3), cfg, SIM, 16)
+    length = cfg.length if name == "corridor" else 0.0
+    start, goal = np.asarray(spec.start[..., :2]), np.asarray(spec.goal)
+    west = np.arange(cfg.num_agents) % 2 == 0
+    for xy, side in ((start, np.where(west, -1, 1)), (goal, np.where(west, 1, -1))):
+        assert np.all(np.sign(xy[..., 0]) == side)
+        assert np.abs(xy[..., 0]).min() >= length / 2 + cfg.mouth - 1e-6
+        assert np.asarray(obstacles.clearance(spec.obstacles, jnp.asarray(xy))).min() >= (
+            place_clearance(SIM) - 1e-5)
+    with pytest.raises(ValueError, match=r"mouth \[m\] must be a number in \[0, 1.5\], got 2"):
+        scenarios.sample(jax.random.key(3), scenarios.make_config(name, mouth=2), SIM, 1)

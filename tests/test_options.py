@@ -25,9 +25,9 @@ LRCAM = [f.name for f, _ in option_fields(LrcamOptions)]
 RECIPE = SRC / "ros2" / "params" / "turtlebot3_four.yaml"
 
 
-def test_lrcam_has_its_nine_options():
+def test_lrcam_has_its_ten_options():
     assert LRCAM == ["checkpoint", "shield", "top_k", "horizon", "gate", "gate_parked",
-                     "shield_rule", "static_obstacles", "circle_turns"]
+                     "shield_rule", "static_obstacles", "circle_turns", "standoff_s"]
 
 
 def _option_definitions() -> dict[str, list[str]]:

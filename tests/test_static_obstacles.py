@@ -53,6 +53,18 @@ def test_the_shield_acts_only_when_the_command_would_touch_a_stationary_robot():
     assert _shield_one(QUIET, head_on, [v, 0.0], static=False)[1]
 
 
+def test_a_robot_inside_the_bound_of_a_stationary_one_may_leave_but_not_come_closer():
+    """0.32 m from a frozen robot (inside the bound, outside d: a neighbour that stopped beside
+    it): driving away is left alone; driving at it, it does not end the step any closer."""
+    v, inside = QUIET.profile.v_max, 0.32
+    assert QUIET.danger_radius < inside < static_bound(QUIET)
+    out, _ = _shield_one(QUIET, [[0, 0, np.pi], [inside, 0, 0]], [v, 0.0], static=True)
+    assert out[0] == pytest.approx(v)  # it drives off
+    out, guard = _shield_one(QUIET, [[0, 0, 0], [inside, 0, 0]], [v, 0.0], static=True)
+    step = unicycle_step(np.zeros(3, np.float32), out[0], out[1], QUIET.dt)
+    assert guard and np.hypot(inside - step[0], step[1]) >= inside
+
+
 LAYOUTS = {  # robot 0 drives to its goal past frozen robots 1.. (starts, goal of robot 0)
     "one ahead": ([[0, 0, 0], [1.5, 0, 0]], [3, 0]),
     "a slanted gap": ([[0, 0, 0], [1.5, 0.37, 0], [1.5, -0.37, 0]], [2.5, 0.5]),

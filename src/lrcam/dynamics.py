@@ -53,6 +53,14 @@ def relative_state(pose_i: Array, pose_j: Array) -> Array:
     return jnp.stack([px, py, wrap_angle(pose_j[..., 2] - pose_i[..., 2])], axis=-1)
 
 
+def reversed_relative_state(x: Array) -> Array:
+    """x_ji from x_ij [..., 3]: pose i in the body frame of pose j, as :func:`relative_state`
+    gives it for the same two poses."""
+    c, s = jnp.cos(x[..., 2]), jnp.sin(x[..., 2])
+    return jnp.stack([-(c * x[..., 0] + s * x[..., 1]), s * x[..., 0] - c * x[..., 1],
+                      -x[..., 2]], axis=-1)
+
+
 def pairwise_relative_states(observer_pose: Array, observed_pose: Array) -> Array:
     """All x_ij for a team: ``[..., N, 3] x [..., N, 3] -> [..., N, N, 3]`` (row i, column j).
 

@@ -32,6 +32,8 @@ from lrcam.shield.config import RULE_SPEEDS, ShieldConfig, has_stops
 # validation seeds (10007), never on the evaluation seeds: docs/results/lrcam-history.md.
 DEFAULT_GATE = 0.3
 DEFAULT_CIRCLE_TURNS = 2.0  # behind the shield: 2 full turns (4 pi rad) without a break
+# The standoff tie-break (lrcam.shield.standoff): stuck after this long overridden [s].
+DEFAULT_STANDOFF_S = 12.0
 
 
 @dataclass(frozen=True)
@@ -204,6 +206,11 @@ class LrcamOptions:
         None, "lrcam behind its shield: a robot its network has turned this many full turns "
         "without a break is driven by its default, behind the shield, for 2 s (default: 2 "
         "behind the shield; inf = never)", read_positive_or_inf)
+    standoff_s: float | None = option(
+        None, "lrcam behind its shield: the standoff tie-break: of two robots that have held "
+        "each other up this long [s], the one with the higher number holds still until the "
+        "other has passed (default: 12 with static obstacles; inf = never)",
+        read_positive_or_inf)
 
     def __post_init__(self) -> None:
         if self.checkpoint is not None and not isinstance(self.checkpoint, str):
@@ -221,7 +228,15 @@ class LrcamOptions:
                 isinstance(turns, int | float) and turns > 0)):
             raise ValueError(f"circle_turns must be a positive number of turns (or inf), "
                              f"got {turns!r}")
+        standoff = self.standoff_s
+        if standoff is not None and (isinstance(standoff, bool) or not (
+                isinstance(standoff, int | float) and standoff > 0)):
+            raise ValueError(f"standoff_s must be a positive time [s] (or inf), got "
+                             f"{standoff!r}")
         ShieldConfig(self.shield_rule, self.static_obstacles)  # the rule and its pairing
+        if self.static_obstacles is False and standoff is not None and math.isfinite(standoff):
+            raise ValueError("standoff_s makes a yielding robot a stationary obstacle of the "
+                             "shield: it needs static_obstacles on")
         if self.shield is False and turns is not None and math.isfinite(turns):
             raise ValueError("circle_turns hands a circling robot to its default behind the "
                              "shield: it needs the shield (shield = true)")
@@ -232,7 +247,8 @@ class LrcamOptions:
     def resolve(self, meta: Mapping[str, Any]) -> LrcamOptions:
         """Every derived option filled in for a checkpoint's metadata (``shield``: as trained,
         :func:`trained_behind_shield`; ``static_obstacles``: on behind a rule that can stop;
-        ``circle_turns``: :data:`DEFAULT_CIRCLE_TURNS` behind the shield, else never), checked
+        ``circle_turns``: :data:`DEFAULT_CIRCLE_TURNS` behind the shield, else never;
+        ``standoff_s``: :data:`DEFAULT_STANDOFF_S` with static obstacles, else never), checked
         again together. ``top_k`` and ``horizon`` stay None where the checkpoint's own hold.
         Deployment and training's validation both derive them here."""
         shield = trained_behind_shield(meta) if self.shield is None else self.shield
@@ -240,8 +256,10 @@ class LrcamOptions:
             else self.static_obstacles
         turns = (DEFAULT_CIRCLE_TURNS if shield else math.inf) if self.circle_turns is None \
             else self.circle_turns
+        standoff = (DEFAULT_STANDOFF_S if static else math.inf) if self.standoff_s is None \
+            else self.standoff_s
         return dataclasses.replace(self, shield=shield, static_obstacles=static,
-                                   circle_turns=turns)
+                                   circle_turns=turns, standoff_s=standoff)
 
     def gate_frozen(self) -> bool:
         """Whether frozen robots open the gate (:mod:`lrcam.shield.gate`): unless the shield

@@ -38,6 +38,17 @@ from lrcam.shield import guard
 from lrcam.shield.config import ShieldConfig
 from lrcam.shield.frame import check_threshold, load_hj, pair_states
 from lrcam.shield.gate import GateParams, circling, gate_params, gate_value
+from lrcam.shield.standoff import (
+    DEFAULT_HOLD_S,
+    StandoffMemory,
+    StandoffParams,
+    hold_commands,
+    holds,
+    init_standoff,
+    remember,
+    standoff_params,
+    within_gate,
+)
 
 
 class AgentParams(NamedTuple):
@@ -45,14 +56,17 @@ class AgentParams(NamedTuple):
     table: hj.ValueTable
     eps: Array  # HJ filter margin, used behind the shield
     gate: GateParams
+    standoff: StandoffParams
 
 
 class DeployedMemory(NamedTuple):
-    """Deployed LR-CAM's memory: the network's, and each robot's circling count [B, N]."""
+    """Deployed LR-CAM's memory: the network's, each robot's circling count [B, N] and the
+    standoff tie-break's counts."""
 
     gated: GatedMemory
     turned: Array  # heading the network has turned the robot by in its current override [rad]
     shut: Array  # int32: control steps the robot's gate stays shut for
+    standoff: StandoffMemory
 
 
 def _init(agent: Agent, params: AgentParams, sim: SimConfig, spec: EpisodeSpec
@@ -60,7 +74,8 @@ def _init(agent: Agent, params: AgentParams, sim: SimConfig, spec: EpisodeSpec
     shape = (spec.num_envs, spec.num_agents)
     return DeployedMemory(init_gated_memory(agent, params.net, spec.num_envs, spec.num_agents,
                                             agent.obs.slots(env.visible(sim, spec.num_agents))),
-                          jnp.zeros(shape, jnp.float32), jnp.zeros(shape, jnp.int32))
+                          jnp.zeros(shape, jnp.float32), jnp.zeros(shape, jnp.int32),
+                          init_standoff(shape))
 
 
 def _act(agent: Agent, shield: ShieldConfig | None, params: AgentParams, inp: PolicyInput,
@@ -76,19 +91,28 @@ def _act(agent: Agent, shield: ShieldConfig | None, params: AgentParams, inp: Po
     # read "followed".
     uses = spec.filtered
     g = params.gate
-    gate_v = gate_value(v, nb.gather(state.status), nb.gather(env.parked(state.status, spec)),
-                        g.parked, g.frozen)
-    open_ = (gate_v < g.gate) & uses & travelling & (memory.shut == 0)
+    # The standoff tie-break (lrcam.shield.standoff): a holding robot stops, its network and
+    # shield rest, and the others take it as a parked robot (their gates, their shields).
+    holding, partner = holds(params.standoff, memory.standoff, spec, state, params.table, v, nb,
+                    uses)
+    gate_v = gate_value(v, nb.gather(state.status),
+                        nb.gather(env.parked(state.status, spec) | holding), g.parked, g.frozen)
+    open_ = (gate_v < g.gate) & uses & travelling & (memory.shut == 0) & ~holding
     action, gated = act_gated(agent, params.net, fr, memory.gated, open_)
     command, overriding = env.commands_from_actions(sim, default, action)
     turned, shut = circling(memory.turned, memory.shut, overriding, command[..., 1], sim.dt,
                             g.circle_limit)
-    memory = DeployedMemory(gated, turned, shut)
+    command = hold_commands(command, holding)
     if shield is not None:
         command, guarded = guard.apply(shield, sim, spec, state, params.table, params.eps,
-                                       command, travelling & uses)
+                                       command, travelling & uses & ~holding,
+                                       holding if shield.static_obstacles else None)
         overriding = overriding | guarded
-    return command, overriding, memory
+    overriding = overriding | holding
+    close = within_gate(params.standoff, v, nb, state.status, holding)
+    standoff = remember(params.standoff, memory.standoff, holding, partner, overriding, close,
+                        travelling)
+    return command, overriding, DeployedMemory(gated, turned, shut, standoff)
 
 
 def from_network(agent: Agent, net_params: Params, sim: SimConfig, opts: LrcamOptions,
@@ -103,9 +127,12 @@ def from_network(agent: Agent, net_params: Params, sim: SimConfig, opts: LrcamOp
                     "must, or, without the shield, too late")
     check_threshold("horizon", agent.obs.horizon, eps, "the network sees a neighbour only "
                     "within one step of the tube", zero="every neighbour")
+    assert opts.standoff_s is not None
     params = AgentParams(net=net_params, table=table, eps=jnp.float32(eps),
                          gate=gate_params(opts.gate, opts.gate_parked, opts.gate_frozen(),
-                                          opts.circle_turns))
+                                          opts.circle_turns),
+                         standoff=standoff_params(sim, opts.standoff_s, DEFAULT_HOLD_S,
+                                                  opts.gate, eps))
     return Policy(name or ("lrcam-shield" if shield else "lrcam"), _act_fn(agent, shield), params,
                   init=_init_fn(agent), options=opts)
 

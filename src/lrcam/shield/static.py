@@ -42,13 +42,17 @@ def static_bound(sim: SimConfig) -> float:
 
 
 def shield_static(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: hj.ValueTable,
-                  eps: Array | float, command: Array, active: Array, commands: Commands
-                  ) -> tuple[Array, Array]:
-    """``(command [B, N, 2], guard [B, N])`` of the static shield (module docstring). In a
-    fleet (beyond the all-pairs teams) the candidates are weighed only for the robots that can
-    need the shield (:func:`_may_act`), the others keep their command: the same result."""
+                  eps: Array | float, command: Array, active: Array, commands: Commands,
+                  holding: Array | None = None) -> tuple[Array, Array]:
+    """``(command [B, N, 2], guard [B, N])`` of the static shield (module docstring); robots
+    ``holding`` [B, N] (the standoff tie-break's, :mod:`lrcam.shield.standoff`) are stationary
+    too. In a fleet (beyond the all-pairs teams) the candidates are weighed only for the robots
+    that can need the shield (:func:`_may_act`), the others keep their command: the same
+    result."""
     nb = env.neighbours(sim, spec, state)
     stationary = env.stationary(state.status, spec)
+    if holding is not None:
+        stationary = stationary | (holding & env.in_arena(state.status, spec))
     still = nb.gather(stationary) & nb.mask  # [B, N, M]
     v = jnp.where(nb.mask & ~still, hj.values(table, nb.x), INF)  # the movers'
     _, v_min, x_j = most_critical(nb.x, v)
@@ -109,11 +113,15 @@ def _decide(sim: SimConfig, table: hj.ValueTable, eps: Array | float, commands: 
                             _end(sim, command[..., 0], command[..., 1])[..., None, :]], axis=-2)
     disc = jnp.hypot(x[..., None, :, 0] - ends[..., :, None, 0],
                      x[..., None, :, 1] - ends[..., :, None, 1])  # [..., K + 1, M]
-    margin = jnp.minimum(jnp.min(jnp.where(still[..., None, :], disc, INF), axis=-1) - bound,
+    # A robot already within the bound of one (a neighbour that stopped beside it) may leave:
+    # an end clears it when it gains half a step's travel on the distance now.
+    need = jnp.minimum(bound, dist + sim.profile.v_max * sim.dt / 2)[..., None, :]
+    margin = jnp.minimum(jnp.min(jnp.where(still[..., None, :], disc - need, INF), axis=-1),
                          jnp.minimum(_wall_margin(x, dist, still, bound, ends), scene))
     obstacle, guard_s = margin[..., :-1], margin[..., -1] < 0
-    # Hard: no candidate may end within d + margin of a stationary robot (where every one
-    # would, inside it already or by the noise, the stops: a stop never brings one closer).
+    # Hard: no candidate may end within d + margin of a stationary robot, or closer than now
+    # where it is inside that already (where every one would, the stops: a stop never brings
+    # one closer).
     # The mover's guard: the best worst case among those, ties as the rule lists them (a stop
     # that turns away from the obstacle first); else the least detour among those that also
     # keep the mover's test.
