@@ -132,3 +132,34 @@ def test_large_teams_train_on_the_random_scene_only():
     assert cfg.max_agents == 12
     with pytest.raises(ValueError, match='add "random" to scenarios'):
         TrainConfig(random_agents=(12,))
+
+
+def test_tasks_with_walls_train_beside_open_floor_and_the_shield_keeps_robots_off_them():
+    """A doorway task and a circle task of one team size share a batch (the circle's episodes
+    padded with far-away features), and behind the training shield no robot of either reaches
+    a wall, where the bare network drives several into them."""
+    from lrcam import obstacles
+    from lrcam import reachability as hj
+    from lrcam.learned.agent import Agent
+    from lrcam.rewards import RewardConfig
+    from lrcam.training.rollout import TrainingShield, collect, start
+
+    sim = SimConfig()
+    cfg = dataclasses.replace(SCENES, agents=(4,), scenarios=("difficult", "doorway"),
+                              max_unfiltered=0, max_frozen=0, envs_per_task=8)
+    tasks = tasks_of(cfg)
+    (spec,) = sample_tasks(cfg, sim, tasks, np.random.default_rng(0), jax.random.key(0))
+    clear = np.asarray(obstacles.clearance(spec.obstacles, spec.start[..., :2]))
+    assert (clear[:8] > 1e4).all() and (clear[8:] < 5).all()  # circle first, then doorway
+    agent, params, _ = policy_ckpt.load_policy_checkpoint(shipped_checkpoint())
+    agent = Agent(agent.nets, cfg.observation)
+    table, eps = hj.load_table(sim.profile, sim.danger_radius), 0.087
+    hits = []
+    for shield in (None, TrainingShield(eps, -1.0)):
+        carry = start(agent, params, table, sim, spec, jax.random.key(1))
+        batch, carry = collect(agent, params, table, sim, RewardConfig(), carry, spec,
+                               jax.random.key(2), 100, shield=shield)
+        assert (np.asarray(carry.state.step) == 100).all()  # no episode restarted
+        hits.append(int(np.asarray(carry.state.stats.hit_obstacle).sum()))
+        assert np.isfinite(np.asarray(batch.rewards)).all()
+    assert hits[0] >= 3 and hits[1] == 0

@@ -20,7 +20,8 @@ from lrcam.policy_options import DEFAULT_GATE
 from lrcam.rewards import DEFAULT_DANGER_GAIN, REWARD_KINDS
 
 META_MODES = ("fomaml", "maml", "multitask")
-TRAIN_SCENARIOS = ("difficult", "moderate", "crossing", "random")
+TRAIN_SCENARIOS = ("difficult", "moderate", "crossing", "random",
+                   "corridor", "doorway", "pillars", "clutter")  # the last four: with walls
 RANDOM_CONTROLLERS = ("goal", "path", "wanderer")
 
 
@@ -33,7 +34,9 @@ class TrainConfig:
             2 is added because a network that never met a single neighbour never learns to act
             on a one-slot sequence (the first shipped policies ignored a head-on pair).
         scenarios: scenario kinds of the tasks; ``crossing`` (two robots whose paths cross)
-            makes a task for the 2-robot team only.
+            makes a task for the 2-robot team only; ``corridor``, ``doorway``, ``pillars`` and
+            ``clutter`` have walls (the network does not see them: the shield keeps its robot
+            off them, and it learns to act where walls leave a robot fewer ways out).
         random_agents: more team sizes, for the ``random`` scene only (the circle and the
             annulus cannot hold large teams at their radii; the square grows with N).
         crossing_angle_range: the crossing angle is drawn per episode in this range [deg]

@@ -19,8 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from lrcam import obstacles, scenarios
 from lrcam import reachability as hj
-from lrcam import scenarios
 from lrcam.config import SimConfig
 from lrcam.learned.agent import Agent
 from lrcam.learned.checkpoint import CheckpointError
@@ -85,9 +85,12 @@ def sample_tasks(cfg: TrainConfig, sim: SimConfig, tasks: list[Task], rng: np.ra
         sc = scenarios.make_config(task.scenario, **options)
         specs.append(scenarios.sample(jax.random.fold_in(key, k), sc, sim, cfg.envs_per_task))
     groups = []
-    for g in team_groups(tasks):  # paths padded to the group's longest (fixed by the config)
-        w = max(specs[k].waypoints.shape[2] for k in g)
-        padded = [pad_waypoints(specs[k], w) for k in g]
+    for g in team_groups(tasks):  # paths and obstacles padded to the group's most (fixed by
+        w = max(specs[k].waypoints.shape[2] for k in g)  # the config and the scenes)
+        s = max(specs[k].obstacles.segments.shape[1] for k in g)
+        c = max(specs[k].obstacles.circles.shape[1] for k in g)
+        padded = [pad_waypoints(specs[k], w)._replace(obstacles=obstacles.pad(
+            specs[k].obstacles, s, c)) for k in g]
         groups.append(jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *padded))
     return tuple(groups)
 
