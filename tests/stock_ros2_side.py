@@ -207,8 +207,11 @@ def operator(side: Side, out: dict) -> None:
         out["refused"][key] = None if res is None else [res.results[0].successful,
                                                         res.results[0].reason]
     t0 = "t0"
-    def override():
-        return side.robots[t0].cmd is not None and abs(side.robots[t0].cmd[1]) > 1e-3
+    def override():  # the pair's layer drives one of them otherwise than its default (v, 0):
+        # it turns them, or, once they have held each other up for standoff_s, holds one
+        cmds = [side.robots[ns].cmd for ns in ("t0", "t1")]
+        return any(c is not None and (abs(c[0] - side.spec["v"]) > 1e-3 or abs(c[1]) > 1e-3)
+                   for c in cmds)
     out["stuck_overridden"] = wait("t0 overridden", override, 10)
     res = call(side, client.set_parameters([Parameter("enabled", value=False)]))
     out["set_enabled_false"] = None if res is None else res.results[0].successful

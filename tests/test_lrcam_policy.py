@@ -189,14 +189,16 @@ def test_the_gate_lets_lrcam_override_only_near_the_tube():
 
 def test_parked_robots_do_not_open_the_gate_unless_asked():
     # Moderate scenes: robots park at goals scattered over the arena, beside others' routes.
+    # Without the standoff tie-break, whose holds are overrides of their own (test_standoff).
     sim = SimConfig(pos_noise=0.0, heading_noise=0.0)
     spec = scenarios.sample(jax.random.key(5), scenarios.make_config("moderate", num_agents=8),
                             sim, 8)
     gate, eps = 0.3, make_policy("lrcam", sim).params.eps
     outside = {}
     for gate_parked in (False, True):
-        _, traj = run_policy(make_policy("lrcam", sim, gate=gate, gate_parked=gate_parked), sim,
-                             spec, jax.random.key(6), record=True)
+        policy = make_policy("lrcam", sim, gate=gate, gate_parked=gate_parked,
+                             standoff_s=math.inf)
+        _, traj = run_policy(policy, sim, spec, jax.random.key(6), record=True)
         over = np.asarray(traj.overriding)
         moving = _min_values_before_each_step(sim, traj, skip_parked=True)
         every = _min_values_before_each_step(sim, traj)

@@ -97,9 +97,9 @@ def test_defaults_derive_from_the_checkpoint_in_one_place():
     trained = {"info": {"shield": True}}
     plain = {"info": {"shield": False}}
     assert LrcamOptions().resolve(trained) == LrcamOptions(
-        shield=True, static_obstacles=True, circle_turns=2.0)
+        shield=True, static_obstacles=True, circle_turns=2.0, standoff_s=12.0)
     assert LrcamOptions().resolve(plain) == LrcamOptions(
-        shield=False, static_obstacles=False, circle_turns=math.inf)
+        shield=False, static_obstacles=False, circle_turns=math.inf, standoff_s=math.inf)
     # behind the turn rule the static shield is off unless asked for (and then refused)
     assert LrcamOptions(shield_rule="turn").resolve(trained).static_obstacles is False
     assert LrcamOptions(shield=True).resolve(plain).shield is True  # given wins
