@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jax import Array
 
@@ -112,8 +113,11 @@ def holds(p: StandoffParams, memory: StandoffMemory, spec: EpisodeSpec, state: E
     # Release: every moving neighbour above eps (the shield's invariant holds again), and held
     # long enough with the robot it yielded to past the gate, or held as long as a standoff
     # takes (it could not pass).
-    pair = jnp.minimum(v, jnp.where(nb.mask, hj.values(table, reversed_relative_state(nb.x)),
-                                    INF))  # min(V_ij, V_ji), every neighbour
+    def both_ways() -> Array:  # min(V_ij, V_ji), every neighbour; only a held robot needs it
+        return jnp.minimum(v, jnp.where(nb.mask, hj.values(table, reversed_relative_state(nb.x)),
+                                        INF))
+
+    pair = jax.lax.cond(jnp.any(held), both_ways, lambda: v)
     both = jnp.where(moving, pair, INF)
     safe = jnp.min(both, axis=-1) > p.eps
     past = jnp.min(jnp.where(nb.robot == memory.partner[..., None], both, INF), axis=-1) > p.gate
@@ -122,16 +126,15 @@ def holds(p: StandoffParams, memory: StandoffMemory, spec: EpisodeSpec, state: E
     # Yield: a standoff of two: both stuck, each the only moving neighbour of the other below
     # the gate, both running the layer; the one without priority yields.
     j = jnp.argmin(v_move, axis=-1)
-    v_j = jnp.take_along_axis(v_move, j[..., None], axis=-1)[..., 0]
-    robot_j = jnp.take_along_axis(nb.robot, j[..., None], axis=-1)[..., 0]
+
+    def of_j(per_slot: Array) -> Array:  # [B, N, M] -> [B, N]: at each robot's slot j
+        return jnp.take_along_axis(per_slot, j[..., None], axis=-1)[..., 0]
+
     me = jnp.arange(spec.num_agents)[None, :]
     stuck = (memory.close >= CLOSE) & (memory.busy >= BUSY)
-    stuck_j = jnp.take_along_axis(nb.gather(stuck), j[..., None], axis=-1)[..., 0]
-    runs_j = jnp.take_along_axis(nb.gather(runs), j[..., None], axis=-1)[..., 0]
-    alone = jnp.sum(v_move < p.gate, axis=-1) == 1
-    alone_j = jnp.take_along_axis(nb.gather(alone), j[..., None], axis=-1)[..., 0]
-    yields = (stuck & stuck_j & travelling & runs & runs_j & ~held & (v_j < p.gate)
-              & alone & alone_j & (robot_j < me))
+    alone = jnp.sum(v_move < p.gate, axis=-1) == 1  # then j is that one neighbour
+    yields = (stuck & of_j(nb.gather(stuck)) & travelling & runs & of_j(nb.gather(runs))
+              & ~held & alone & of_j(nb.gather(alone)) & (of_j(nb.robot) < me))
     # A robot held as long as a standoff takes that a mover within eps keeps from moving again
     # (the mover is blocked by it, or waits at a goal beside it) hands the hold over: the
     # mover holds, so the held robot, no longer against a player, moves off next step.
@@ -141,7 +144,7 @@ def holds(p: StandoffParams, memory: StandoffMemory, spec: EpisodeSpec, state: E
     robot_k = jnp.take_along_axis(nb.robot, k[..., None], axis=-1)[..., 0]
     if spec.obstacles.num_features:  # where the other can pass it (no obstacles: anywhere)
         yields = yields & (obstacles.clearance(spec.obstacles, state.pose[..., :2]) >= p.lane)
-    partner = jnp.where(takes, robot_k, jnp.where(yields, robot_j,
+    partner = jnp.where(takes, robot_k, jnp.where(yields, of_j(nb.robot),
                                                  jnp.where(keep, memory.partner, -1)))
     return keep | yields | takes, partner
 
