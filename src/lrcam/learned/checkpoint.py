@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shlex
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +26,7 @@ import numpy as np
 from flax import serialization
 
 from lrcam.checks import int_in, positive_float
+from lrcam.config import PROFILES, RobotProfile
 from lrcam.io import atomic_write_bytes
 from lrcam.learned.agent import Agent
 from lrcam.learned.model import ModelConfig, Networks, Params
@@ -140,6 +142,48 @@ def _check_profile(profile: Any, path: Path) -> None:
             positive_float(profile[name], f"profile {name}")
     except ValueError as err:
         raise CheckpointError(f"checkpoint {str(path)!r}: {err}") from None
+
+
+# The shipped starting point for another robot (source checkout: configs/; docs/lrcam.md,
+# "Another robot model") and where the commands below put its run.
+ADAPT_CONFIG = "configs/waffle_pi_adapt.toml"
+
+
+def trained_for(profile: dict[str, Any], robot: RobotProfile) -> bool:
+    """Whether a checkpoint's recorded profile (checked on load: v_max and w_max present and
+    positive) is the robot's: the same v_max and w_max, what the network's inputs and the HJ
+    table depend on."""
+    return bool(np.isclose(profile["v_max"], robot.v_max)
+                and np.isclose(profile["w_max"], robot.w_max))
+
+
+def _profile_flag(robot: RobotProfile) -> str:
+    """``--profile`` for a robot: its built-in name, or a profile file to write for it."""
+    if PROFILES.get(robot.name) == robot:
+        return robot.name
+    return (f"PROFILE.toml (a profile file with v_max = {robot.v_max}, w_max = {robot.w_max}, "
+            f"radius = {robot.radius_m})")
+
+
+def check_trained_for(path: str | Path, profile: dict[str, Any], robot: RobotProfile) -> None:
+    """Refuse a checkpoint whose recorded ``profile`` is not ``robot`` (:func:`trained_for`)
+    with one line that names both robots and the commands that make a checkpoint for this
+    one: ``lrcam train --profile ... --config`` :data:`ADAPT_CONFIG` ``--init`` the refused
+    checkpoint (a short fine-tune, resumable), then ``--checkpoint`` the run's best policy; or
+    a policy that needs no training."""
+    if trained_for(profile, robot):
+        return
+    flag = _profile_flag(robot)
+    folder = "runs/" + "".join(c if c.isalnum() or c in "-_." else "_" for c in robot.name)
+    name = profile.get("name", "an unnamed robot")
+    raise ValueError(
+        f"checkpoint {str(path)!r} was trained for {name} (v_max={profile['v_max']}, "
+        f"w_max={profile['w_max']}), not profile {robot.name} (v_max={robot.v_max}, "
+        f"w_max={robot.w_max}): fine-tune it for this robot with `lrcam train --profile {flag} "
+        f"--config {ADAPT_CONFIG} --init {shlex.quote(str(path))} --out {folder}` (from the "
+        f"source checkout; `lrcam train --resume --out {folder}` goes on after a stop) and pass "
+        f"`--checkpoint {folder}/best.msgpack`, or take policy hj-pairwise (or hj-rule, orca) "
+        "for it, which need no training")
 
 
 def _train_agent(cfg: Any, path: Path) -> Agent:

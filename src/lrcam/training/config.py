@@ -13,6 +13,7 @@ from typing import Any
 
 from lrcam.checks import boolean, int_in, non_negative_float, number_in, positive_float
 from lrcam.checks import seed as check_seed
+from lrcam.config import DEFAULT_PROFILE, PROFILES, RobotProfile, SimConfig, load_profile
 from lrcam.io import read_toml
 from lrcam.learned.model import ModelConfig
 from lrcam.learned.observation import ObservationConfig
@@ -29,6 +30,13 @@ RANDOM_CONTROLLERS = ("goal", "path", "wanderer")
 class TrainConfig:
     """Attributes (paper: Algorithm 1 and Sec. IV):
 
+    Robot
+        profile: the robot the policy is trained for: a built-in name (burger, waffle_pi) or
+            a profile .toml file (:func:`lrcam.config.load_profile`; a relative path is taken
+            from the working directory and kept absolute). The run simulates its speed, turn
+            rate and danger radius and loads its HJ table (solved and cached on first use);
+            its checkpoints record the robot, a resumed run keeps it, and deployment refuses a
+            checkpoint on another robot (``lrcam train --profile``).
     Tasks
         agents: team sizes, one task per size and scenario. The paper meta-trains on 3..6;
             2 is added because a network that never met a single neighbour never learns to act
@@ -113,6 +121,7 @@ class TrainConfig:
         seed: everything random derives from it.
     """
 
+    profile: str = DEFAULT_PROFILE
     agents: tuple[int, ...] = (2, 3, 4, 5, 6)
     random_agents: tuple[int, ...] = ()
     scenarios: tuple[str, ...] = ("difficult", "moderate", "crossing")
@@ -169,6 +178,7 @@ class TrainConfig:
     observation: ObservationConfig = field(default_factory=ObservationConfig)
 
     def __post_init__(self) -> None:
+        self._check_profile()
         self._check_tasks()
         self._check_numbers()
         if self.envs_per_task % 2 and self.meta != "multitask":
@@ -181,6 +191,26 @@ class TrainConfig:
         if not isinstance(self.model, ModelConfig) or not isinstance(self.observation,
                                                                        ObservationConfig):
             raise ValueError("model and observation must be [model] and [observation] tables")
+
+    def _check_profile(self) -> None:
+        """The profile names a built-in robot or a readable profile file (whose path is kept
+        absolute, so a resumed run finds it from any folder)."""
+        spec = self.profile
+        if not isinstance(spec, str) or not spec.strip():
+            raise ValueError(f"profile must be a built-in robot name ({', '.join(PROFILES)}) "
+                             f"or a profile .toml file, got {spec!r}")
+        load_profile(spec)  # one-line ValueError naming the value or the file
+        if spec not in PROFILES:
+            object.__setattr__(self, "profile", str(Path(spec).resolve()))
+
+    @property
+    def robot(self) -> RobotProfile:
+        """The robot model of :attr:`profile` (read again from its file, if it is one)."""
+        return load_profile(self.profile)
+
+    def sim_config(self) -> SimConfig:
+        """The simulator of the run: the robot's profile and its own danger radius."""
+        return SimConfig(profile=self.robot)
 
     def _check_tasks(self) -> None:
         if (not isinstance(self.agents, tuple) or not self.agents

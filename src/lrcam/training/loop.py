@@ -173,6 +173,7 @@ def resume_run(cfg: TrainConfig, sim: SimConfig, ck_path: Path) -> Run:
     """The run saved in a train checkpoint; ``cfg`` may extend it (iterations, time budget)
     but must match it otherwise."""
     state = ckpt.load_train(ck_path, lambda c, p: make_optimizer(c).init(p))
+    check_same_robot(state["profile"], sim, ck_path)
     changed = differences(cfg, state["config"])
     if changed:
         raise ValueError(f"--resume: {ck_path} was made with another config "
@@ -183,6 +184,26 @@ def resume_run(cfg: TrainConfig, sim: SimConfig, ck_path: Path) -> Run:
     tasks = tasks_of(cfg)
     carry = restore_carry(state.get("carry"), cfg, sim, tasks, agent, ts.params, table)
     return Run(cfg, sim, agent, table, tasks, ts, carry, state["progress"])
+
+
+def check_same_robot(recorded: Any, sim: SimConfig, ck_path: Path) -> None:
+    """A run resumes only on the robot it was trained on: the checkpoint's recorded v_max,
+    w_max and danger radius (``train.profile_dict``) must be the simulator's, so a profile file
+    edited between the runs is refused too. One-line ValueError naming both robots."""
+    p = sim.profile
+    try:
+        same = all(math.isclose(float(recorded[k]), v) for k, v in (
+            ("v_max", p.v_max), ("w_max", p.w_max), ("danger_radius", sim.danger_radius)))
+        name = recorded.get("name", "?")
+    except (KeyError, TypeError, ValueError, AttributeError):
+        raise CheckpointError(f"checkpoint {str(ck_path)!r}: its robot profile is missing or "
+                              "broken") from None
+    if not same:
+        raise ValueError(
+            f"--resume: {str(ck_path)!r} was trained for {name} (v_max={recorded['v_max']}, "
+            f"w_max={recorded['w_max']}, d={recorded['danger_radius']}), not {p.name} "
+            f"(v_max={p.v_max}, w_max={p.w_max}, d={sim.danger_radius}); a resumed run keeps its "
+            "robot (start a run for this one with another --out)")
 
 
 def run_iteration(run: Run) -> tuple[tuple[Batch, ...], dict[str, Any]]:

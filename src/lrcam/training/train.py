@@ -105,9 +105,22 @@ def validate(agent: Agent, params: Any, sim: SimConfig, cfg: TrainConfig,
 
 
 def profile_dict(sim: SimConfig) -> dict[str, Any]:
+    """The robot a checkpoint records it was trained for: deployment compares its v_max and
+    w_max with the robot it runs on (:func:`lrcam.learned.checkpoint.check_trained_for`), a
+    resumed run also its danger radius (:func:`lrcam.training.loop.resume_run`)."""
     p = sim.profile
-    return {"name": p.name, "v_max": p.v_max, "w_max": p.w_max,
+    return {"name": p.name, "v_max": p.v_max, "w_max": p.w_max, "radius": p.radius_m,
             "danger_radius": sim.danger_radius, "dt": sim.dt}
+
+
+def check_sim(cfg: TrainConfig, sim: SimConfig) -> None:
+    """A simulator given beside a config must run the config's robot (one-line ValueError)."""
+    robot = cfg.robot
+    if not (math.isclose(sim.profile.v_max, robot.v_max)
+            and math.isclose(sim.profile.w_max, robot.w_max)):
+        raise ValueError(f"the simulator's robot {sim.profile.name} (v_max={sim.profile.v_max}, "
+                         f"w_max={sim.profile.w_max}) is not the config's profile "
+                         f"{robot.name} (v_max={robot.v_max}, w_max={robot.w_max})")
 
 
 def config_toml(cfg: TrainConfig) -> str:
@@ -155,11 +168,14 @@ def train(cfg: TrainConfig, run_dir: str | Path, sim: SimConfig | None = None,
           init_params: Any = None) -> dict[str, Any]:
     """Train (or resume) into ``run_dir``; returns the last progress record.
 
-    ``init_params`` starts from given network parameters (adaptation) instead of a fresh
-    initialisation; they must fit ``cfg``'s model. The run holds ``run_dir``'s
-    :func:`lrcam.io.folder_lock` throughout; while another run holds it, this one stops at
-    once with :class:`lrcam.io.FolderInUse`, before any work."""
-    sim = sim or SimConfig()
+    ``sim`` defaults to ``cfg.sim_config()`` (the config's robot); one given must run the
+    config's robot (:func:`check_sim`). ``init_params`` starts from given network parameters
+    (adaptation) instead of a fresh initialisation; they must fit ``cfg``'s model. The run
+    holds ``run_dir``'s :func:`lrcam.io.folder_lock` throughout; while another run holds it,
+    this one stops at once with :class:`lrcam.io.FolderInUse`, before any work."""
+    if sim is None:
+        sim = cfg.sim_config()
+    check_sim(cfg, sim)
     folder = Path(run_dir)
     counts = validation_counts or tuple(sorted(set(cfg.agents)))
     eps = load_hj(sim)[1]  # refused before any work, as deployment would refuse it
@@ -230,6 +246,10 @@ def resume_config(folder: Path, given: TrainConfig | None = None,
     if given is None:
         return saved
     changed = differences(given, saved)
+    if "profile" in changed:
+        raise ValueError(f"--resume: the run in {str(folder)!r} trains for profile "
+                         f"{saved.profile!r}, not {given.profile!r}; a resumed run keeps its "
+                         "robot (start a run for this one with another --out)")
     if changed:
         raise ValueError(f"--resume: {given_name} differs from the run's own config "
                          f"({str(source)!r}) in {', '.join(changed)}; a resumed run keeps its "
