@@ -531,17 +531,18 @@ def test_a_domain_the_tube_overruns_is_refused_before_the_solve(tmp_path, monkey
 
 
 def test_a_long_solve_is_announced_with_its_estimate_before_it_starts():
-    """Issue 39, 8: estimate the solve (steps x grid) before starting. The estimate of the
-    shipped problem agrees with its measured cost (a 101^3 burger solve: 4 to 6 min here;
-    waffle_pi's took 195 s where the progress bar said 35 min), and a grid expected to take
-    longer than SOLVE_WARN_S is announced with the figure."""
+    """Issues 39, 8 and 36: estimate the solve (steps x grid) before starting. The estimates
+    agree with the measured 101^3 solves and their eps (docs/hj.md, "Pair tables": burger 621
+    steps in 123 s, waffle_pi 594 in 133 s; the progress bar had said 35 min for waffle_pi),
+    and a grid expected to take longer than SOLVE_WARN_S is announced with the figure."""
     import warnings
 
     from lrcam.reachability.solve import SolveWarning, check_solvable, solve_estimate
 
     steps, seconds = solve_estimate(BURGER, R.SolveConfig())
-    assert 200 < steps < 400 and 80 < seconds < 1080  # within 3x of the measured 4-6 min
-    assert 80 < solve_estimate(PROFILES["waffle_pi"], R.SolveConfig())[1] < 600
+    assert steps == 23 * 27 and 123 / 1.5 < seconds < 123 * 1.5  # 23 chunks of 27 CFL steps
+    steps, seconds = solve_estimate(PROFILES["waffle_pi"], R.SolveConfig())
+    assert steps == 33 * 18 and 133 / 1.5 < seconds < 133 * 1.5
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_solvable(R.SolveConfig(), BURGER, 0.3)  # the shipped problem: no warning

@@ -54,6 +54,7 @@ from lrcam.reachability.obstacle import (
     save_obstacle_table,
     solve_obstacle_value,
 )
+from lrcam.reachability.pair import Pair, unbounded_reason
 from lrcam.reachability.solve import (
     ConvergenceError,
     DomainError,
@@ -71,8 +72,10 @@ from lrcam.reachability.store import (
     cached_file,
     compute_table,
     is_shipped,
+    load_pair_table,
     load_table,
     read_user_table,
+    shipped_entry,
     shipped_path,
     table_from_result,
 )
@@ -97,6 +100,7 @@ __all__ = [
     "ObstacleMeta",
     "ObstacleSolveConfig",
     "ObstacleTable",
+    "Pair",
     "SolveConfig",
     "SolveResult",
     "TableError",
@@ -117,6 +121,7 @@ __all__ = [
     "interpolate",
     "is_shipped",
     "load_or_solve_obstacle",
+    "load_pair_table",
     "load_table",
     "lookup",
     "make_dynamics",
@@ -135,11 +140,13 @@ __all__ = [
     "relative_step",
     "save_obstacle_table",
     "save_table",
+    "shipped_entry",
     "shipped_path",
     "signed_distance",
     "solve_obstacle_value",
     "solve_value",
     "table_from_result",
+    "unbounded_reason",
     "value_and_grad",
     "values",
     "worst_case_turn",

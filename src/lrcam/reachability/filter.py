@@ -7,7 +7,9 @@ The filter (hj-pairwise, the shield) passes the default command while V > eps, e
 ahead, or the best of a rule's commands (:func:`command_worst_values`). eps is
 :func:`max_one_step_drop` rounded up (0.087 for burger at 10 Hz), so that no step from V > eps
 enters the tube. Why this discrete rule, these levels and this eps, with the measurements:
-docs/hj.md, "Controls and the filter".
+docs/hj.md, "Controls and the filter". ``profile`` is always agent i's (the table's evader, checked
+against it); the opponent j moves with the table's pursuer limits (``meta.v_j``, ``meta.w_j``:
+the same robot for a self-pair table).
 """
 
 from __future__ import annotations
@@ -80,7 +82,7 @@ def one_step_worst_values(
     opponent_levels: tuple[float, ...] = OPPONENT_LEVELS,
 ) -> Array:
     """``[..., K]``: for each candidate turn ``w_max * levels[k]`` of agent i, the smallest V one
-    step ahead over the opponent's turns ``w_max * opponent_levels`` (both at v_max, exact arcs).
+    step ahead over the opponent's turns ``w_j * opponent_levels`` (both at v_max, exact arcs).
 
     This is the per-pair score the multi-agent baselines combine (e.g. maximise the minimum over
     neighbours).
@@ -99,15 +101,17 @@ def command_worst_values(
     opponent_levels: tuple[float, ...] = OPPONENT_LEVELS,
 ) -> Array:
     """``[..., K]``: for each candidate command ``(v_max * s, w_max * w) = commands[k]`` of agent
-    i, the smallest V one step ahead over the opponent's turns ``w_max * opponent_levels`` (the
-    opponent at v_max, exact arcs). V one step ahead is a certificate whatever i's speed was
-    on the step: the table's game starts there with both robots at v_max."""
+    i, the smallest V one step ahead over the opponent's turns ``w_j * opponent_levels`` (the
+    opponent at its v_max, the table's ``meta.v_j``; exact arcs). V one step ahead is a
+    certificate whatever i's speed was on the step: the table's game starts there with both
+    robots at v_max."""
     _check_profile(table, profile)
+    m = table.meta
     c = jnp.asarray(commands, jnp.float32)
     v_i = c[:, 0, None] * profile.v_max
     w_i = c[:, 1, None] * profile.w_max
-    w_j = jnp.asarray(opponent_levels, jnp.float32)[None, :] * profile.w_max
-    nxt = relative_step(jnp.asarray(x)[..., None, None, :], w_i, w_j, profile.v_max, dt, v_i)
+    w_j = jnp.asarray(opponent_levels, jnp.float32)[None, :] * m.w_j
+    nxt = relative_step(jnp.asarray(x)[..., None, None, :], w_i, w_j, m.v_j, dt, v_i)
     return jnp.min(values(table, nxt), axis=-1)
 
 
@@ -125,14 +129,16 @@ def avoid_turn(
     return jnp.asarray(levels, jnp.float32)[best] * profile.w_max
 
 
-@functools.partial(jax.jit, static_argnames=("profile", "dt", "levels"))
+@functools.partial(jax.jit, static_argnames=("dt", "levels"))
 def drops(
-    table: ValueTable, x: Array, profile: RobotProfile, dt: float, levels: tuple[float, ...]
+    table: ValueTable, x: Array, dt: float, levels: tuple[float, ...]
 ) -> tuple[Array, Array]:
-    """(V(x), its largest drop over one period of dt) for states x [S, 3], both robots' turn
-    rates over ``w_max * levels`` at v_max."""
-    w = jnp.asarray(levels, jnp.float32) * profile.w_max
-    nxt = relative_step(x[..., None, None, :], w[:, None], w[None, :], profile.v_max, dt)
+    """(V(x), its largest drop over one period of dt) for states x [S, 3], each robot's turn
+    rates over ``levels`` times its own w_max (the table's evader and pursuer), at its v_max."""
+    m = table.meta
+    w_i = jnp.asarray(levels, jnp.float32) * m.w_max
+    w_j = jnp.asarray(levels, jnp.float32) * m.w_j
+    nxt = relative_step(x[..., None, None, :], w_i[:, None], w_j[None, :], m.v_j, dt, m.v_max)
     v0 = values(table, x)
     return v0, jnp.max(v0[..., None, None] - values(table, nxt), axis=(-1, -2))
 
@@ -147,8 +153,9 @@ def max_one_step_drop(
 
     States: every grid node and every cell centre (the interpolant's gradient is largest between
     nodes) with V(x) >= 0 (inside the tube a drop no longer matters). Controls: both robots' turn
-    rates over ``w_max * levels``, at v_max, exact arcs. One theta slice per call, so memory stays
-    small and the shapes stay fixed (one compile). About 2 s for a 101^3 table.
+    rates over ``levels`` times their own w_max, at their v_max, exact arcs (``profile`` is
+    agent i's, the table's evader; j's limits are the table's). One theta slice per call, so
+    memory stays small and the shapes stay fixed (one compile). About 2 s for a 101^3 table.
     """
     _check_profile(table, profile)
     meta = table.meta
@@ -161,7 +168,7 @@ def max_one_step_drop(
         xs = np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1).reshape(-1, 2)
         for th in ct + offset * ht:
             x = jnp.asarray(np.concatenate([xs, np.full((len(xs), 1), th)], axis=1), jnp.float32)
-            v0, drop = drops(table, x, profile, dt, levels)
+            v0, drop = drops(table, x, dt, levels)
             worst = max(worst, float(jnp.max(jnp.where(v0 >= 0, drop, 0.0))))
     return worst
 

@@ -18,7 +18,6 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from lrcam.config import RobotProfile
 from lrcam.reachability.filter import DROP_LEVELS, drops
 from lrcam.reachability.lookup import values
 from lrcam.reachability.table import TableError, ValueTable
@@ -32,17 +31,17 @@ MAX_TURN_PER_STEP = 1.0
 def implausible(table: ValueTable) -> str | None:
     """Why ``table`` cannot be a converged safety value, or None."""
     m = table.meta
-    profile = RobotProfile("table", m.v_max, m.w_max, m.danger_radius / 2)  # the speeds count
-    if m.w_max * m.eps_dt < MAX_TURN_PER_STEP:
-        head_on = jnp.asarray([[m.danger_radius + m.v_max * m.eps_dt, 0.0, math.pi]], jnp.float32)
+    if max(m.w_max, m.w_j) * m.eps_dt < MAX_TURN_PER_STEP:
+        gap = min(m.v_max, m.v_j) * m.eps_dt  # the pair closes v_i + v_j per second head-on
+        head_on = jnp.asarray([[m.danger_radius + gap, 0.0, math.pi]], jnp.float32)
         v = float(values(table, head_on)[0])
         if not v < 0:
-            return (f"a head-on pair {m.v_max * m.eps_dt:g} m beyond d has V = {v:.3g}, not "
+            return (f"a head-on pair {gap:g} m beyond d has V = {v:.3g}, not "
                     "inside the tube")
     rng = np.random.default_rng(SAMPLE_SEED)
     lo = np.asarray(m.lo)
     x = jnp.asarray(rng.uniform(lo, -lo, (SAMPLE_STATES, 3)), jnp.float32)
-    v0, drop = drops(table, x, profile, m.eps_dt, DROP_LEVELS)
+    v0, drop = drops(table, x, m.eps_dt, DROP_LEVELS)
     worst = float(jnp.max(jnp.where(v0 >= 0, drop, 0.0)))
     if worst > m.eps:
         return (f"V drops by {worst:.3g} in one {m.eps_dt:g} s period on sampled states, more "

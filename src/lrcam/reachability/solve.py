@@ -5,11 +5,14 @@ convention of :mod:`lrcam.dynamics` (agent i at the origin facing +x, agent j at
 
     px' = -v + v cos(th) + w_i py,   py' = v sin(th) - w_i px,   th' = w_j - w_i,
 
-with |w_i|, |w_j| <= w_max, both robots at the profile's speed v = v_max. The target (danger) set is
-sqrt(px^2 + py^2) <= d; agent i (the evader, hj-reachability's *control*) maximises the value and
-agent j (the pursuer, the *disturbance*) minimises it. This is exactly hj-reachability's ``Air3d``
-system with both speeds v_max and both turn rates w_max (its own defaults are 5 m/s and 1 rad/s,
-so they are always passed explicitly here).
+with |w_i| <= w_max_i, |w_j| <= w_max_j, both robots at their own v_max (for one profile, v_i =
+v_j = v); the general form is px' = -v_i + v_j cos(th) + w_i py, py' = v_j sin(th) - w_i px. The
+target (danger) set is sqrt(px^2 + py^2) <= d; agent i (the evader, hj-reachability's *control*)
+maximises the value and agent j (the pursuer, the *disturbance*) minimises it. This is exactly
+hj-reachability's ``Air3d`` system with the pair's speeds and turn rates
+(:class:`~lrcam.reachability.pair.Pair`; its own defaults are 5 m/s and 1 rad/s, so they are
+always passed explicitly here). Every function taking ``game`` takes a RobotProfile (the pair
+(p, p)) or a Pair.
 
 We solve for the *tube* (the Hamiltonian is clipped at 0 so the value never increases backwards in
 time), not the set, and run the solver in chunks of horizon until it has converged instead of for a
@@ -22,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 import warnings
 from collections.abc import Callable
@@ -38,6 +42,9 @@ from lrcam.checks import positive_float, positive_int
 from lrcam.config import RobotProfile
 from lrcam.io import NPZ_READ_ERRORS, atomic_write
 from lrcam.limits import check_memory
+from lrcam.reachability.pair import Pair, unbounded_reason
+
+Game = RobotProfile | Pair
 
 ACCURACIES = ("low", "medium", "high", "very_high")
 # The smallest grid we accept per axis: WENO5 needs a 3-cell stencil each side, and fewer cells
@@ -155,17 +162,18 @@ def make_grid(config: SolveConfig) -> hj.Grid:
     )
 
 
-def make_dynamics(profile: RobotProfile) -> hj.systems.Air3d:
-    """Air3d with both robots at the profile's speed and turn-rate limit (never its defaults)."""
+def make_dynamics(game: Game) -> hj.systems.Air3d:
+    """Air3d with each robot at its profile's speed and turn-rate limit (never its defaults)."""
+    pair = Pair.of(game)
     return hj.systems.Air3d(
-        evader_speed=profile.v_max,
-        pursuer_speed=profile.v_max,
-        evader_max_turn_rate=profile.w_max,
-        pursuer_max_turn_rate=profile.w_max,
+        evader_speed=pair.evader.v_max,
+        pursuer_speed=pair.pursuer.v_max,
+        evader_max_turn_rate=pair.evader.w_max,
+        pursuer_max_turn_rate=pair.pursuer.w_max,
     )
 
 
-def _check_edges(values: np.ndarray, config: SolveConfig, profile: RobotProfile, d: float) -> None:
+def _check_edges(values: np.ndarray, config: SolveConfig, pair: Pair, d: float) -> None:
     m = config.edge_margin_cells
     band = np.concatenate(
         [values[:m].ravel(), values[-m:].ravel(), values[:, :m].ravel(), values[:, -m:].ravel()]
@@ -173,7 +181,7 @@ def _check_edges(values: np.ndarray, config: SolveConfig, profile: RobotProfile,
     if float(band.min()) <= 0.0:
         spacing = 2 * config.extent / (config.shape[0] - 1)
         raise DomainError(
-            f"the reachable tube for v_max={profile.v_max}, w_max={profile.w_max}, d={d} reaches "
+            f"the reachable tube for {pair.describe()}, d={d} reaches "
             f"within {m} cells ({m * spacing:.3f} m) of the edge of the grid domain "
             f"|px|, |py| <= {config.extent} m; use a larger extent (--extent)"
         )
@@ -211,18 +219,18 @@ def _resume(
     return values, 0, []
 
 
-def _run_key(profile: RobotProfile, d: float, config: SolveConfig) -> str:
-    """Everything a checkpoint must have been made with to be resumed."""
-    return json.dumps(
-        {"v_max": profile.v_max, "w_max": profile.w_max, "d": d, **config.key()}, sort_keys=True
-    )
+def _run_key(pair: Pair, d: float, config: SolveConfig) -> str:
+    """Everything a checkpoint must have been made with to be resumed (a self pair's key is the
+    one it had before pair tables, so its checkpoints still resume)."""
+    speeds = {k: v for k, v in pair.meta_fields().items() if v is not None}
+    return json.dumps({**speeds, "d": d, **config.key()}, sort_keys=True)
 
 
 def _chunk_step(
-    profile: RobotProfile, grid: hj.Grid, config: SolveConfig
+    pair: Pair, grid: hj.Grid, config: SolveConfig
 ) -> Callable[[jax.Array, int], jax.Array]:
     """``step(values, k)``: the value ``config.chunk_s`` further back in time after chunk k."""
-    dynamics = make_dynamics(profile)
+    dynamics = make_dynamics(pair)
     settings = hj.SolverSettings.with_accuracy(
         config.accuracy, hamiltonian_postprocessor=hj.solver.backwards_reachable_tube
     )
@@ -241,11 +249,13 @@ def _converged(deltas: list[float], config: SolveConfig) -> bool:
     return len(deltas) >= n and max(deltas[-n:]) < config.tol
 
 
-def _progress_bar(config: SolveConfig, done: int, show: bool) -> Any:
+def _progress_bar(config: SolveConfig, done: int, show: bool, expected: int) -> Any:
+    """A bar over the chunks the solve is expected to take (:func:`solve_estimate`; it grows
+    if the solve takes longer), so its time left is the estimate's, not max_horizon_s's."""
     from tqdm import tqdm  # hj-reachability needs it for its bar; we drive our own per chunk
 
     return tqdm(
-        total=config.max_chunks,
+        total=max(expected, done + 1),
         initial=done,
         disable=not show,
         unit="chunk",
@@ -256,15 +266,23 @@ def _progress_bar(config: SolveConfig, done: int, show: bool) -> Any:
 
 # The converged tube's largest extent grows with the turning radius r = v_max / w_max: measured
 # d + 2.6 r for burger (r = 0.077 m: 0.50 m) and for w_max = 1 (r = 0.22 m: 0.87 m),
-# docs/hj.md. A domain that this estimate already overruns is refused before the solve.
+# docs/hj.md; for a pair, r is the larger of the two robots' radii. A domain that this estimate
+# already overruns is refused before the solve.
 TUBE_REACH_PER_TURNING_RADIUS = 2.6
 
 
-# What one solver step costs per grid cell here, measured: a 101^3 burger solve takes about 0.8 s
-# per step (each 0.05 s of horizon, ~10 steps, about 8 s; docs/hj.md). CFL is hj-reachability's
-# default number. A solve expected to take longer than SOLVE_WARN_S is announced with the figure.
-SECONDS_PER_CELL_STEP = 7.8e-7
-CFL = 0.75
+# The solve's cost, measured here (2 cores, default XLA threads; docs/hj.md, "Pair tables"): one
+# Runge-Kutta step of hj-reachability costs about SECONDS_PER_CELL_STEP per grid point (101^3
+# burger: 621 steps in 119 s; waffle_pi: 0.19 s a step too), and hj.step takes CFL-limited steps
+# (:func:`solver_time_step`). The tube converges by about CONVERGENCE_TURN_RAD / w of horizon
+# plus the convergence window, w the slower-turning robot's limit (burger 1.15 s, waffle_pi
+# 1.65 s, w_max = 1: 2.7 s); a pair of two different robots takes PAIR_HORIZON_FACTOR times
+# longer (waffle_pi evader, burger pursuer: 3.65 s; the only mixed pair measured, so a rough
+# figure). Measuring eps after the solve adds TABLE_OVERHEAD_S at 101^3 (scaled by the grid).
+SECONDS_PER_CELL_STEP = 1.9e-7
+CONVERGENCE_TURN_RAD = 2.5
+PAIR_HORIZON_FACTOR = 2.25
+TABLE_OVERHEAD_S = 10.0
 SOLVE_WARN_S = 600.0
 
 
@@ -272,51 +290,101 @@ class SolveWarning(UserWarning):
     """A solve is expected to take long (the figure and why): said once per problem."""
 
 
-_ANNOUNCED: set[tuple[float, float, tuple[int, int, int]]] = set()
+_ANNOUNCED: set[tuple[Pair, tuple[int, int, int]]] = set()
 
 
-def solve_estimate(profile: RobotProfile, config: SolveConfig) -> tuple[int, float]:
-    """(solver steps, seconds here) expected for a solve: the CFL time step of the air3d
-    dynamics on this grid (|px'|, |py'| <= 2 v + w e, |theta'| <= 2 w) over the horizon such a
-    tube converges by, pi / w_max plus the convergence window (burger: 1.35 s, measured 1.2 to
-    1.4; w_max = 1: 3.4 s, measured 2.7)."""
+def solver_time_step(game: Game, config: SolveConfig) -> float:
+    """hj-reachability's time step on this grid [s]: CFL / max over the nodes of
+    sum_k alpha_k / dx_k, with its Lax-Friedrichs coefficients for Air3d
+    alpha = (|v_j cos th - v_i| + w_i |py|, |v_j sin th| + w_i |px|, w_i + w_j), largest at the
+    box's corners (the CFL number is hj-reachability's default, 0.75)."""
+    pair = Pair.of(game)
+    vi, wi = pair.evader.v_max, pair.evader.w_max
+    vj, wj = pair.pursuer.v_max, pair.pursuer.w_max
     nx, ny, nt = config.shape
-    v, w, e = profile.v_max, profile.w_max, config.extent
-    dx = min(2 * e / (nx - 1), 2 * e / (ny - 1))
-    dt = CFL * min(dx / (2 * v + w * e), (2 * math.pi / nt) / (2 * w))
-    steps = math.ceil((math.pi / w + config.window_s) / dt)
-    return steps, steps * nx * ny * nt * SECONDS_PER_CELL_STEP
+    e = config.extent
+    dx, dy, dth = 2 * e / (nx - 1), 2 * e / (ny - 1), 2 * math.pi / nt
+    th = np.linspace(-math.pi, math.pi, nt, endpoint=False)
+    rate = ((np.abs(vj * np.cos(th) - vi) + wi * e) / dx + (np.abs(vj * np.sin(th)) + wi * e) / dy
+            + (wi + wj) / dth)
+    return float(hj.SolverSettings().CFL_number / rate.max())
 
 
-def tube_reach_m(profile: RobotProfile, d: float) -> float:
+def solve_estimate(game: Game, config: SolveConfig) -> tuple[int, float]:
+    """(solver steps, seconds here) expected for a solve and its eps: ceil(chunk / time step)
+    steps per chunk (:func:`solver_time_step`), over the chunks of CONVERGENCE_TURN_RAD / w plus
+    the window (w the slower turner's limit), at SECONDS_PER_CELL_STEP per grid point and step.
+    Measured here at 101^3 (docs/hj.md, "Pair tables"): burger 123 s (estimate 132 s),
+    waffle_pi 133 s (estimate 126 s)."""
+    pair = Pair.of(game)
+    cells = math.prod(config.shape)
+    per_chunk = math.ceil(config.chunk_s / solver_time_step(pair, config) - 1e-9)
+    steps = per_chunk * expected_chunks(pair, config)
+    return steps, steps * cells * SECONDS_PER_CELL_STEP + TABLE_OVERHEAD_S * cells / 101**3
+
+
+def expected_chunks(game: Game, config: SolveConfig) -> int:
+    """The chunks a solve is expected to converge in (see :func:`solve_estimate`)."""
+    pair = Pair.of(game)
+    w = min(pair.evader.w_max, pair.pursuer.w_max)
+    horizon = CONVERGENCE_TURN_RAD / w + config.window_s
+    if not pair.is_self:
+        horizon *= PAIR_HORIZON_FACTOR
+    return math.ceil(horizon / config.chunk_s - 1e-9)
+
+
+def tube_reach_m(game: Game, d: float) -> float:
     """The estimated largest extent of the converged tube [m] (see the constant above)."""
-    return d + TUBE_REACH_PER_TURNING_RADIUS * profile.v_max / profile.w_max
+    return d + TUBE_REACH_PER_TURNING_RADIUS * Pair.of(game).turning_radius_m
 
 
-def check_solvable(config: SolveConfig, profile: RobotProfile | None = None,
+def check_solvable(config: SolveConfig, game: Game | None = None,
                    d: float | None = None) -> None:
     """Refuse, before anything is allocated or solved, a grid that would not fit in memory and
-    (given the problem) a domain the tube is estimated to overrun (:func:`tube_reach_m`; the
-    exact test is the edge check after the solve). ``--v-max 100`` was refused after 179 s."""
+    (given the problem) a pair whose tube is unbounded (a faster pursuer,
+    :func:`~lrcam.reachability.pair.unbounded_reason`) or a domain the tube is estimated to
+    overrun (:func:`tube_reach_m`; the exact test is the edge check after the solve), as a
+    DomainError; ``--v-max 100`` was refused after 179 s. A solve expected to take longer than
+    SOLVE_WARN_S is announced with a SolveWarning, once per problem."""
     nx, ny, nt = config.shape
     check_memory(solve_memory_bytes(config.shape), f"solving the value on a {nx}x{ny}x{nt} grid")
-    if profile is not None and d is not None and tube_reach_m(profile, d) > config.extent:
+    if game is None:
+        return
+    pair = Pair.of(game)
+    why = unbounded_reason(pair)
+    if why is not None:
+        raise DomainError(f"no value table for this pair: {why}")
+    if d is not None and tube_reach_m(pair, d) > config.extent:
         raise DomainError(
-            f"the reachable tube for v_max={profile.v_max}, w_max={profile.w_max}, d={d} "
-            f"reaches about {tube_reach_m(profile, d):.2f} m, beyond the grid domain |px|, "
+            f"the reachable tube for {pair.describe()}, d={d} "
+            f"reaches about {tube_reach_m(pair, d):.2f} m, beyond the grid domain |px|, "
             f"|py| <= {config.extent} m; use a larger extent (lrcam hj compute --extent)")
-    if profile is not None and (profile.v_max, profile.w_max, config.shape) not in _ANNOUNCED:
-        steps, seconds = solve_estimate(profile, config)
-        _ANNOUNCED.add((profile.v_max, profile.w_max, config.shape))
+    if (pair, config.shape) not in _ANNOUNCED:
+        steps, seconds = solve_estimate(pair, config)
+        _ANNOUNCED.add((pair, config.shape))
         if seconds > SOLVE_WARN_S:
-            warnings.warn(f"solving the value on a {nx}x{ny}x{nt} grid for v_max={profile.v_max},"
-                          f" w_max={profile.w_max} is expected to take about "
-                          f"{seconds / 60:.0f} min here (~{steps:,} solver steps); it is cached "
-                          "once solved", SolveWarning, stacklevel=3)
+            warnings.warn(f"solving the value on a {nx}x{ny}x{nt} grid for {pair.describe()} "
+                          f"is expected to take about {seconds / 60:.0f} min here "
+                          f"(~{steps:,} solver steps); it is cached once solved",
+                          SolveWarning, stacklevel=3)
+
+
+def announce(game: Game, d: float, config: SolveConfig) -> str:
+    """The line a solve prints to stderr before it starts: the problem and its estimate."""
+    pair = Pair.of(game)
+    steps, seconds = solve_estimate(pair, config)
+    nx, ny, nt = config.shape
+    return (f"lrcam: solving the HJ value for {pair.describe()}, d={d} on a {nx}x{ny}x{nt} "
+            f"grid: about {_duration(seconds)} here (~{steps:,} solver steps, "
+            f"~{expected_chunks(pair, config)} chunks of {config.chunk_s:g} s horizon)")
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.0f} min"
 
 
 def solve_value(
-    profile: RobotProfile,
+    game: Game,
     danger_radius: float,
     config: SolveConfig | None = None,
     *,
@@ -324,13 +392,15 @@ def solve_value(
     checkpoint: Path | None = None,
     on_chunk: Callable[[float, float], None] | None = None,
 ) -> SolveResult:
-    """Solve the BRT value until it converges. Blocking; prints a tqdm bar to stderr.
+    """Solve the BRT value until it converges. Blocking; with ``progress``, prints a line with
+    the expected time (:func:`announce`) and then a tqdm bar to stderr.
 
     Args:
-        profile: robot model (both robots share it).
+        game: the robot model both robots share (a RobotProfile), or a :class:`Pair`.
         danger_radius: d [m].
         config: grid and solver settings (defaults: :class:`SolveConfig`).
-        progress: show a progress bar (horizon solved, last max |dV|).
+        progress: say the expected time, then show a progress bar (chunks over the expected
+            number, horizon solved, last max |dV|).
         checkpoint: optional file to save the state after every chunk and resume from if it holds
             a run with the same parameters.
         on_chunk: optional callback ``(horizon_s, max_abs_delta)`` after each chunk.
@@ -338,22 +408,26 @@ def solve_value(
     Raises:
         ValueError: the solve would need more memory than there is (:func:`solve_memory_bytes`),
             before anything is allocated.
-        DomainError: the tube comes within ``edge_margin_cells`` of the px/py edges.
+        DomainError: the pair's tube is unbounded (a faster pursuer), or the tube comes within
+            ``edge_margin_cells`` of the px/py edges.
         ConvergenceError: not converged within ``max_horizon_s``.
     """
     config = config or SolveConfig()
     d = positive_float(float(danger_radius), "danger radius")
-    check_solvable(config, profile, d)
+    pair = Pair.of(game)
+    check_solvable(config, pair, d)
     grid = make_grid(config)
     # At horizon 0 the value is the signed distance to the danger disc.
     values = np.asarray(jnp.linalg.norm(grid.states[..., :2], axis=-1) - d, dtype=np.float32)
-    _check_edges(values, config, profile, d)
-    key = _run_key(profile, d, config)
+    _check_edges(values, config, pair, d)
+    key = _run_key(pair, d, config)
     values, chunks, deltas = _resume(checkpoint, key, values)
-    step = _chunk_step(profile, grid, config)
+    step = _chunk_step(pair, grid, config)
+    if progress:
+        print(announce(pair, d, config), file=sys.stderr, flush=True)
     start = time.perf_counter()
     jvalues = jnp.asarray(values)
-    with _progress_bar(config, chunks, progress) as bar:
+    with _progress_bar(config, chunks, progress, expected_chunks(pair, config)) as bar:
         while not _converged(deltas, config):
             if chunks >= config.max_chunks:
                 raise ConvergenceError(
@@ -366,9 +440,11 @@ def solve_value(
             chunks += 1
             deltas.append(delta)
             host = np.asarray(jvalues)
-            _check_edges(host, config, profile, d)
+            _check_edges(host, config, pair, d)
             if checkpoint is not None:
                 _save_checkpoint(checkpoint, host, chunks, deltas, key)
+            if chunks >= bar.total:
+                bar.total = chunks + 1  # slower than expected: the bar keeps a chunk ahead
             bar.update(1)
             bar.set_postfix(horizon_s=f"{chunks * config.chunk_s:.2f}", max_dV=f"{delta:.1e}")
             if on_chunk is not None:

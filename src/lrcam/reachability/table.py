@@ -9,7 +9,10 @@ File format (version :data:`FORMAT_VERSION`): a compressed ``.npz`` read with
 
 - ``values``: float32 ``[nx, ny, ntheta]``, V at the hj-reachability grid nodes (px and py with
   both end points, theta periodic without an end point: index 0 is theta = -pi = +pi);
-- ``meta``: a 0-d unicode array holding a JSON object (:class:`TableMeta`'s fields).
+- ``meta``: a 0-d unicode array holding a JSON object (:class:`TableMeta`'s fields). A table
+  whose pursuer (robot j) differs from its evader (robot i) also holds ``pursuer_v_max`` and
+  ``pursuer_w_max``; a self-pair table leaves them out, so files written before pair tables
+  existed read unchanged (and keep their content hash).
 
 Loading validates the format version, the field types, that every field is physically possible
 (:func:`physical_problem`: positive speeds, periods and tolerances, eps the one-step drop rounded
@@ -49,8 +52,8 @@ class TableMeta:
     and ``eps``/``max_drop`` are results stored for reference and for the filter.
     """
 
-    v_max: float  # both robots' speed [m/s]
-    w_max: float  # both robots' turn-rate limit [rad/s]
+    v_max: float  # the evader's (robot i's) speed [m/s]; also the pursuer's unless given below
+    w_max: float  # the evader's turn-rate limit [rad/s]; also the pursuer's unless given below
     danger_radius: float  # d [m]
     shape: tuple[int, int, int]  # (nx, ny, ntheta)
     extent: float  # px, py in [-extent, extent] [m]
@@ -65,6 +68,30 @@ class TableMeta:
     eps_dt: float  # control period eps was computed for [s]
     solver: str  # e.g. "hj_reachability 0.7.0"
     format_version: int = FORMAT_VERSION
+    # The pursuer's (robot j's) limits where they differ from the evader's; None for a self pair
+    # (a value equal to the evader's is stored as None: one representation per problem).
+    pursuer_v_max: float | None = None
+    pursuer_w_max: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.pursuer_v_max is not None and self.pursuer_w_max is None:
+            object.__setattr__(self, "pursuer_w_max", self.w_max)
+        if self.pursuer_w_max is not None and self.pursuer_v_max is None:
+            object.__setattr__(self, "pursuer_v_max", self.v_max)
+        if self.pursuer_v_max == self.v_max and self.pursuer_w_max == self.w_max:
+            object.__setattr__(self, "pursuer_v_max", None)
+            object.__setattr__(self, "pursuer_w_max", None)
+
+    # --- the pair ---------------------------------------------------------------------------
+    @property
+    def v_j(self) -> float:
+        """The pursuer's (robot j's) speed [m/s]."""
+        return self.v_max if self.pursuer_v_max is None else self.pursuer_v_max
+
+    @property
+    def w_j(self) -> float:
+        """The pursuer's (robot j's) turn-rate limit [rad/s]."""
+        return self.w_max if self.pursuer_w_max is None else self.pursuer_w_max
 
     # --- geometry ---------------------------------------------------------------------------
     @property
@@ -87,9 +114,13 @@ class TableMeta:
     def to_json(self) -> str:
         d = dataclasses.asdict(self)
         d["shape"] = list(self.shape)
+        for name in _PAIR_FIELDS:
+            if d[name] is None:
+                del d[name]  # a self pair: the file as before pair tables
         return json.dumps(d, sort_keys=True)
 
 
+_PAIR_FIELDS = ("pursuer_v_max", "pursuer_w_max")  # present in a file only together
 _FLOAT_FIELDS = (
     "v_max", "w_max", "danger_radius", "extent", "tol", "chunk_s", "window_s", "horizon_s",
     "max_drop", "eps", "eps_dt",
@@ -107,10 +138,12 @@ def _meta_from_json(text: str, where: str) -> TableMeta:
     if version != FORMAT_VERSION:
         raise TableError(f"{where}: format version {version!r}, expected {FORMAT_VERSION}")
     fields = {f.name for f in dataclasses.fields(TableMeta)}
+    if not any(name in raw for name in _PAIR_FIELDS):
+        fields -= set(_PAIR_FIELDS)  # a self-pair table
     if set(raw) != fields:
         missing, extra = sorted(fields - set(raw)), sorted(set(raw) - fields)
         raise TableError(f"{where}: metadata fields differ (missing {missing}, unknown {extra})")
-    for name in _FLOAT_FIELDS:
+    for name in _FLOAT_FIELDS + tuple(n for n in _PAIR_FIELDS if n in raw):
         value = raw[name]
         if not (isinstance(value, int | float) and not isinstance(value, bool)):
             raise TableError(f"{where}: metadata {name} is not a number: {value!r}")
@@ -144,8 +177,8 @@ def physical_problem(meta: TableMeta) -> str | None:
 
     A table whose margin is not positive, or smaller than the one-step drop it was measured
     from, would let the filter act too late or never (a negative eps switches it off)."""
-    for name in ("v_max", "w_max", "danger_radius", "extent", "tol", "chunk_s", "window_s",
-                 "horizon_s", "eps_dt", "eps"):
+    for name in ("v_max", "w_max", "v_j", "w_j", "danger_radius", "extent", "tol", "chunk_s",
+                 "window_s", "horizon_s", "eps_dt", "eps"):
         if not getattr(meta, name) > 0:
             return f"{name} must be positive, got {getattr(meta, name)!r}"
     if meta.extent <= meta.danger_radius:
@@ -187,7 +220,9 @@ def matches(meta: TableMeta, expect: dict[str, Any]) -> list[str]:
     bad = []
     for name, want in expect.items():
         have = getattr(meta, name)
-        if isinstance(want, float) or isinstance(have, float):
+        if have is None or want is None:  # a pursuer field: None is a self-pair table
+            ok = have is want
+        elif isinstance(want, float) or isinstance(have, float):
             ok = math.isclose(float(have), float(want), rel_tol=1e-9, abs_tol=1e-12)
         else:
             ok = tuple(have) == tuple(want) if name == "shape" else have == want
