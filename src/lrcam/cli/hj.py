@@ -1,5 +1,6 @@
-"""``lrcam hj compute|query|plot``: the HJ safety value table of a robot profile and danger
-radius (solved or fetched from the cache), its values at given states, and its zero level set.
+"""``lrcam hj compute|query|plot``: the HJ safety value table of a robot profile (or of an ordered
+pair, ``--pursuer``) and danger radius (shipped, cached or solved), its values at given states,
+and its zero level set.
 
 ``register(subparsers)`` adds the ``hj`` command. Handlers raise ``ValueError`` (one line, naming
 the bad value) for bad input.
@@ -23,12 +24,22 @@ def _add_problem_args(p: argparse.ArgumentParser, table_file: bool) -> None:
     g.add_argument(
         "--profile",
         default=None,
-        help="built-in name (burger, waffle_pi) or a TOML file (default: burger)",
+        help="robot i's (the evader's): built-in name (burger, waffle_pi) or a TOML file "
+        "(default: burger)",
     )
-    g.add_argument("--v-max", type=positive_float, help="override the forward speed [m/s]")
-    g.add_argument("--w-max", type=positive_float, help="override the largest turn rate [rad/s]")
     g.add_argument(
-        "--radius", type=positive_float, default=None, help="danger radius d [m] (default 0.3)"
+        "--pursuer",
+        default=None,
+        help="robot j's profile, a built-in name or a TOML file (default: the same as "
+        "--profile); the pair's danger radius is r_i + r_j + 0.09 m",
+    )
+    g.add_argument("--v-max", type=positive_float,
+                   help="override robot i's forward speed [m/s]")
+    g.add_argument("--w-max", type=positive_float,
+                   help="override robot i's largest turn rate [rad/s]")
+    g.add_argument(
+        "--radius", type=positive_float, default=None,
+        help="danger radius d [m] (default: the pair's, 0.3 for two burgers)",
     )
     g.add_argument(
         "--grid",
@@ -97,16 +108,29 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
 # ----------------------------------------------------------------------------------------------
 
 
-def _problem(args: argparse.Namespace) -> tuple[Any, float, Any]:
-    from lrcam.config import load_profile, pair_danger_radius
-    from lrcam.reachability import SolveConfig
+def _pursuer(args: argparse.Namespace) -> Any:
+    """``--pursuer``'s profile, or None."""
+    from lrcam.config import load_profile
 
-    profile = load_profile(args.profile, args.v_max, args.w_max)
-    radius = pair_danger_radius(profile, profile) if args.radius is None else args.radius
+    if args.pursuer is None:
+        return None
+    try:
+        return load_profile(args.pursuer)
+    except ValueError as err:
+        raise ValueError(f"--pursuer: {err}") from None
+
+
+def _problem(args: argparse.Namespace) -> tuple[Any, float, Any]:
+    """(the Pair, d, SolveConfig) the flags name."""
+    from lrcam.config import load_profile
+    from lrcam.reachability import Pair, SolveConfig
+
+    pair = Pair.of(load_profile(args.profile, args.v_max, args.w_max), _pursuer(args))
+    radius = pair.danger_radius if args.radius is None else args.radius
     config = SolveConfig(shape=(args.grid,) * 3, extent=args.extent)
     if radius >= args.extent:
         raise ValueError(f"danger radius {radius} m does not fit the domain extent {args.extent} m")
-    return profile, radius, config
+    return pair, radius, config
 
 
 def _table(args: argparse.Namespace) -> Any:
@@ -118,36 +142,37 @@ def _table(args: argparse.Namespace) -> Any:
             from lrcam.config import load_profile
 
             profile = load_profile(args.profile, args.v_max, args.w_max)
-        return reachability.read_user_table(args.table, profile, args.radius)
-    profile, radius, config = _problem(args)
-    return reachability.load_table(profile, radius, config=config)
+        return reachability.read_user_table(args.table, profile, args.radius, _pursuer(args))
+    pair, radius, config = _problem(args)
+    return reachability.load_table(pair, radius, config=config)
 
 
 def _compute(args: argparse.Namespace) -> int:
     from lrcam import reachability
 
     check_output(args.out, "--out", ".npz")
-    profile, radius, config = _problem(args)
+    pair, radius, config = _problem(args)
     start = time.perf_counter()
     if args.force:
-        table = reachability.compute_table(profile, radius, config, progress=not args.no_progress)
-        path = reachability.cache_path(profile, radius, config)
+        table = reachability.compute_table(pair, radius, config, progress=not args.no_progress)
+        path = reachability.cache_path(pair, radius, config)
         where = path if reachability.cache_table(table, path) else None
     else:
-        table = reachability.load_table(
-            profile, radius, config=config, progress=not args.no_progress
-        )
-        shipped = reachability.is_shipped(profile, radius, config)
+        table = reachability.load_table(pair, radius, config=config, progress=not args.no_progress)
+        entry = reachability.shipped_entry(pair, radius, config)
         where = (
-            reachability.shipped_path()
-            if shipped
-            else reachability.cached_file(profile, radius, config)
+            reachability.shipped_path(entry)
+            if entry is not None
+            else reachability.cached_file(pair, radius, config)
         )
     wall = time.perf_counter() - start
     m = table.meta
     nx, ny, nt = m.shape
+    speeds = f"v_max={m.v_max} m/s, w_max={m.w_max} rad/s"
+    if m.pursuer_v_max is not None:
+        speeds = (f"evader {speeds} against pursuer v_max={m.v_j} m/s, w_max={m.w_j} rad/s")
     print(
-        f"value table for v_max={m.v_max} m/s, w_max={m.w_max} rad/s, d={m.danger_radius} m, "
+        f"value table for {speeds}, d={m.danger_radius} m, "
         f"grid {nx}x{ny}x{nt} over |px|,|py| <= {m.extent} m"
     )
     print(
