@@ -7,11 +7,12 @@ dataclasses are frozen and hashable so that they can be passed to ``jax.jit`` as
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from lrcam.checks import int_in, non_negative_float, number_in, positive_float
+from lrcam.checks import int_in, non_negative_float, number_in, positive_float, positive_or_inf
 from lrcam.limits import (
     MAX_SPEED_MPS,
     MAX_TURN_RATE_RADPS,
@@ -33,19 +34,26 @@ DT_S = 0.1
 class RobotProfile:
     """A robot model: the Dubins-car limits the HJ game and the simulator assume.
 
-    ``radius_m`` is the footprint (for drawing and the ROS docs); collisions use the danger radius d
-    of :class:`SimConfig`, which the paper sets above twice the footprint for a margin.
+    ``radius_m`` is the footprint: a pair's danger radius follows it (:func:`pair_danger_radius`).
+    ``accel_max`` and ``alpha_max`` are the motors' limits on how fast the speed and the turn
+    rate may change (m/s^2, rad/s^2; +inf, the default: at once, as the HJ game assumes); the
+    simulator applies them as a velocity smoother does, each control period changing (v, w) by
+    at most (accel_max dt, alpha_max dt) towards the command (:mod:`lrcam.latency`).
     """
 
     name: str
     v_max: float  # forward speed of a moving robot [m/s]
     w_max: float  # largest turn rate [rad/s]
     radius_m: float  # footprint radius [m]
+    accel_max: float = math.inf  # largest change of speed [m/s^2]
+    alpha_max: float = math.inf  # largest change of turn rate [rad/s^2]
 
     def __post_init__(self) -> None:
         number_in(self.v_max, "v_max", MIN_SPEED_MPS, MAX_SPEED_MPS)
         number_in(self.w_max, "w_max", MIN_TURN_RATE_RADPS, MAX_TURN_RATE_RADPS)
         positive_float(self.radius_m, "radius")
+        positive_or_inf(self.accel_max, "accel_max")
+        positive_or_inf(self.alpha_max, "alpha_max")
         if not self.name:
             raise ValueError("profile name must not be empty")
 
@@ -67,12 +75,15 @@ DEFAULT_PROFILE = "burger"
 
 
 def load_profile(
-    spec: str | None = None, v_max: float | None = None, w_max: float | None = None
+    spec: str | None = None, v_max: float | None = None, w_max: float | None = None,
+    accel_max: float | None = None, alpha_max: float | None = None,
 ) -> RobotProfile:
     """Resolve a profile from a built-in name or a TOML file, then apply flag overrides.
 
-    A TOML profile file holds ``name``, ``v_max``, ``w_max`` and ``radius`` at the top level or
-    under a ``[profile]`` table.
+    A TOML profile file holds ``name``, ``v_max``, ``w_max``, ``radius`` and optionally
+    ``accel_max`` and ``alpha_max`` at the top level or under a ``[profile]`` table. Changing
+    v_max or w_max renames the profile ``<name>-custom`` (its HJ table differs); the rate limits
+    keep the name.
     """
     spec = spec or DEFAULT_PROFILE
     if spec in PROFILES:
@@ -89,6 +100,11 @@ def load_profile(
         changes["w_max"] = positive_float(w_max, "w_max")
     if changes:
         changes["name"] = f"{profile.name}-custom"
+    if accel_max is not None:
+        changes["accel_max"] = positive_or_inf(accel_max, "accel_max")
+    if alpha_max is not None:
+        changes["alpha_max"] = positive_or_inf(alpha_max, "alpha_max")
+    if changes:
         profile = dataclasses.replace(profile, **changes)
     return profile
 
@@ -107,7 +123,7 @@ def _profile_from_toml(path: Path) -> RobotProfile:
     missing = [k for k in ("v_max", "w_max") if k not in table]
     if missing:
         raise ValueError(f"profile file {str(path)!r} is missing {', '.join(missing)}")
-    unknown = set(table) - {"name", "v_max", "w_max", "radius"}
+    unknown = set(table) - {"name", "v_max", "w_max", "radius", "accel_max", "alpha_max"}
     if unknown:
         raise ValueError(f"profile file {str(path)!r} has unknown keys {sorted(unknown)}")
     name = table.get("name", path.stem)
@@ -115,7 +131,9 @@ def _profile_from_toml(path: Path) -> RobotProfile:
         raise ValueError(f"profile file {str(path)!r}: name must be text, got {name!r}")
     try:
         return RobotProfile(name=name, v_max=table["v_max"], w_max=table["w_max"],
-                            radius_m=table.get("radius", 0.105))
+                            radius_m=table.get("radius", 0.105),
+                            accel_max=table.get("accel_max", math.inf),
+                            alpha_max=table.get("alpha_max", math.inf))
     except ValueError as err:
         raise ValueError(f"profile file {str(path)!r}: {err}") from None
 
@@ -124,6 +142,22 @@ def pair_danger_radius(a: RobotProfile, b: RobotProfile) -> float:
     """d_ij of two robots [m]: their footprint radii plus DANGER_MARGIN_M (rounded to 1 nm, so
     that two burgers get exactly the paper's 0.3)."""
     return round(a.radius_m + b.radius_m + DANGER_MARGIN_M, 9)
+
+
+# The longest delay a simulation takes [s]: 20 periods at 10 Hz. A robot travels 0.44 m (burger)
+# in that time, past any safety value's reach of one step; longer pipelines are broken ones.
+MAX_DELAY_S = 2.0
+
+
+def _delay_steps(value: float, dt: float, name: str) -> int:
+    """A delay [s] as whole control periods of ``dt``; a one-line ValueError when it is negative,
+    beyond MAX_DELAY_S or not a whole number of periods."""
+    number_in(value, name, 0.0, MAX_DELAY_S)
+    steps = round(value / dt)
+    if abs(steps * dt - value) > 1e-6 * max(dt, 1.0):
+        raise ValueError(f"{name} must be a whole number of control periods (dt = {dt:g} s), "
+                         f"got {value!r}")
+    return steps
 
 
 class _FromProfile(float):
@@ -153,6 +187,14 @@ class SimConfig:
             straight-line time) still leaves time to turn round.
         pos_noise: std of the white Gaussian noise on the positions the other robots observe [m].
         heading_noise: same for the heading [rad]. The true state drives physics and metrics.
+        obs_delay: age of the poses the safety layer sees [s]: it decides on the poses (and
+            the velocities) of ``obs_delay`` ago, as odometry arrives late over a ROS pipeline.
+            The robots' own default controllers see the present (their latency is their own).
+        cmd_delay: a command acts this long after it was computed [s] (the command path to the
+            motors); every robot's commands, default ones too, wait in flight. Both delays are
+            whole control periods (0.1, 0.2 s at 10 Hz), at most :data:`MAX_DELAY_S`; what
+            the simulator keeps for them and how a layer predicts the present:
+            :mod:`lrcam.latency`.
         goal_gain: proportional gain of the goal-reaching controller (w = k * bearing error).
         lookahead: pure-pursuit look-ahead distance of the path-following controller [m].
         neighbour_capacity: K, how many neighbours a robot of a fleet weighs at most: teams of
@@ -171,6 +213,8 @@ class SimConfig:
     min_time_limit: float = 10.0
     pos_noise: float = 0.01
     heading_noise: float = 0.01
+    obs_delay: float = 0.0
+    cmd_delay: float = 0.0
     goal_gain: float = 4.0
     lookahead: float = 0.3
     neighbour_capacity: int = 24
@@ -185,6 +229,25 @@ class SimConfig:
         for name in ("pos_noise", "heading_noise", "min_time_limit"):
             non_negative_float(getattr(self, name), name)
         int_in(self.neighbour_capacity, "neighbour_capacity", MIN_NEIGHBOUR_CAPACITY, 4096)
+        for name in ("obs_delay", "cmd_delay"):
+            _delay_steps(getattr(self, name), self.dt, name)
+
+    @property
+    def obs_steps(self) -> int:
+        """The observation delay in control periods."""
+        return _delay_steps(self.obs_delay, self.dt, "obs_delay")
+
+    @property
+    def cmd_steps(self) -> int:
+        """The command delay in control periods."""
+        return _delay_steps(self.cmd_delay, self.dt, "cmd_delay")
+
+    @property
+    def timed(self) -> bool:
+        """Whether timing departs from the ideal: a delay, or a rate limit on the motors."""
+        p = self.profile
+        return bool(self.obs_steps or self.cmd_steps or math.isfinite(p.accel_max)
+                    or math.isfinite(p.alpha_max))
 
     @property
     def obstacle_radius(self) -> float:

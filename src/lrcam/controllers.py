@@ -13,6 +13,7 @@ A user's own controller: write a function of :class:`ControllerInput` and call
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -54,9 +55,18 @@ def _goal_geometry(pose: Array, point: Array) -> tuple[Array, Array, Array]:
     return c * dx + s * dy, c * dy - s * dx, dx * dx + dy * dy
 
 
-def _full_turn_towards(left: Array, w_max: float) -> Array:
-    # Straight behind (left = 0) turns left rather than not at all.
-    return jnp.where(left >= 0, w_max, -w_max)
+def _full_turn_towards(left: Array, dist2: Array, sim: SimConfig) -> Array:
+    """The full turn towards a target behind: to its side; straight behind (left = 0) turns
+    left rather than not at all. With a command delay of K periods the robot would chatter
+    about "straight behind" (each command acts after the heading has swung past it, and the
+    robot drifts away from its target for ever), so within (K + 1) w_max dt of straight behind
+    it always turns left: from there, left leads out of the band the way it turns."""
+    w_max = sim.profile.w_max
+    to_left = left >= 0
+    if sim.cmd_steps:
+        band = math.sin(min((sim.cmd_steps + 1) * w_max * sim.dt, math.pi / 2))
+        to_left = to_left | (left * left < band * band * dist2)
+    return jnp.where(to_left, w_max, -w_max)
 
 
 def goal_reaching(inp: ControllerInput) -> Array:
@@ -66,7 +76,7 @@ def goal_reaching(inp: ControllerInput) -> Array:
     ahead, left, dist2 = _goal_geometry(inp.pose, inp.goal)
     sin_alpha = left * jax.lax.rsqrt(jnp.maximum(dist2, 1e-12))
     w = jnp.clip(inp.sim.goal_gain * sin_alpha, -p.w_max, p.w_max)
-    w = jnp.where(ahead < 0, _full_turn_towards(left, p.w_max), w)
+    w = jnp.where(ahead < 0, _full_turn_towards(left, dist2, inp.sim), w)
     return jnp.stack([jnp.full_like(w, p.v_max), w], axis=-1)
 
 
@@ -79,7 +89,7 @@ def pure_pursuit(inp: ControllerInput) -> Array:
     p = inp.sim.profile
     ahead, left, dist2 = _goal_geometry(inp.pose, inp.target)
     w = jnp.clip(2.0 * p.v_max * left / jnp.maximum(dist2, 1e-12), -p.w_max, p.w_max)
-    w = jnp.where(ahead < 0, _full_turn_towards(left, p.w_max), w)
+    w = jnp.where(ahead < 0, _full_turn_towards(left, dist2, inp.sim), w)
     return jnp.stack([jnp.full_like(w, p.v_max), w], axis=-1)
 
 

@@ -9,6 +9,10 @@ such commands. Physics:
 - A moving robot drives at v_max (the HJ game assumes constant, equal speeds); direct commands
   (baselines such as ORCA) may ask for less, clipped to [0, v_max]; turn rates are clipped to
   [-w_max, w_max]; every step is an exact arc (:func:`lrcam.dynamics.unicycle_step`).
+- Real timing, off by default (:mod:`lrcam.latency`): the layer may see poses ``obs_delay``
+  old (:func:`lrcam.latency.view`, what :func:`lrcam.protocol.observed_input` hands a policy),
+  commands may act ``cmd_delay`` after they were sent, and the profile's rate limits may
+  smooth each robot's (v, w). ``EnvState.timing`` holds what that takes.
 - Collisions are checked at the end of each step on true positions: a travelling robot whose
   centre is closer than d to any other robot in the arena, or closer than d/2 to a static
   obstacle of the scene (:mod:`lrcam.obstacles`), collides, stops and stays there as an
@@ -49,10 +53,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from lrcam import controllers, obstacles, rng
+from lrcam import controllers, latency, obstacles, rng
 from lrcam.angles import wrap_angle
 from lrcam.config import SimConfig
-from lrcam.dynamics import pairwise_relative_states, relative_state, unicycle_step
+from lrcam.dynamics import pairwise_relative_states, relative_state
 from lrcam.neighbourhood import Slots, every_pair, slots
 from lrcam.scenarios.base import EpisodeSpec, check_spec
 
@@ -94,6 +98,7 @@ class EnvState(NamedTuple):
     step: Array  # steps taken [B] int32
     key: Array  # PRNG key of this step's observation noise (see observe): one, or one [B]
     stats: EpisodeStats
+    timing: latency.Timing | None = None  # delays and rate limits (lrcam.latency); None: ideal
 
 
 class StepInfo(NamedTuple):
@@ -303,6 +308,7 @@ def reset(sim: SimConfig, spec: EpisodeSpec, key: Array) -> EnvState:
         step=jnp.zeros((b,), jnp.int32),
         key=key,
         stats=stats,
+        timing=latency.init(sim, pose),
     )
 
 
@@ -376,11 +382,9 @@ def step(
     sim: SimConfig, spec: EpisodeSpec, state: EnvState, command: Array, overriding: Array
 ) -> tuple[EnvState, StepInfo]:
     """Advance every episode by one control period. Pure; jit it with ``sim`` static."""
-    p = sim.profile
     travelling = state.status == TRAVELLING
-    v = jnp.where(travelling, jnp.clip(command[..., 0], 0.0, p.v_max), 0.0)
-    w = jnp.where(travelling, jnp.clip(command[..., 1], -p.w_max, p.w_max), 0.0)
-    pose = jnp.where(travelling[..., None], unicycle_step(state.pose, v, w, sim.dt), state.pose)
+    timing = latency.init(sim, state.pose) if state.timing is None else state.timing
+    pose, timing = latency.advance(sim, timing, state.pose, command, travelling)
 
     # Collisions: a travelling robot closer than d to anything else in the arena.
     arena = in_arena(state.status, spec)
@@ -419,7 +423,7 @@ def step(
     waypoint = controllers.advance_waypoints(pose, spec.waypoints, state.waypoint, sim.lookahead,
                                              ring=wander, arrival=sim.goal_tolerance)
     new_state = EnvState(pose=pose, status=status, waypoint=waypoint, step=t_next,
-                         key=rng.next_key(state.key), stats=stats)
+                         key=rng.next_key(state.key), stats=stats, timing=timing)
     done = ~jnp.any(status == TRAVELLING, axis=1)
     return new_state, StepInfo(reached=reached, collided=collided, timed_out=timed_out, done=done,
                                survived=survived)

@@ -17,7 +17,14 @@ from jax import Array
 from lrcam.config import SimConfig
 from lrcam.env import TRAVELLING, EnvState, default_commands, max_steps, reset, step
 from lrcam.limits import check_memory
-from lrcam.protocol import PolicyFn, PolicyInit, PolicyInput, follow_default, no_memory, policy_step
+from lrcam.protocol import (
+    PolicyFn,
+    PolicyInit,
+    follow_default,
+    no_memory,
+    observed_input,
+    policy_step,
+)
 from lrcam.scenarios.base import EpisodeSpec
 
 
@@ -48,7 +55,7 @@ def _scan(sim: SimConfig, spec: EpisodeSpec, carry: tuple, policy: PolicyFn, num
     def body(c: tuple, _: None) -> tuple[tuple, tuple]:
         st, mem, k = c
         k, sub = jax.random.split(k)
-        inp = PolicyInput(sim, spec, st, default_commands(sim, spec, st))
+        inp = observed_input(sim, spec, st, default_commands(sim, spec, st))
         command, overriding, mem = policy_step(policy, params, inp, mem, sub)
         travelling = st.status == TRAVELLING
         st, _info = step(sim, spec, st, command, overriding)

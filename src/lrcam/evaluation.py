@@ -110,7 +110,7 @@ def _run_host(
     for t in range(total):
         key, sub = jax.random.split(key)
         default = env.default_commands_jit(sim, spec, state)
-        inp = protocol.PolicyInput(sim, spec, state, default)
+        inp = protocol.observed_input(sim, spec, state, default)
         command, overriding, memory = protocol.policy_step(policy.act, policy.params, inp,
                                                            memory, sub)
         travelling = np.asarray(state.status) == env.TRAVELLING

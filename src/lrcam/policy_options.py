@@ -211,6 +211,10 @@ class LrcamOptions:
         "each other up this long [s], the one with the higher number holds still until the "
         "other has passed (default: 12 with static obstacles; inf = never)",
         read_positive_or_inf)
+    predict: bool = option(
+        True, "lrcam: with delays or rate limits, decide on the present predicted from the "
+        "delayed poses and the commands in flight (off: on the poses as they arrive)",
+        read_on_off)
 
     def __post_init__(self) -> None:
         if self.checkpoint is not None and not isinstance(self.checkpoint, str):
@@ -222,6 +226,7 @@ class LrcamOptions:
                                                and self.gate > 0):  # also catches NaN
             raise ValueError(f"gate must be a positive safety value (or inf), got {self.gate!r}")
         boolean(self.gate_parked, "gate_parked")
+        boolean(self.predict, "predict")
         _optional(boolean, self.static_obstacles, "static_obstacles")
         turns = self.circle_turns
         if turns is not None and (isinstance(turns, bool) or not (

@@ -108,6 +108,22 @@ def add_profile_args(p: argparse.ArgumentParser) -> None:
                    "TOML file with v_max, w_max, radius (default: burger)")
     g.add_argument("--v-max", type=positive_float, help="override the forward speed [m/s]")
     g.add_argument("--w-max", type=positive_float, help="override the largest turn rate [rad/s]")
+    g.add_argument("--accel-max", type=positive_float_or_inf,
+                   help="the motors' largest change of speed [m/s^2] (default: the profile's; "
+                   "inf, at once, for the built-in ones)")
+    g.add_argument("--alpha-max", type=positive_float_or_inf,
+                   help="the motors' largest change of turn rate [rad/s^2] (default: the "
+                   "profile's)")
+    t = p.add_argument_group("timing and sensing (lrcam.latency; default: ideal)")
+    t.add_argument("--obs-delay", type=non_negative_float, default=0.0, metavar="S",
+                   help="the safety layer sees poses S seconds old, a whole number of control "
+                   "periods of 0.1 s (0)")
+    t.add_argument("--cmd-delay", type=non_negative_float, default=0.0, metavar="S",
+                   help="a command acts S seconds after it was computed, whole periods (0)")
+    t.add_argument("--pos-noise", type=non_negative_float, default=None, metavar="M",
+                   help="std of the noise on the positions the layer sees [m] (0.01)")
+    t.add_argument("--heading-noise", type=non_negative_float, default=None, metavar="RAD",
+                   help="same for the headings [rad] (0.01)")
 
 
 def add_scenario_args(p: argparse.ArgumentParser, team_sizes: bool = False) -> None:
@@ -154,9 +170,18 @@ def add_scenario_args(p: argparse.ArgumentParser, team_sizes: bool = False) -> N
 
 
 def sim_config(args: argparse.Namespace) -> Any:
+    """The SimConfig of the robot profile and timing options (:func:`add_profile_args`)."""
     from lrcam.config import SimConfig, load_profile
 
-    return SimConfig(profile=load_profile(args.profile, args.v_max, args.w_max))
+    profile = load_profile(args.profile, args.v_max, args.w_max, args.accel_max, args.alpha_max)
+    noise = {k: getattr(args, k) for k in ("pos_noise", "heading_noise")
+             if getattr(args, k) is not None}
+    try:
+        return SimConfig(profile=profile, obs_delay=args.obs_delay, cmd_delay=args.cmd_delay,
+                         **noise)
+    except ValueError as err:
+        raise CliError(str(err).replace("obs_delay", "--obs-delay")
+                       .replace("cmd_delay", "--cmd-delay")) from None
 
 
 def scenario_config(args: argparse.Namespace, num_agents: int | None = None) -> Any:

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from lrcam import env
+from lrcam import env, latency
 from lrcam import reachability as hj
 from lrcam.config import SimConfig
 from lrcam.env import TRAVELLING
@@ -78,9 +78,12 @@ def _init(agent: Agent, params: AgentParams, sim: SimConfig, spec: EpisodeSpec
                           init_standoff(shape))
 
 
-def _act(agent: Agent, shield: ShieldConfig | None, params: AgentParams, inp: PolicyInput,
-         memory: DeployedMemory, key: Array) -> tuple[Array, Array, DeployedMemory]:
+def _act(agent: Agent, shield: ShieldConfig | None, predict: bool, params: AgentParams,
+         inp: PolicyInput, memory: DeployedMemory, key: Array
+         ) -> tuple[Array, Array, DeployedMemory]:
     sim, spec, state, default = inp
+    if predict:  # delays and rate limits: decide on the state the command will meet
+        state = latency.present(sim, spec, state)
     slots = agent.obs.slots(env.visible(sim, spec.num_agents))
     x, v, nb = pair_states(sim, spec, state, params.table)
     fr = frame_from_pairs(agent.obs, x, v, slots)  # what the network sees: every neighbour
@@ -133,14 +136,15 @@ def from_network(agent: Agent, net_params: Params, sim: SimConfig, opts: LrcamOp
                                           opts.circle_turns),
                          standoff=standoff_params(sim, opts.standoff_s, DEFAULT_HOLD_S,
                                                   opts.gate, eps))
-    return Policy(name or ("lrcam-shield" if shield else "lrcam"), _act_fn(agent, shield), params,
-                  init=_init_fn(agent), options=opts)
+    return Policy(name or ("lrcam-shield" if shield else "lrcam"),
+                  _act_fn(agent, shield, opts.predict), params, init=_init_fn(agent),
+                  options=opts)
 
 
 @functools.lru_cache(maxsize=64)
-def _act_fn(agent: Agent, shield: ShieldConfig | None) -> Any:
+def _act_fn(agent: Agent, shield: ShieldConfig | None, predict: bool) -> Any:
     """One function object per configuration, so jit reuses its compilation across parameters."""
-    return partial(_act, agent, shield)
+    return partial(_act, agent, shield, predict)
 
 
 @functools.lru_cache(maxsize=64)
