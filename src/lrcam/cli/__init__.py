@@ -29,7 +29,18 @@ from collections.abc import Sequence  # noqa: E402
 from typing import Any  # noqa: E402
 
 from lrcam.checks import clip_message  # noqa: E402
-from lrcam.cli import bench, hj, reproduce, ros, ros2, scoreboard, sim, sweep, train  # noqa: E402
+from lrcam.cli import (  # noqa: E402
+    bench,
+    curve,
+    hj,
+    reproduce,
+    ros,
+    ros2,
+    scoreboard,
+    sim,
+    sweep,
+    train,
+)
 from lrcam.cli.common import CliError, Parser  # noqa: E402
 
 __all__ = ["CliError", "build_parser", "console_main", "main"]
@@ -49,6 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     ros2.register(sub)  # ros2, ros2-goals, ros2-sim
     reproduce.register(sub)
     scoreboard.register(sub)
+    curve.register(sub)
     sweep.register(sub)
     bench.register(sub)
     return parser
