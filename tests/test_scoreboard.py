@@ -153,3 +153,81 @@ def test_fleet_rows_run_fewer_episodes_and_say_so():
     rec = run_cell(row, "none", make_policy("none", SimConfig()), SimConfig(), settings)
     assert rec["episodes"] == [1, 1] and rec["settings"]["trials"] == 3
     assert (rec["result"]["trials"], rec["result"]["repeats"]) == (1, 1)
+
+
+def test_timing_rows_carry_their_delays_and_rate_limits_into_the_cells_simulator():
+    """The timing family: 5 timings on random dense N=16 and difficult N=6, each row's
+    SimConfig the scoreboard's with its own delay or rate limits; --quick keeps one."""
+    from lrcam.scoreboard.matrix import TIMINGS
+
+    timing = [r for r in rows() if r.family == "timing"]
+    assert len(timing) == 2 * len(TIMINGS) == 10
+    assert {r.name.split(", ")[-1] for r in timing} == {"random dense N=16", "difficult N=6"}
+    assert [r.name for r in rows(quick=True) if r.family == "timing"] == [
+        "obs delay 0.2 s, random dense N=16"]
+    by = {r.name: r for r in timing}
+    base = SimConfig(pos_noise=0.02)
+    sim = by["obs delay 0.2 s, random dense N=16"].sim_config(base)
+    assert (sim.obs_steps, sim.cmd_steps, sim.pos_noise) == (2, 0, 0.02)
+    assert dict(by["obs delay 0.2 s, random dense N=16"].options) == {"preset": "dense"}
+    assert by["cmd delay 0.1 s, difficult N=6"].sim_config(base).cmd_steps == 1
+    nav2 = by["rate limits 2.5 m/s^2, 3.2 rad/s^2 (Nav2 TB3), difficult N=6"].sim_config(base)
+    assert (nav2.profile.accel_max, nav2.profile.alpha_max) == (2.5, 3.2)
+    assert nav2.profile.name == "burger" and nav2.timed and not nav2.obs_steps
+    assert by["rate limits 2.5 m/s^2, 10 rad/s^2, difficult N=6"].sim_config(
+        base).profile.alpha_max == 10.0
+    assert all(r.sim_config(base) is base for r in rows() if r.family != "timing")
+    with pytest.raises(ValueError, match="unknown simulator overrides"):
+        Row("x", "timing", "difficult", 2, sim=(("obs_dly", 0.1),))
+
+
+def test_a_saved_cell_of_another_timing_is_never_reused(tmp_path):
+    """Same row name (same cell file), other timing: the cell runs again and records the
+    simulator it ran on; an old cell without that record counts as the default SimConfig."""
+    from lrcam.scoreboard.run import run_cell
+
+    late = [Row("t N=2", "timing", "difficult", 2, sim=(("obs_delay", 0.2),))]
+    ideal = [Row("t N=2", "timing", "difficult", 2)]
+    path = cell_path(tmp_path, late[0], "none")
+    settings = Settings(trials=1, repeats=1)
+    run_scoreboard(tmp_path, late, ["none"], settings, SimConfig(), progress=False)
+    cell = json.loads(path.read_text())
+    assert cell["sim"]["obs_delay"] == 0.2 and cell["sim"]["accel_max"] is None
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert data["rows"][0]["sim"] == {"obs_delay": 0.2} and data["sim"]["obs_delay"] == 0.0
+    stamp = path.stat().st_mtime_ns
+    run_scoreboard(tmp_path, late, ["none"], settings, SimConfig(), progress=False)
+    assert path.stat().st_mtime_ns == stamp  # same timing: reused
+    run_scoreboard(tmp_path, ideal, ["none"], settings, SimConfig(), progress=False)
+    assert json.loads(path.read_text())["sim"]["obs_delay"] == 0.0  # ran again
+    stamp = path.stat().st_mtime_ns
+    run_scoreboard(tmp_path, ideal, ["none"], settings, SimConfig(cmd_delay=0.1),
+                   progress=False)  # the scoreboard's own timing counts too
+    assert json.loads(path.read_text())["sim"]["cmd_delay"] == 0.1
+    assert path.stat().st_mtime_ns != stamp
+    old = run_cell(ideal[0], "none", make_policy("none", SimConfig()), SimConfig(), settings)
+    del old["sim"]  # a cell saved before cells recorded their simulator
+    path.write_text(json.dumps(old))
+    stamp = path.stat().st_mtime_ns
+    run_scoreboard(tmp_path, ideal, ["none"], settings, SimConfig(), progress=False)
+    assert path.stat().st_mtime_ns == stamp
+    run_scoreboard(tmp_path, late, ["none"], settings, SimConfig(), progress=False)
+    assert json.loads(path.read_text())["sim"]["obs_delay"] == 0.2
+
+
+def test_a_timing_cell_is_the_evaluation_on_the_rows_simulator():
+    from lrcam.scoreboard.run import cell_job
+
+    row = Row("rate N=3", "timing", "difficult", 3,
+              sim=(("accel_max", 2.5), ("alpha_max", 3.2), ("cmd_delay", 0.1)))
+    settings = Settings(trials=2, repeats=1, seed=3)
+    rec = cell_job(row, "hj-pairwise", {}, SimConfig(), settings)
+    sim = row.sim_config(SimConfig())
+    cfg = scenarios.make_config("difficult", num_agents=3)
+    alone = evaluate(make_policy("hj-pairwise", sim), "difficult", cfg, sim, trials=2,
+                     repeats=1, seed=3, progress=False).as_dict()
+    assert rec["sim"] == sim.timing_record()
+    assert (rec["sim"]["accel_max"], rec["sim"]["alpha_max"], rec["sim"]["cmd_delay"]) == (
+        2.5, 3.2, 0.1)
+    for metric in ("success_rate", "collision_rate", "restrictiveness", "min_separation_m"):
+        assert rec["result"][metric] == alone[metric], metric

@@ -254,3 +254,17 @@ class SimConfig:
         """How close a robot's centre may come to a static obstacle before it has hit it [m]:
         d/2 (0.15 m for burger), the share of d that is one robot's."""
         return self.danger_radius / 2
+
+    def timing_record(self) -> dict[str, Any]:
+        """The robot, timing and sensing of these settings as JSON values (an infinite rate
+        limit: None): what a saved result records so that it is reused only under the same
+        (the scoreboard's cells, ``lrcam curve``'s points)."""
+        p = self.profile
+
+        def limit(v: float) -> float | None:
+            return v if math.isfinite(v) else None
+
+        return {"profile": p.name, "v_max": p.v_max, "w_max": p.w_max, "radius_m": p.radius_m,
+                "accel_max": limit(p.accel_max), "alpha_max": limit(p.alpha_max),
+                "obs_delay": self.obs_delay, "cmd_delay": self.cmd_delay,
+                "pos_noise": self.pos_noise, "heading_noise": self.heading_noise}

@@ -65,26 +65,13 @@ def points(base: SimConfig, obs_delays: list[float], pos_noises: list[float]) ->
     return out
 
 
-def timing_record(sim: SimConfig) -> dict[str, Any]:
-    """The robot and timing of ``sim`` as JSON values (an infinite rate limit: None)."""
-    p = sim.profile
-
-    def limit(v: float) -> float | None:
-        return v if math.isfinite(v) else None
-
-    return {"profile": p.name, "v_max": p.v_max, "w_max": p.w_max, "radius_m": p.radius_m,
-            "accel_max": limit(p.accel_max), "alpha_max": limit(p.alpha_max),
-            "obs_delay": sim.obs_delay, "cmd_delay": sim.cmd_delay,
-            "pos_noise": sim.pos_noise, "heading_noise": sim.heading_noise}
-
-
 def point_settings(policy: str, options: dict[str, Any], scenario: str, scenario_cfg: Any,
                    sim: SimConfig, trials: int, repeats: int, seed: int) -> dict[str, Any]:
     """Everything that defines a point's result, as JSON values: a saved result is reused only
     when its settings equal these."""
     settings = {"policy": policy, "policy_options": dict(sorted(options.items())),
                 "scenario": scenario, "scenario_options": vars(scenario_cfg),
-                "sim": timing_record(sim), "trials": trials, "repeats": repeats, "seed": seed}
+                "sim": sim.timing_record(), "trials": trials, "repeats": repeats, "seed": seed}
     return dict(json.loads(json.dumps(settings, default=str)))
 
 
@@ -236,7 +223,7 @@ def write_outputs(out: Path, records: list[dict[str, Any]], curve: Curve, title:
     data = {"command": command, "title": title, "policies": policies,
             "policy_options": curve.policies, "scenario": curve.scenario,
             "scenario_options": json.loads(json.dumps(vars(curve.scenario_cfg), default=str)),
-            "base_sim": timing_record(curve.base), "trials": curve.trials,
+            "base_sim": curve.base.timing_record(), "trials": curve.trials,
             "repeats": curve.repeats, "seed": curve.seed, "wall_time_s": wall_s,
             "points": records}
     atomic_write_json(out / "results.json", data)

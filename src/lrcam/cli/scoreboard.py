@@ -95,8 +95,9 @@ def cmd_scoreboard(args: argparse.Namespace) -> int:
 
         if not (out / "cells").is_dir():
             raise CliError(f"--report-only: {args.out!r} holds no saved cells (no cells/ folder)")
-        cells = saved_cells(out, matrix, policies, settings)
-        write_reports(out, matrix, policies, cells, settings, None)
+        sim = sim_config(args)
+        cells = saved_cells(out, matrix, policies, settings, sim)
+        write_reports(out, matrix, policies, cells, settings, None, sim)
         print(f"wrote {out}/results.json, scoreboard.md, success_heatmap.png from "
               f"{len(cells)} of {len(matrix) * len(policies)} saved cells")
         return 0

@@ -27,10 +27,12 @@ OUTPUTS = ("results.json", "scoreboard.md", "success_heatmap.png")
 
 
 def write_reports(out: Path, rows: list[Row], policies: list[str], cells: list[dict[str, Any]],
-                  settings: Settings, wall_s: float | None) -> bool:
-    """The three outputs from the cells there are; returns whether the matrix is complete."""
+                  settings: Settings, wall_s: float | None, sim: SimConfig | None = None
+                  ) -> bool:
+    """The three outputs from the cells there are (``sim``: the scoreboard's simulator, before
+    each row's overrides); returns whether the matrix is complete."""
     complete = len(cells) == len(rows) * len(policies)
-    data = report.results_json(rows, policies, cells, settings, complete, wall_s)
+    data = report.results_json(rows, policies, cells, settings, complete, wall_s, sim)
     atomic_write_text(out / "results.json", json.dumps(data, indent=1) + "\n")
     atomic_write_text(out / "scoreboard.md",
                       report.markdown(rows, policies, cells, settings, complete, wall_s))
@@ -75,8 +77,9 @@ def run_scoreboard(out: Path, rows: list[Row], policies: list[str], settings: Se
             cells = run_all(out, rows, options, sim, settings, done, map_jobs, failed)
         finally:
             if len(cells) < total:  # interrupted or failed: report what is saved, as partial
-                write_reports(out, rows, policies, saved_cells(out, rows, policies, settings),
-                              settings, None)
+                write_reports(out, rows, policies,
+                              saved_cells(out, rows, policies, settings, sim), settings, None,
+                              sim)
     if len(cells) < total:
         return False
-    return write_reports(out, rows, policies, cells, settings, time.perf_counter() - t0)
+    return write_reports(out, rows, policies, cells, settings, time.perf_counter() - t0, sim)

@@ -6,15 +6,19 @@ issue 13: the paper's circle (``difficult``), the paper's random annulus (``mode
 squares at two densities (``random``, presets ``sparse`` and ``dense``), frozen robots, mixed
 teams (only K robots run the safety layer), other default controllers (path following, the
 wanderer), fleets of 256 and 1024 robots in the random squares, with fewer episodes per
-cell (:data:`FLEETS`), and rooms with walls (:data:`INDOOR`: a corridor, a doorway, a pillar
-field, random rectangles, warehouse shelves). docs/scoreboard.md describes each and how long
-the matrix takes.
+cell (:data:`FLEETS`), rooms with walls (:data:`INDOOR`: a corridor, a doorway, a pillar
+field, random rectangles, warehouse shelves) and real timing (:data:`TIMINGS`: observation and
+command delays, the motors' rate limits; a row's :attr:`Row.sim`). docs/scoreboard.md
+describes each and how long the matrix takes.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
+
+from lrcam.config import SimConfig
 
 # Policies the scoreboard runs by default, in its columns' order (any registered name may be
 # added with --policies).
@@ -33,6 +37,9 @@ class Row:
         options: further scenario options, as (name, value) pairs (hashable, sorted).
         max_episodes: (trials, repeats) at most, for rows too costly for the scoreboard's own
             (fleets); (0, 0): the scoreboard's. Its name says so.
+        sim: overrides of the scoreboard's simulator settings, as (name, value) pairs
+            (hashable, sorted): fields of :data:`SIM_FIELDS` replace the SimConfig's, those of
+            :data:`PROFILE_FIELDS` the robot profile's (:meth:`sim_config`); () keeps them.
     """
 
     name: str
@@ -41,6 +48,23 @@ class Row:
     agents: int
     options: tuple[tuple[str, Any], ...] = ()
     max_episodes: tuple[int, int] = (0, 0)
+    sim: tuple[tuple[str, Any], ...] = ()
+
+    def __post_init__(self) -> None:
+        unknown = sorted({k for k, _ in self.sim} - set(SIM_FIELDS) - set(PROFILE_FIELDS))
+        if unknown:
+            raise ValueError(f"row {self.name!r}: unknown simulator overrides {unknown} (known: "
+                             f"{', '.join(SIM_FIELDS + PROFILE_FIELDS)})")
+
+    def sim_config(self, base: SimConfig) -> SimConfig:
+        """``base`` with this row's overrides: the SimConfig's own fields replaced, and the
+        profile's rate limits (``dataclasses.replace`` of ``base.profile``). A bad value is
+        SimConfig's one-line ValueError."""
+        own = {k: v for k, v in self.sim if k in SIM_FIELDS}
+        motors = {k: v for k, v in self.sim if k in PROFILE_FIELDS}
+        if motors:
+            own["profile"] = dataclasses.replace(base.profile, **motors)
+        return dataclasses.replace(base, **own) if own else base
 
     def episodes(self, trials: int, repeats: int) -> tuple[int, int]:
         """(trials, repeats) this row's cells run for the scoreboard's."""
@@ -61,8 +85,37 @@ class Row:
         return "-".join(p for p in "".join(keep).split("-") if p)
 
 
+# Row.sim's names: SimConfig fields and the robot profile's (its motors' rate limits).
+SIM_FIELDS = ("obs_delay", "cmd_delay", "pos_noise", "heading_noise")
+PROFILE_FIELDS = ("accel_max", "alpha_max")
+
+
 def _row(name: str, family: str, scenario: str, agents: int, **options: Any) -> Row:
     return Row(name, family, scenario, agents, tuple(sorted(options.items())))
+
+
+# Timing rows (issue 36): (label, Row.sim) on each of TIMING_SCENES. 3.2 rad/s^2 is the
+# angular acceleration limit of Nav2's velocity smoother in its TurtleBot3 configuration.
+TIMINGS: tuple[tuple[str, dict[str, float]], ...] = (
+    ("obs delay 0.1 s", {"obs_delay": 0.1}),
+    ("obs delay 0.2 s", {"obs_delay": 0.2}),
+    ("cmd delay 0.1 s", {"cmd_delay": 0.1}),
+    ("rate limits 2.5 m/s^2, 10 rad/s^2", {"accel_max": 2.5, "alpha_max": 10.0}),
+    ("rate limits 2.5 m/s^2, 3.2 rad/s^2 (Nav2 TB3)", {"accel_max": 2.5, "alpha_max": 3.2}),
+)
+TIMING_SCENES: tuple[tuple[str, str, int, dict[str, Any]], ...] = (
+    ("random dense N=16", "random", 16, {"preset": "dense"}),
+    ("difficult N=6", "difficult", 6, {}))
+
+
+def timing_rows() -> list[Row]:
+    """The timing family: every :data:`TIMINGS` entry on every :data:`TIMING_SCENES` scene."""
+    out = []
+    for label, sim in TIMINGS:
+        for scene, scenario, n, opts in TIMING_SCENES:
+            out.append(Row(f"{label}, {scene}", "timing", scenario, n,
+                           tuple(sorted(opts.items())), sim=tuple(sorted(sim.items()))))
+    return out
 
 
 # Fleet rows (issue 37): the random squares at 256 and 1024 robots, with fewer episodes per cell
@@ -103,10 +156,12 @@ def rows(quick: bool = False) -> list[Row]:
                            (("preset", preset),), (trials, repeats)))
     for scenario, n in INDOOR:
         out.append(_row(f"{scenario} N={n}", "indoor", scenario, n))
+    out += timing_rows()
     if quick:
         keep = {"difficult N=2", "difficult N=6", "moderate N=4", "random sparse N=8",
                 "random dense N=16", "frozen 1, difficult N=6", "mixed K=3, difficult N=6",
                 "path, random sparse N=16", "wanderer, random sparse N=16",
-                "random sparse N=256 (10 x 1)", "pillars N=6"}
+                "random sparse N=256 (10 x 1)", "pillars N=6",
+                "obs delay 0.2 s, random dense N=16"}
         out = [r for r in out if r.name in keep]
     return out

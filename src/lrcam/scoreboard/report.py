@@ -16,6 +16,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from lrcam.config import SimConfig
 from lrcam.scoreboard.matrix import Row
 from lrcam.scoreboard.run import Settings
 
@@ -142,14 +143,19 @@ def cells_time(cells: list[dict[str, Any]]) -> list[str]:
 
 
 def results_json(rows: list[Row], policies: list[str], cells: list[dict[str, Any]],
-                 settings: Settings, complete: bool, wall_s: float | None) -> dict[str, Any]:
+                 settings: Settings, complete: bool, wall_s: float | None,
+                 sim: SimConfig | None = None) -> dict[str, Any]:
+    """The settings, the scoreboard's simulator (``sim``, default SimConfig(); a row's ``sim``
+    overrides it, and each cell records the simulator it ran on), the rows and the cells."""
     return {
         "settings": asdict(settings),
+        "sim": (sim or SimConfig()).timing_record(),
         "complete": complete,
         "wall_time_s": wall_s,
         "policies": policies,
         "rows": [{"name": r.name, "family": r.family, "scenario": r.scenario,
-                  "agents": r.agents, "options": dict(r.options)} for r in rows],
+                  "agents": r.agents, "options": dict(r.options), "sim": dict(r.sim)}
+                 for r in rows],
         "cells": cells,
     }
 

@@ -1,8 +1,12 @@
 """Running the scoreboard: one evaluation per (row, policy) cell, each saved as it finishes.
 
 A cell's result is written atomically to ``OUT/cells/<row>__<policy>.json`` with the settings it
-ran under (trials, repeats, seed); a second run on the same folder with the same settings skips
-the cells already there, so an interrupted scoreboard resumes where it stopped. A cell whose
+ran under (trials, repeats, seed) and its simulator (``sim``: the robot, the delays, the rate
+limits and the noise, :meth:`lrcam.config.SimConfig.timing_record`; each row's own,
+:meth:`lrcam.scoreboard.matrix.Row.sim_config` of the scoreboard's); a second run on the same
+folder with the same settings and simulator skips the cells already there, so an interrupted
+scoreboard resumes where it stopped, and a cell of another timing is never reused (a cell
+saved before cells recorded ``sim`` counts as run on the default SimConfig). A cell whose
 policy refuses the scene (one line: e.g. more robots than it supports) is recorded as not run,
 with that line. The cells that are not saved yet are dispatched through a
 :data:`lrcam.cluster.jobs.JobMap` (default: one after another in this process; ``--workers`` or
@@ -47,8 +51,14 @@ def cell_path(out: Path, row: Row, policy: str) -> Path:
     return out / "cells" / f"{row.slug()}__{policy}.json"
 
 
-def read_cell(path: Path, settings: Settings) -> dict[str, Any] | None:
-    """A saved cell run under ``settings``; None if there is none (or it ran under others)."""
+# What a cell saved without a ``sim`` record ran on: every cell before timing rows existed.
+_UNRECORDED_SIM = SimConfig().timing_record()
+
+
+def read_cell(path: Path, settings: Settings, sim: SimConfig | None = None
+              ) -> dict[str, Any] | None:
+    """A saved cell run under ``settings`` on ``sim`` (the row's own; default: SimConfig());
+    None if there is none (or it ran under other settings or another simulator)."""
     if not path.is_file():
         return None
     try:
@@ -57,16 +67,21 @@ def read_cell(path: Path, settings: Settings) -> dict[str, Any] | None:
         return None  # a damaged cell is run again
     if not isinstance(cell, dict) or cell.get("settings") != asdict(settings):
         return None
+    want = (sim or SimConfig()).timing_record()
+    if cell.get("sim", _UNRECORDED_SIM) != want:
+        return None
     return cell
 
 
 def run_cell(row: Row, name: str, policy: Policy, sim: SimConfig, settings: Settings
              ) -> dict[str, Any]:
-    """Evaluate ``policy`` (shown as ``name``) on ``row``: the cell record (``result`` as
-    ``lrcam evaluate --json`` writes it, or ``not_run`` with the policy's one-line refusal),
-    with its wall time and the 1-minute load average at its end (what the timing ran beside)."""
+    """Evaluate ``policy`` (shown as ``name``) on ``row`` with ``sim``, the row's own
+    simulator (:meth:`Row.sim_config`): the cell record (``result`` as ``lrcam evaluate
+    --json`` writes it, or ``not_run`` with the policy's one-line refusal), with ``sim`` as
+    run, its wall time and the 1-minute load average at its end (what the timing ran
+    beside)."""
     record: dict[str, Any] = {"row": row.name, "family": row.family, "policy": name,
-                              "settings": asdict(settings)}
+                              "settings": asdict(settings), "sim": sim.timing_record()}
     start = time.perf_counter()
     trials, repeats = row.episodes(settings.trials, settings.repeats)
     if (trials, repeats) != (settings.trials, settings.repeats):
@@ -105,16 +120,19 @@ def built_policy(name: str, options: dict[str, Any], sim: SimConfig) -> Policy:
 
 def cell_job(row: Row, name: str, options: dict[str, Any], sim: SimConfig,
              settings: Settings) -> dict[str, Any]:
-    """One cell, wherever it runs: :func:`run_cell` with the policy built from its name and
-    options (what a Ray task receives instead of the policy itself)."""
-    return run_cell(row, name, built_policy(name, options, sim), sim, settings)
+    """One cell, wherever it runs: :func:`run_cell` on the row's simulator (``sim``, the
+    scoreboard's, with the row's overrides) with the policy built from its name and options
+    for it (what a Ray task receives instead of the policy itself)."""
+    row_sim = row.sim_config(sim)
+    return run_cell(row, name, built_policy(name, options, row_sim), row_sim, settings)
 
 
 def run_all(out: Path, rows: list[Row], policies: dict[str, dict[str, Any]], sim: SimConfig,
             settings: Settings, done: Callable[[dict[str, Any], bool, int], None] | None = None,
             map_jobs: JobMap = serial,
             failed: Callable[[str, str, int], None] | None = None) -> list[dict[str, Any]]:
-    """Run (or reuse) every cell; ``policies`` maps each name to its options. Saved cells are
+    """Run (or reuse) every cell; ``policies`` maps each name to its options, ``sim`` is the
+    scoreboard's simulator (each row's cells run on :meth:`Row.sim_config` of it). Saved cells are
     reported first, then each new one as it is saved: ``done(cell, reused, running)``; a cell
     that failed (only a parallel ``map_jobs`` reports one, the others go on) is
     ``failed(label, error, running)`` and is not saved. Returns the cells finished, in matrix
@@ -124,7 +142,7 @@ def run_all(out: Path, rows: list[Row], policies: dict[str, dict[str, Any]], sim
     finished: dict[int, dict[str, Any]] = {}
     todo: list[int] = []
     for k, (row, name) in enumerate(order):
-        cell = read_cell(cell_path(out, row, name), settings)
+        cell = read_cell(cell_path(out, row, name), settings, row.sim_config(sim))
         if cell is None:
             todo.append(k)
             continue
@@ -147,8 +165,11 @@ def run_all(out: Path, rows: list[Row], policies: dict[str, dict[str, Any]], sim
     return [finished[k] for k in sorted(finished)]
 
 
-def saved_cells(out: Path, rows: list[Row], policies: list[str], settings: Settings
-                ) -> list[dict[str, Any]]:
-    """The cells of the matrix already saved under ``settings`` (in matrix order)."""
-    found = (read_cell(cell_path(out, r, p), settings) for r, p in cells(rows, policies))
+def saved_cells(out: Path, rows: list[Row], policies: list[str], settings: Settings,
+                sim: SimConfig | None = None) -> list[dict[str, Any]]:
+    """The cells of the matrix already saved under ``settings`` on the scoreboard's ``sim``
+    (default: SimConfig(); each row's own overrides applied), in matrix order."""
+    base = sim or SimConfig()
+    found = (read_cell(cell_path(out, r, p), settings, r.sim_config(base))
+             for r, p in cells(rows, policies))
     return [c for c in found if c is not None]
