@@ -1,5 +1,6 @@
-"""Real timing (lrcam.latency): delays and rate limits in the simulator, the layer's prediction
-of the present, the default controllers under a command delay, and the options' errors."""
+"""Real timing (lrcam.latency, lrcam.prediction): delays and rate limits in the simulator, the
+layer's prediction of the present, the default controllers under a command delay, and the
+options' errors."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 
 from helpers import make_spec
-from lrcam import env, latency, protocol, scenarios
+from lrcam import env, prediction, protocol, scenarios
 from lrcam.cli import main
 from lrcam.config import PROFILES, SimConfig, load_profile
 from lrcam.evaluation import run_policy
@@ -75,10 +76,10 @@ def test_the_view_is_the_pose_of_obs_delay_ago():
     sim = SimConfig(obs_delay=0.3)
     poses, states, _ = _drive(sim, _random_commands(3))
     for t in (0, 2, 3, 17, 30):
-        seen = latency.view(sim, states[t])
+        seen = prediction.view(sim, states[t])
         np.testing.assert_array_equal(np.asarray(seen.pose[0]), poses[max(t - 3, 0)])
         assert seen.timing.past.shape[-2] == 0  # the poses in between are not given away
-    assert latency.view(SimConfig(), states[5]) is states[5]
+    assert prediction.view(SimConfig(), states[5]) is states[5]
 
 
 @pytest.mark.parametrize("sim", [SimConfig(obs_delay=0.2, cmd_delay=0.1),
@@ -91,7 +92,7 @@ def test_the_present_predicted_from_the_view_is_the_state_the_command_meets(sim)
     poses, states, spec = _drive(sim, cmds, steps=30)
     k_c = sim.cmd_steps
     for t in (4, 11, 25):
-        guess = latency.present(sim, spec, latency.view(sim, states[t]))
+        guess = prediction.present(sim, spec, prediction.view(sim, states[t]))
         np.testing.assert_allclose(np.asarray(guess.pose[0]), poses[t + k_c], atol=2e-5)
         np.testing.assert_allclose(np.asarray(guess.timing.vel[0]),
                                    np.asarray(states[t + k_c].timing.vel[0]), atol=2e-5)
@@ -102,9 +103,9 @@ def test_robots_the_layer_does_not_command_are_predicted_at_their_seen_twist():
     poses, states, spec = _drive(sim, _random_commands(5), steps=30)
     spec = spec._replace(filtered=jnp.asarray([[True, False, True]]))
     t = 12
-    seen = latency.view(sim, states[t])
-    guess = np.asarray(latency.present(sim, spec, seen).pose[0])
-    v, w = np.asarray(latency.seen_velocity(sim, seen.timing)[0, 1])
+    seen = prediction.view(sim, states[t])
+    guess = np.asarray(prediction.present(sim, spec, seen).pose[0])
+    v, w = np.asarray(prediction.seen_velocity(sim, seen.timing)[0, 1])
     expect = np.asarray(seen.pose[0, 1])
     for _ in range(3):  # K_o + K_c periods on the arc of the seen (v, w)
         from lrcam.dynamics import unicycle_step

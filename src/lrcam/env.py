@@ -10,7 +10,7 @@ such commands. Physics:
   (baselines such as ORCA) may ask for less, clipped to [0, v_max]; turn rates are clipped to
   [-w_max, w_max]; every step is an exact arc (:func:`lrcam.dynamics.unicycle_step`).
 - Real timing, off by default (:mod:`lrcam.latency`): the layer may see poses ``obs_delay``
-  old (:func:`lrcam.latency.view`, what :func:`lrcam.protocol.observed_input` hands a policy),
+  old (:func:`lrcam.prediction.view`, what :func:`lrcam.protocol.observed_input` hands a policy),
   commands may act ``cmd_delay`` after they were sent, and the profile's rate limits may
   smooth each robot's (v, w). ``EnvState.timing`` holds what that takes.
 - Collisions are checked at the end of each step on true positions: a travelling robot whose

@@ -16,7 +16,7 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
-from lrcam import env, latency
+from lrcam import env, prediction
 from lrcam.config import SimConfig
 from lrcam.env import EnvState
 from lrcam.scenarios.base import EpisodeSpec
@@ -34,10 +34,10 @@ class PolicyInput(NamedTuple):
 def observed_input(sim: SimConfig, spec: EpisodeSpec, state: EnvState, default: Array
                    ) -> PolicyInput:
     """What a policy is given on a step of the simulated ``state``: the state as the layer sees
-    it (:func:`lrcam.latency.view`: the poses of ``sim.obs_delay`` ago; the state itself
+    it (:func:`lrcam.prediction.view`: the poses of ``sim.obs_delay`` ago; the state itself
     without a delay) and the default commands, which the robots' own controllers computed from
     the present."""
-    return PolicyInput(sim, spec, latency.view(sim, state), default)
+    return PolicyInput(sim, spec, prediction.view(sim, state), default)
 
 
 # Every policy: act(params, inp, memory, key) -> (command [B, N, 2], overriding [B, N], memory).

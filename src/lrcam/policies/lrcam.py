@@ -18,15 +18,14 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax.numpy as jnp
-import numpy as np
 from jax import Array
 
-from lrcam import env, latency
+from lrcam import env, prediction
 from lrcam import reachability as hj
 from lrcam.config import SimConfig
 from lrcam.env import TRAVELLING
 from lrcam.learned.agent import Agent
-from lrcam.learned.checkpoint import load_policy_checkpoint
+from lrcam.learned.checkpoint import check_trained_for, load_policy_checkpoint
 from lrcam.learned.gated import GatedMemory, act_gated, init_gated_memory
 from lrcam.learned.model import Params
 from lrcam.learned.observation import frame_from_pairs
@@ -83,7 +82,7 @@ def _act(agent: Agent, shield: ShieldConfig | None, predict: bool, params: Agent
          ) -> tuple[Array, Array, DeployedMemory]:
     sim, spec, state, default = inp
     if predict:  # delays and rate limits: decide on the state the command will meet
-        state = latency.present(sim, spec, state)
+        state = prediction.present(sim, spec, state)
     slots = agent.obs.slots(env.visible(sim, spec.num_agents))
     x, v, nb = pair_states(sim, spec, state, params.table)
     fr = frame_from_pairs(agent.obs, x, v, slots)  # what the network sees: every neighbour
@@ -168,17 +167,7 @@ def make(sim: SimConfig, opts: LrcamOptions) -> Policy:
                                                  ("horizon", opts.horizon)) if v is not None}
     if changed:
         agent = Agent(agent.nets, dataclasses.replace(agent.obs, **changed))
-    profile = meta["profile"]  # v_max and w_max checked present and positive on load
-    if (
-        not np.isclose(profile["v_max"], sim.profile.v_max)
-        or not np.isclose(profile["w_max"], sim.profile.w_max)
-    ):
-        raise ValueError(
-            f"checkpoint {str(path)!r} was trained for v_max={profile['v_max']}, "
-            f"w_max={profile['w_max']}, not {sim.profile.v_max}, {sim.profile.w_max} (profile "
-            f"{sim.profile.name}): give a checkpoint trained for this robot, or take policy "
-            f"hj-pairwise (or hj-rule, orca) for it, which need no training"
-        )
+    check_trained_for(path, meta["profile"], sim.profile)  # one line naming what to run
     # As trained, the policy keeps the name "lrcam" whether or not that means the shield.
     name = "lrcam" if opts.shield is None else None
     return from_network(agent, net_params, sim, opts.resolve(meta), name=name)
