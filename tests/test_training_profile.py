@@ -153,8 +153,6 @@ def test_evaluation_takes_the_checkpoint_on_its_robot_and_refuses_it_on_another(
     assert policy in err and "was trained for" in err and "take policy hj-pairwise" in err
 
 
-@pytest.mark.xfail(strict=True, reason="lrcam.policies.lrcam.make still raises its own message; "
-                   "it should call lrcam.learned.checkpoint.check_trained_for (issue 36)")
 def test_the_evaluate_refusal_names_the_commands_to_run(run, capsys):
     folder, _ = run
     policy = str(folder / "policy.msgpack")
@@ -181,14 +179,12 @@ def test_the_refusal_names_commands_that_run_as_given(monkeypatch):
     assert commands == [
         f"lrcam train --profile waffle_pi --config configs/waffle_pi_adapt.toml --init "
         f"{shipped} --out runs/waffle_pi",
-        "lrcam train --resume --out runs/waffle_pi",
         "--checkpoint runs/waffle_pi/best.msgpack"]
     monkeypatch.chdir(ROOT)  # the commands are given from the source checkout
     parser = build_parser()
     train = parser.parse_args(shlex.split(commands[0])[1:])
     assert (train.profile, train.init, train.out) == ("waffle_pi", str(shipped), "runs/waffle_pi")
-    parser.parse_args(shlex.split(commands[1])[1:])
-    parser.parse_args(["evaluate", "--profile", "waffle_pi", *shlex.split(commands[2])])
+    parser.parse_args(["evaluate", "--profile", "waffle_pi", *shlex.split(commands[1])])
     cfg = load_config(train.config)
     assert cfg.profile == "waffle_pi" and cfg.eval_every > 0  # so best.msgpack is written
     init_params_from(train.init, cfg)  # the shipped policy's settings fit the config

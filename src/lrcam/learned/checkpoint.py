@@ -179,11 +179,10 @@ def check_trained_for(path: str | Path, profile: dict[str, Any], robot: RobotPro
     raise ValueError(
         f"checkpoint {str(path)!r} was trained for {name} (v_max={profile['v_max']}, "
         f"w_max={profile['w_max']}), not profile {robot.name} (v_max={robot.v_max}, "
-        f"w_max={robot.w_max}): fine-tune it for this robot with `lrcam train --profile {flag} "
-        f"--config {ADAPT_CONFIG} --init {shlex.quote(str(path))} --out {folder}` (from the "
-        f"source checkout; `lrcam train --resume --out {folder}` goes on after a stop) and pass "
-        f"`--checkpoint {folder}/best.msgpack`, or take policy hj-pairwise (or hj-rule, orca) "
-        "for it, which need no training")
+        f"w_max={robot.w_max}): fine-tune it with `lrcam train --profile {flag} --config "
+        f"{ADAPT_CONFIG} --init {shlex.quote(str(path))} --out {folder}` (resumable) and pass "
+        f"`--checkpoint {folder}/best.msgpack`, or take policy hj-pairwise (or orca), "
+        "which needs no training")
 
 
 def _train_agent(cfg: Any, path: Path) -> Agent:
