@@ -12,9 +12,23 @@ commands to send, who was overridden, and each robot's smallest pairwise safety 
 marked inactive (stale or broken odometry) get a zero command and stay in the picture as static
 obstacles at their last pose. Static obstacles (walls, a map: :meth:`ControlStep.set_obstacles`)
 are kept clear of as in simulation (:mod:`lrcam.shield.scene`). Measured poses are used as
-they are: no simulated noise. After a
-call, ``step.neighbour`` [N] names each robot's most critical neighbour (the j of its smallest
-V_ij; -1 when there is no other robot), the partner its safety value belongs to.
+they are: no simulated noise.
+
+**Delays.** Odometry arrives late and a command acts late. Pass ``stamps=Stamps(now, age,
+twist)`` (:class:`lrcam.compensation.Stamps`: the caller's clock [s], each pose's age [N] s,
+optionally the measured (v, w) [N, 2]) and build the step with ``cmd_delay`` (seconds from
+sending a command to its acting, default 0): each active robot's pose is then predicted at now
++ cmd_delay, when the command computed now starts to act, by driving it from its stamp along
+the commands this step sent it (kept with their times, :mod:`lrcam.compensation`; through the
+profile's rate limits, on arcs of the real time spans), and the policy decides on the predicted
+poses. A robot whose stamp the history does not reach is moved with its twist, or not at all.
+Pass stamps on every call or on none; when the caller sends a robot something else than the
+step returned (switched off, a failed step), it says so with :meth:`ControlStep.record`.
+Without stamps the poses are used as measured and nothing is recorded.
+
+After a call, ``step.neighbour`` [N] names each robot's most critical neighbour (the j of its
+smallest V_ij; -1 when there is no other robot), the partner its safety value belongs to, and
+``step.predicted`` [N, 3] holds the poses the policy decided on.
 """
 
 from __future__ import annotations
@@ -29,6 +43,7 @@ import numpy as np
 from lrcam import env
 from lrcam import reachability as hj
 from lrcam.checks import positive_int
+from lrcam.compensation import CommandHistory, Plan, Stamps, idle_plan, predict
 from lrcam.config import SimConfig
 from lrcam.env import FROZEN, TRAVELLING, EnvState, EpisodeStats
 from lrcam.obstacles import Obstacles
@@ -44,10 +59,11 @@ class ControlStep:
     """A policy wrapped for a live team of ``num_robots`` robots (one episode, B = 1)."""
 
     def __init__(self, sim: SimConfig, policy: str = "lrcam", num_robots: int = 2,
-                 **options: Any) -> None:
+                 cmd_delay: float = 0.0, **options: Any) -> None:
         positive_int(num_robots, "num_robots")
         self.sim = dataclasses.replace(sim, pos_noise=0.0, heading_noise=0.0)
         self.n = num_robots
+        self.history = CommandHistory(self.sim.profile, num_robots, cmd_delay)
         opts = {k: v for k, v in options.items() if v is not None}
         self.policy = make_policy(policy, self.sim, **opts)
         self.table = hj.load_table(self.sim.profile, self.sim.danger_radius, progress=False)
@@ -57,6 +73,7 @@ class ControlStep:
                                 jnp.zeros((1, num_robots), bool), True, time_limit=1e9)
         self.key = jax.random.key(0)
         self.neighbour = np.full(num_robots, -1)
+        self.predicted = np.full((num_robots, 3), np.nan)
         self.reset()
         p = self.policy
         act: Any = p.act
@@ -78,18 +95,20 @@ class ControlStep:
 
         # One compiled call per control step: state, policy and safety values together, from
         # one neighbour search.
-        def fused(params: Any, poses: jax.Array, default: jax.Array, active: jax.Array,
-                  key: jax.Array, memory: Any, obs: Obstacles) -> tuple:
+        def fused(params: Any, poses: jax.Array, plan: Plan, default: jax.Array,
+                  active: jax.Array, key: jax.Array, memory: Any, obs: Obstacles) -> tuple:
+            poses = predict(poses, plan)
             state = state_of(poses, active, key)
             here = spec._replace(obstacles=obs)
             with env.sharing_neighbours():
                 cmd, over, memory = act(params, PolicyInput(sim, here, state, default[None]),
                                         memory, key)
-                return cmd[0], over[0], safety_of(state), memory
+                return cmd[0], over[0], safety_of(state), memory, poses
 
         self._fused = jax.jit(fused) if p.jittable else None
         self._state_of = state_of
         self._safety = jax.jit(safety_of)
+        self._predict = jax.jit(predict)
 
     def set_obstacles(self, segments: Any = (), circles: Any = ()) -> None:
         """The static obstacles the layer keeps the robots clear of from now on (walls and
@@ -109,46 +128,65 @@ class ControlStep:
         if self._fused is not None:  # compile for the new shapes, off the control steps
             n, p = self.n, self.policy
             far = jnp.stack([jnp.arange(n) * 1e3, jnp.zeros(n), jnp.zeros(n)], axis=1)
-            self._fused(p.params, far.astype(jnp.float32), jnp.zeros((n, 2), jnp.float32),
-                        jnp.ones(n, bool), jax.random.key(0), self.memory, obs)
+            self._fused(p.params, far.astype(jnp.float32), idle_plan(n),
+                        jnp.zeros((n, 2), jnp.float32), jnp.ones(n, bool), jax.random.key(0),
+                        self.memory, obs)
         self.spec = self.spec._replace(obstacles=obs)
 
     def reset(self) -> None:
-        """Forget the policy's history (call when the team restarts)."""
+        """Forget the policy's history and the commands sent (call when the team restarts)."""
+        self.history.clear()
         p = self.policy
         self.memory = p.init(p.params, self.sim, self.spec)
         if p.reset is not None:
             p.reset(self.sim, self.spec)
 
-    def __call__(self, poses: Any, default_commands: Any, active: Any = None
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def __call__(self, poses: Any, default_commands: Any, active: Any = None,
+                 stamps: Stamps | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(commands [N, 2], overridden [N], safety [N]) for measured ``poses`` [N, 3] and the
+        ``default_commands`` [N, 2]; inactive robots get zero and stand as obstacles where
+        measured. With ``stamps`` the active robots' poses are first predicted at now +
+        cmd_delay and the commands returned are recorded as sent at ``stamps.now``
+        (module docstring, "Delays"). Raises ValueError for a non-finite pose, age or clock
+        of an active robot."""
         poses = np.asarray(poses, np.float64).reshape(self.n, 3)
         default = np.asarray(default_commands, np.float64).reshape(self.n, 2)
         act = np.ones(self.n, bool) if active is None else np.asarray(active, bool)
         if not np.all(np.isfinite(poses[act])):
             raise ValueError("poses of active robots must be finite")
         poses = np.where(np.isfinite(poses), poses, 0.0)
+        plan = idle_plan(self.n) if stamps is None else self.history.plan(stamps, act)
         self.key, sub = jax.random.split(self.key)
         p = self.policy
         pj = jnp.asarray(poses, jnp.float32)
         if self._fused is not None:
-            cmd, over, safety, self.memory = self._fused(
-                p.params, pj, jnp.asarray(default, jnp.float32), jnp.asarray(act), sub,
+            cmd, over, safety, self.memory, seen = self._fused(
+                p.params, pj, plan, jnp.asarray(default, jnp.float32), jnp.asarray(act), sub,
                 self.memory, self.spec.obstacles)
         else:
-            state = self._state_of(pj, jnp.asarray(act), sub)
+            seen = self._predict(pj, plan) if stamps is not None else pj
+            state = self._state_of(seen, jnp.asarray(act), sub)
             inp = PolicyInput(self.sim, self.spec, state, jnp.asarray(default[None], jnp.float32))
             cmd, over, self.memory = p.act(p.params, inp, self.memory, sub)
             cmd, over, safety = cmd[0], over[0], self._safety(state)
         safety, nearest = safety
         self.neighbour = np.where(np.isfinite(np.asarray(safety)), np.asarray(nearest), -1)
+        self.predicted = np.where(act[:, None], np.asarray(seen, np.float64), poses)
         cmd = np.array(cmd, np.float64)
         over = np.asarray(over, bool) & act
         lim = self.sim.profile
         cmd[:, 0] = np.clip(cmd[:, 0], 0.0, lim.v_max)
         cmd[:, 1] = np.clip(cmd[:, 1], -lim.w_max, lim.w_max)
         cmd[~act] = 0.0
+        if stamps is not None:
+            self.history.record(stamps.now, cmd)
         return cmd, over, np.asarray(safety, np.float64)
+
+    def record(self, now: float, commands: Any) -> None:
+        """The commands [N, 2] actually sent at ``now`` where they differ from what the call
+        at ``now`` returned (a robot the caller switched off, zeros after a failed call): the
+        prediction drives the robots along these. Only with stamps."""
+        self.history.record(now, np.asarray(commands, np.float64).reshape(self.n, 2))
 
 
 def _capacity(count: int) -> int:

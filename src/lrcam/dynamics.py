@@ -26,7 +26,7 @@ from jax import Array
 from lrcam.angles import wrap_angle
 
 
-def unicycle_step(pose: Array, v: Array, w: Array, dt: float) -> Array:
+def unicycle_step(pose: Array, v: Array, w: Array, dt: float | Array) -> Array:
     """Integrate the unicycle exactly over one step with constant (v, w): an arc, not Euler.
 
     Uses the chord form ``dp = v dt sinc(w dt / 2) (cos, sin)(theta + w dt / 2)``, which equals

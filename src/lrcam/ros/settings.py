@@ -89,6 +89,16 @@ def odom_timeout(value: Any) -> float:
                             lo_open=True)
 
 
+# The largest command delay taken [s] (lrcam.compensation.MAX_CMD_DELAY_S): a prediction that
+# far ahead is a guess, not a compensation.
+MAX_CMD_DELAY_S = 2.0
+
+
+def cmd_delay(value: Any) -> float:
+    """Seconds from 0 to MAX_CMD_DELAY_S."""
+    return checks.number_in(checks.read_number(value), "", 0.0, MAX_CMD_DELAY_S)
+
+
 def optional_positive(value: Any) -> float | None:
     if value is None or read_text(value).lower() in ("", "none"):
         return None
@@ -196,9 +206,11 @@ TEAM: list[Option] = [
            "odometry age from its arrival time (receipt) or its header stamp (header; needs "
            "synchronised clocks)"),
     Option("extrapolate", True, read_on_off,
-           "move each pose along the last command sent over its age (+ latency) before the "
-           "policy sees it"),
-    Option("latency", 0.0, read_non_negative, "extra prediction time for extrapolate [s]"),
+           "predict each robot where it is when its new command acts: driven from its "
+           "odometry's stamp along the commands sent since, to the tick + cmd_delay"),
+    Option("cmd_delay", 0.0, cmd_delay,
+           f"seconds from sending a command to its acting on the robot (the command path, "
+           f"the motor driver), for extrapolate; at most {MAX_CMD_DELAY_S:g} s"),
     Option("warn_period", 2.0, read_positive,
            "at most one warning per robot and fault per period [s]"),
     Option("origins", {}, poses,

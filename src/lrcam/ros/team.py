@@ -10,7 +10,7 @@ known pose as a static obstacle):
 - no odometry yet (it is then placed far away, so it is nobody's obstacle);
 - the latest odometry message was not usable (NaN/inf, a zero quaternion, absurd coordinates);
   the last usable pose stays the obstacle until a usable message arrives;
-- odometry older than ``odom_timeout``;
+- odometry older than ``odom_timeout`` (its stamp's age at the tick);
 - odometry that no robot could have produced: a stamp that goes back, a jump faster than v_max
   or a turn faster than w_max since the last reading (conflicting sources, a reset): stopped
   until its readings are consistent for ``odom_timeout`` (a second publisher on the topic
@@ -21,6 +21,12 @@ Switched off (:meth:`TeamFilter.set_enabled`, the whole team or one robot), a ro
 latest default command as it came, whatever the odometry says (a missing, broken or stale default
 still gives zero): the layer steps aside, as Nav2's collision monitor does when disabled. The
 others still see it and avoid it.
+
+Delays (``extrapolate``, on by default): each tick passes every pose's age (the tick's time minus
+the odometry's stamp) and the odometry's twist to the control step, built with ``cmd_delay``; it
+predicts each active robot where it will be when the new command acts, along the commands the
+node sent it (:class:`lrcam.control.ControlStep`, "Delays"). What a robot is actually sent when
+it differs from the policy's command (switched off, a failed tick) is recorded for that.
 """
 
 from __future__ import annotations
@@ -31,15 +37,16 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from lrcam.angles import wrap_angle
+from lrcam.compensation import Stamps
 from lrcam.config import SimConfig
 from lrcam.limits import MAX_COORDINATE_M
-from lrcam.ros.kinematics import arc_step, compose, yaw_from_quaternion
+from lrcam.ros.kinematics import compose, yaw_from_quaternion
 
 # Where a robot with no odometry yet is placed: far from everything, 100 m apart.
 _NOWHERE_M = 1e5
@@ -54,11 +61,11 @@ JUMP_SLACK_RAD = 0.2
 class _Robot:
     pose: np.ndarray | None = None  # last usable pose in the shared frame
     pose_time: float = -math.inf
+    twist: np.ndarray | None = None  # (v, w) measured with the pose (odometry's twist)
     odom_fault: str | None = None  # the latest odometry message was unusable: why
     default: np.ndarray | None = None
     default_time: float = -math.inf
     default_fault: str | None = None
-    last_cmd: np.ndarray = field(default_factory=lambda: np.zeros(2))
     inconsistent: str | None = None  # the last reading no robot could have produced: why
     settled_at: float = -math.inf  # readings must be consistent up to this stamp to clear it
 
@@ -100,12 +107,23 @@ class Throttle:
         self.held.pop(key, None)
 
 
+def _twist(twist: tuple[float, float] | None) -> np.ndarray | None:
+    """A measured (v, w), or None for none or a non-finite one."""
+    if twist is None:
+        return None
+    try:
+        out = np.array([float(twist[0]), float(twist[1])])
+    except (TypeError, ValueError, IndexError):
+        return None
+    return out if np.all(np.isfinite(out)) else None
+
+
 class TeamFilter:
     """One team's inputs and control ticks. Thread-safe: setters may run concurrently with tick."""
 
     def __init__(self, sim: SimConfig, robots: Sequence[str], policy: str = "lrcam", *,
                  odom_timeout: float = 0.5, default_timeout: float = 0.5,
-                 extrapolate: bool = True, latency: float = 0.0, warn_period: float = 2.0,
+                 extrapolate: bool = True, cmd_delay: float = 0.0, warn_period: float = 2.0,
                  origins: dict[str, tuple[float, float, float]] | None = None,
                  policy_options: dict[str, Any] | None = None,
                  control: Any = None) -> None:
@@ -118,14 +136,16 @@ class TeamFilter:
         self.odom_timeout = float(odom_timeout)
         self.default_timeout = float(default_timeout)
         self.extrapolate = bool(extrapolate)
-        self.latency = float(latency)
         origins = origins or {}
         unknown = sorted(set(origins) - set(self.robots))
         if unknown:
             raise ValueError(f"origins names {unknown[0]!r}, which is not one of the robots")
         self.origins = [origins.get(ns, (0.0, 0.0, 0.0)) for ns in self.robots]
         self.control = control if control is not None else ControlStep(
-            sim, policy=policy, num_robots=self.n, **(policy_options or {}))
+            sim, policy=policy, num_robots=self.n, cmd_delay=cmd_delay, **(policy_options or {}))
+        # Delay compensation needs a control step that keeps a history (ControlStep's stamps and
+        # record); a stand-in without one (a test double) is given the poses as measured.
+        self.predicts = self.extrapolate and callable(getattr(self.control, "record", None))
         self.state = [_Robot() for _ in self.robots]
         self.lock = threading.Lock()
         self.throttle = Throttle(warn_period)
@@ -174,9 +194,11 @@ class TeamFilter:
     # inputs (any thread)
 
     def set_odometry(self, robot: str | int, x: float, y: float,
-                     quaternion: tuple[float, float, float, float], t: float) -> str | None:
-        """A new odometry reading taken (or received) at time t. Returns why it is unusable, or
-        None. An unusable reading makes the robot inactive until a usable one arrives."""
+                     quaternion: tuple[float, float, float, float], t: float,
+                     twist: tuple[float, float] | None = None) -> str | None:
+        """A new odometry reading taken (or received) at time t, with the (v, w) measured with
+        it (optional; a non-finite one counts as none). Returns why it is unusable, or None. An
+        unusable reading makes the robot inactive until a usable one arrives."""
         i = robot if isinstance(robot, int) else self.index[robot]
         fault = None
         try:
@@ -203,6 +225,7 @@ class TeamFilter:
                     self.odom_timeout
             if float(t) >= r.pose_time:  # an older stamp never replaces a newer pose
                 r.pose, r.pose_time = np.asarray(pose), float(t)
+                r.twist = _twist(twist)
             r.odom_fault = None
         return None
 
@@ -231,9 +254,11 @@ class TeamFilter:
                       stamp_of: Callable[[Any], float] | None = None) -> str | None:
         """A nav_msgs/Odometry message (ROS 1 or ROS 2: anything with ``pose.pose``), or the
         exception its decoding raised, received at ``now``; ``stamp_of(msg)`` its stamp in
-        seconds (None, or an unset stamp of 0: the arrival time is used). Returns why it could
-        not be read at all (the robot then counts as having unusable odometry), or None; an
-        unusable reading (NaN, say) is kept as :meth:`set_odometry` keeps it."""
+        seconds (None, or an unset stamp of 0: the arrival time is used); its twist
+        (``twist.twist``: linear.x, angular.z, in the robot's frame), if it has one, goes with
+        the pose. Returns why it could not be read at all (the robot then counts as having
+        unusable odometry), or None; an unusable reading (NaN, say) is kept as
+        :meth:`set_odometry` keeps it."""
         try:
             if isinstance(msg, Exception):
                 raise msg
@@ -245,7 +270,12 @@ class TeamFilter:
             reason = f"{type(err).__name__}: {err}"
             self.set_odometry_fault(robot, reason)
             return reason
-        self.set_odometry(robot, *reading)
+        try:  # the twist is optional: a message without one is still a pose
+            tw = msg.twist.twist
+            twist = (float(tw.linear.x), float(tw.angular.z))
+        except (AttributeError, TypeError, ValueError):
+            twist = None
+        self.set_odometry(robot, *reading, twist=twist)
         return None
 
     def set_odometry_fault(self, robot: str | int, reason: str) -> None:
@@ -302,16 +332,16 @@ class TeamFilter:
             return f"default command is stale ({d_age:.2f} s old)"
         return None
 
-    def tick(self, now: float) -> TickResult:
-        """Commands for every robot at time ``now``. Never raises: a policy failure gives every
-        robot a zero command and an error message."""
-        t0 = time.perf_counter()
-        lim = self.sim.profile
+    def _inputs(self, now: float) -> tuple[Any, ...]:
+        """Under the lock: (poses, default, active, known, passed, enabled, reasons, stamps)
+        for a tick at ``now``; stamps None without prediction (:attr:`predicts`)."""
         poses = np.zeros((self.n, 3))
         default = np.zeros((self.n, 2))
         active = np.zeros(self.n, bool)
         known = np.zeros(self.n, bool)
         passed = np.zeros((self.n, 2))  # what a switched-off robot gets
+        age = np.zeros(self.n)
+        twist = np.full((self.n, 2), np.nan)
         reasons: list[str | None] = []
         with self.lock:
             enabled = self.robot_enabled & self.team_enabled
@@ -331,16 +361,29 @@ class TeamFilter:
                     active[i] = True
                     assert r.default is not None
                     default[i] = r.default
-                    if self.extrapolate:
-                        dt = min(max(now - r.pose_time, 0.0) + self.latency, self.odom_timeout)
-                        poses[i] = arc_step(r.pose, r.last_cmd[0], r.last_cmd[1], dt)
+                    age[i] = now - r.pose_time
+                    if r.twist is not None:
+                        twist[i] = r.twist
+        stamps = Stamps(now, age, twist) if self.predicts else None
+        return poses, default, active, known, passed, enabled, reasons, stamps
+
+    def tick(self, now: float) -> TickResult:
+        """Commands for every robot at time ``now``. Never raises: a policy failure gives every
+        robot a zero command and an error message."""
+        t0 = time.perf_counter()
+        lim = self.sim.profile
+        poses, default, active, known, passed, enabled, reasons, stamps = self._inputs(now)
         # lrcam's robots drive forwards only (the HJ game's model): reversing becomes a stop.
         default[:, 0] = np.clip(default[:, 0], 0.0, lim.v_max)
         default[:, 1] = np.clip(default[:, 1], -lim.w_max, lim.w_max)
         errors: list[str] = []
         policy_error = None
         try:
-            cmd, over, safety = self.control(poses, default, active)
+            if stamps is None:
+                cmd, over, safety = self.control(poses, default, active)
+            else:
+                cmd, over, safety = self.control(poses, default, active, stamps=stamps)
+                poses = np.asarray(self.control.predicted, np.float64)
             cmd = np.where(active[:, None], cmd, 0.0)
             if not np.all(np.isfinite(cmd)):
                 raise FloatingPointError(f"policy returned non-finite commands {cmd.tolist()}")
@@ -356,9 +399,8 @@ class TeamFilter:
             if self.throttle("policy", now) is not None:
                 errors.append(policy_error)
         cmd = np.where(enabled[:, None], cmd, passed)
-        with self.lock:
-            for i, r in enumerate(self.state):
-                r.last_cmd = cmd[i].copy()
+        if stamps is not None:  # what was sent: switched off, or zeros after a failure
+            self.control.record(now, cmd)
         warnings, infos = self._fault_messages(reasons, now)
         dt_compute = time.perf_counter() - t0
         self.compute_times.append(dt_compute)
@@ -391,9 +433,7 @@ class TeamFilter:
         return out, infos
 
     def zero_commands(self) -> np.ndarray:
-        with self.lock:
-            for r in self.state:
-                r.last_cmd = np.zeros(2)
+        """The shutdown's commands: zero for every robot."""
         return np.zeros((self.n, 2))
 
     def compute_summary(self) -> str:
@@ -414,7 +454,7 @@ def build_team(cfg: dict[str, Any]) -> TeamFilter:
     options = {o.name: cfg[o.name] for o in POLICY if cfg.get(o.name) is not None}
     team = TeamFilter(sim, cfg["robots"], cfg["policy"], odom_timeout=cfg["odom_timeout"],
                       default_timeout=cfg["default_timeout"], extrapolate=cfg["extrapolate"],
-                      latency=cfg["latency"], warn_period=cfg["warn_period"],
+                      cmd_delay=cfg["cmd_delay"], warn_period=cfg["warn_period"],
                       origins=cfg["origins"], policy_options=options)
     if cfg.get("obstacles"):
         from lrcam.scenarios.custom import load_obstacle_file
