@@ -20,7 +20,12 @@ lrcam:
   ros__parameters:
     policy: lrcam
     rate: 10.0
-    odom_timeout: 0.5
+    odom_timeout: 0.5       # older odometry stops the robot [s]
+    # Delays (docs/ros.md, "Delays"): each pose is driven from its odometry's stamp along the
+    # commands sent, to when the new command acts. header: the stamps (synchronised clocks).
+    stamp_source: receipt
+    extrapolate: true
+    cmd_delay: 0.0          # seconds from sending a command to its acting on the robot
     # LR-CAM's options, each at its default (docs/lrcam.md, "Options"); auto: as the checkpoint
     # or the other options say.
     checkpoint: auto        # the policy shipped in the package
