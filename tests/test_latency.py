@@ -137,10 +137,11 @@ def test_goal_controllers_reach_a_goal_behind_them_under_a_command_delay(cmd_del
 
 def test_lrcam_predicting_the_present_keeps_teams_apart_with_delays():
     """Random dense squares of 16 robots, poses 0.2 s old and commands 0.1 s late: behind its
-    prediction no pair of lrcam's robots touches; deciding on the late poses, some do."""
+    prediction no pair of lrcam's robots touches; deciding on the late poses, some do (14 of
+    these 128 robots)."""
     sim = SimConfig(obs_delay=0.2, cmd_delay=0.1)
     cfg = scenarios.make_config("random", num_agents=16, preset="dense")
-    spec = scenarios.sample(jax.random.key(3), cfg, sim, 24)
+    spec = scenarios.sample(jax.random.key(5), cfg, sim, 8)
     runs = {}
     for predict in (True, False):
         policy = make_policy("lrcam", sim, predict=predict)

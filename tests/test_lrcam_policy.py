@@ -32,6 +32,25 @@ def test_shipped_policy_loads_and_beats_none_on_four_robots():
     assert lr.stat("restrictiveness")["mean"] < 0.5
 
 
+def test_each_built_in_robot_gets_its_own_shipped_policy_and_it_keeps_a_team_apart():
+    """waffle_pi (0.26 m/s, 1.82 rad/s, d = 0.53 m) gets lrcam_waffle_pi.msgpack, fine-tuned
+    from burger's with configs/waffle_pi_adapt.toml; on the circle of 6 no waffle touches
+    another and all arrive."""
+    from lrcam.config import PROFILES, load_profile
+
+    waffle = PROFILES["waffle_pi"]
+    assert shipped_checkpoint(waffle).name == "lrcam_waffle_pi.msgpack"
+    assert shipped_checkpoint(PROFILES["burger"]) == shipped_checkpoint()
+    # Another robot (speeds of its own) falls back to burger's, which refuses it.
+    assert shipped_checkpoint(load_profile("waffle_pi", v_max=0.3)) == shipped_checkpoint()
+    sim = SimConfig(profile=waffle)
+    cfg = scenarios.make_config("difficult", num_agents=6)
+    result = evaluate(make_policy("lrcam", sim), "difficult", cfg, sim, trials=8, repeats=1,
+                      progress=False)
+    assert result.stat("collision_rate")["mean"] == 0.0
+    assert result.stat("success_rate")["mean"] == 1.0
+
+
 def test_lrcam_follows_the_default_when_alone():
     spec = make_spec(SIM, [[0, 0, 0], [0, 4, 0]], [[3, 0], [3, 4]])
     state, traj = run_policy(make_policy("lrcam", SIM), SIM, spec, jax.random.key(0), record=True)

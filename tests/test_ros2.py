@@ -235,13 +235,15 @@ def test_launch_file_starts_the_shipped_nodes_from_one_params_file(capsys):
         assert node == name and cfg["robots"] == tuple(f"tb3_{i}" for i in range(4))
 
 
-def test_a_profile_the_policy_was_not_trained_for_says_what_to_take(capsys):
+def test_a_profile_the_policy_was_not_trained_for_says_what_to_take(tmp_path, capsys):
     from lrcam.cli import main
 
-    assert main(["ros2", "--robots", "a,b", "--profile", "waffle_pi", "--backend",
+    robot = tmp_path / "quick.toml"  # no policy is shipped for it (burger and waffle_pi are)
+    robot.write_text('name = "quick"\nv_max = 0.3\nw_max = 2.0\nradius = 0.1\n')
+    assert main(["ros2", "--robots", "a,b", "--profile", str(robot), "--backend",
                  "cyclone"]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "profile waffle_pi" in err
+    assert len(err.splitlines()) == 1 and "profile quick" in err
     assert "take policy hj-pairwise" in err
 
 

@@ -22,7 +22,7 @@ from jax import Array
 
 from lrcam import env, prediction
 from lrcam import reachability as hj
-from lrcam.config import SimConfig
+from lrcam.config import PROFILES, RobotProfile, SimConfig
 from lrcam.env import TRAVELLING
 from lrcam.learned.agent import Agent
 from lrcam.learned.checkpoint import check_trained_for, load_policy_checkpoint
@@ -151,17 +151,29 @@ def _init_fn(agent: Agent) -> Any:
     return partial(_init, agent)
 
 
-def shipped_checkpoint() -> Path:
+# The policy the package ships for each built-in robot (docs/lrcam.md, "Another robot model").
+SHIPPED_POLICIES = {"burger": "lrcam_burger.msgpack", "waffle_pi": "lrcam_waffle_pi.msgpack"}
+
+
+def shipped_checkpoint(profile: RobotProfile | None = None) -> Path:
+    """The shipped policy for ``profile``: the one trained for the built-in robot with its
+    v_max and w_max, else (and without a profile) burger's, which refuses another robot with
+    the command that trains one (:func:`lrcam.learned.checkpoint.check_trained_for`)."""
     from lrcam.io import data_path
 
-    return data_path("lrcam_burger.msgpack")
+    for name, file in SHIPPED_POLICIES.items():
+        own = PROFILES[name]
+        if profile is not None and (profile.v_max, profile.w_max) == (own.v_max, own.w_max):
+            return data_path(file)
+    return data_path(SHIPPED_POLICIES["burger"])
 
 
 def make(sim: SimConfig, opts: LrcamOptions) -> Policy:
-    """``lrcam``: the checkpoint of ``opts`` (default: the policy shipped in the package) with
-    every option not given derived from its metadata (:meth:`LrcamOptions.resolve`); ``top_k``
-    and ``horizon`` override the checkpoint's observation (``ObservationConfig``)."""
-    path = Path(opts.checkpoint) if opts.checkpoint else shipped_checkpoint()
+    """``lrcam``: the checkpoint of ``opts`` (default: the policy shipped for the robot,
+    :func:`shipped_checkpoint`) with every option not given derived from its metadata
+    (:meth:`LrcamOptions.resolve`); ``top_k`` and ``horizon`` override the checkpoint's
+    observation (``ObservationConfig``)."""
+    path = Path(opts.checkpoint) if opts.checkpoint else shipped_checkpoint(sim.profile)
     agent, net_params, meta = load_policy_checkpoint(path)
     changed: dict[str, Any] = {k: v for k, v in (("top_k", opts.top_k),
                                                  ("horizon", opts.horizon)) if v is not None}
