@@ -176,9 +176,20 @@ def test_timing_rows_carry_their_delays_and_rate_limits_into_the_cells_simulator
     assert nav2.profile.name == "burger" and nav2.timed and not nav2.obs_steps
     assert by["rate limits 2.5 m/s^2, 10 rad/s^2, difficult N=6"].sim_config(
         base).profile.alpha_max == 10.0
-    assert all(r.sim_config(base) is base for r in rows() if r.family != "timing")
+    assert all(r.sim_config(base) is base for r in rows() if r.family not in ("timing",
+                                                                               "robots"))
     with pytest.raises(ValueError, match="unknown simulator overrides"):
         Row("x", "timing", "difficult", 2, sim=(("obs_dly", 0.1),))
+
+
+def test_robot_rows_run_a_waffle_pi_team_with_its_own_danger_radius():
+    robots = {r.name: r for r in rows() if r.family == "robots"}
+    assert set(robots) == {"waffle_pi, random dense N=16", "waffle_pi, difficult N=6"}
+    sim = robots["waffle_pi, difficult N=6"].sim_config(SimConfig(obs_delay=0.1))
+    assert (sim.profile.name, sim.danger_radius, sim.obs_steps) == ("waffle_pi", 0.53, 1)
+    slow = Row("x", "robots", "difficult", 6, sim=(("alpha_max", 3.2), ("profile", "waffle_pi")))
+    assert (slow.sim_config(SimConfig()).profile.w_max, slow.sim_config(
+        SimConfig()).profile.alpha_max) == (1.82, 3.2)
 
 
 def test_a_saved_cell_of_another_timing_is_never_reused(tmp_path):

@@ -18,7 +18,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from lrcam.config import SimConfig
+from lrcam.config import FROM_PROFILE, SimConfig, load_profile
 
 # Policies the scoreboard runs by default, in its columns' order (any registered name may be
 # added with --policies).
@@ -38,8 +38,10 @@ class Row:
         max_episodes: (trials, repeats) at most, for rows too costly for the scoreboard's own
             (fleets); (0, 0): the scoreboard's. Its name says so.
         sim: overrides of the scoreboard's simulator settings, as (name, value) pairs
-            (hashable, sorted): fields of :data:`SIM_FIELDS` replace the SimConfig's, those of
-            :data:`PROFILE_FIELDS` the robot profile's (:meth:`sim_config`); () keeps them.
+            (hashable, sorted): ``profile`` (a built-in robot's name) replaces the robot and
+            with it the danger radius, fields of :data:`SIM_FIELDS` replace the SimConfig's,
+            those of :data:`PROFILE_FIELDS` the robot profile's (:meth:`sim_config`); () keeps
+            them.
     """
 
     name: str
@@ -51,19 +53,23 @@ class Row:
     sim: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
-        unknown = sorted({k for k, _ in self.sim} - set(SIM_FIELDS) - set(PROFILE_FIELDS))
+        known = (ROBOT_FIELD, *SIM_FIELDS, *PROFILE_FIELDS)
+        unknown = sorted({k for k, _ in self.sim} - set(known))
         if unknown:
             raise ValueError(f"row {self.name!r}: unknown simulator overrides {unknown} (known: "
-                             f"{', '.join(SIM_FIELDS + PROFILE_FIELDS)})")
+                             f"{', '.join(known)})")
 
     def sim_config(self, base: SimConfig) -> SimConfig:
         """``base`` with this row's overrides: the SimConfig's own fields replaced, and the
         profile's rate limits (``dataclasses.replace`` of ``base.profile``). A bad value is
         SimConfig's one-line ValueError."""
-        own = {k: v for k, v in self.sim if k in SIM_FIELDS}
+        own: dict[str, Any] = {k: v for k, v in self.sim if k in SIM_FIELDS}
+        robot = dict(self.sim).get(ROBOT_FIELD)
+        if robot is not None:  # another robot: its danger radius too
+            own.update(profile=load_profile(robot), danger_radius=FROM_PROFILE)
         motors = {k: v for k, v in self.sim if k in PROFILE_FIELDS}
         if motors:
-            own["profile"] = dataclasses.replace(base.profile, **motors)
+            own["profile"] = dataclasses.replace(own.get("profile", base.profile), **motors)
         return dataclasses.replace(base, **own) if own else base
 
     def episodes(self, trials: int, repeats: int) -> tuple[int, int]:
@@ -85,7 +91,8 @@ class Row:
         return "-".join(p for p in "".join(keep).split("-") if p)
 
 
-# Row.sim's names: SimConfig fields and the robot profile's (its motors' rate limits).
+# Row.sim's names: the robot, SimConfig fields and the robot profile's (its motors' rate limits).
+ROBOT_FIELD = "profile"
 SIM_FIELDS = ("obs_delay", "cmd_delay", "pos_noise", "heading_noise")
 PROFILE_FIELDS = ("accel_max", "alpha_max")
 
@@ -116,6 +123,17 @@ def timing_rows() -> list[Row]:
             out.append(Row(f"{label}, {scene}", "timing", scenario, n,
                            tuple(sorted(opts.items())), sim=tuple(sorted(sim.items()))))
     return out
+
+
+# Robot rows (issue 36): a team of another TurtleBot3 model on the timing family's scenes.
+ROBOTS = ("waffle_pi",)
+
+
+def robot_rows() -> list[Row]:
+    """The robots family: every :data:`ROBOTS` model on every :data:`TIMING_SCENES` scene."""
+    return [Row(f"{robot}, {scene}", "robots", scenario, n, tuple(sorted(opts.items())),
+                sim=((ROBOT_FIELD, robot),))
+            for robot in ROBOTS for scene, scenario, n, opts in TIMING_SCENES]
 
 
 # Fleet rows (issue 37): the random squares at 256 and 1024 robots, with fewer episodes per cell
@@ -157,6 +175,7 @@ def rows(quick: bool = False) -> list[Row]:
     for scenario, n in INDOOR:
         out.append(_row(f"{scenario} N={n}", "indoor", scenario, n))
     out += timing_rows()
+    out += robot_rows()
     if quick:
         keep = {"difficult N=2", "difficult N=6", "moderate N=4", "random sparse N=8",
                 "random dense N=16", "frozen 1, difficult N=6", "mixed K=3, difficult N=6",
