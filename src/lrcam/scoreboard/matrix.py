@@ -181,6 +181,6 @@ def rows(quick: bool = False) -> list[Row]:
                 "random dense N=16", "frozen 1, difficult N=6", "mixed K=3, difficult N=6",
                 "path, random sparse N=16", "wanderer, random sparse N=16",
                 "random sparse N=256 (10 x 1)", "pillars N=6",
-                "obs delay 0.2 s, random dense N=16"}
+                "obs delay 0.2 s, random dense N=16", "waffle_pi, difficult N=6"}
         out = [r for r in out if r.name in keep]
     return out

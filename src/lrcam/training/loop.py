@@ -189,11 +189,15 @@ def resume_run(cfg: TrainConfig, sim: SimConfig, ck_path: Path) -> Run:
 def check_same_robot(recorded: Any, sim: SimConfig, ck_path: Path) -> None:
     """A run resumes only on the robot it was trained on: the checkpoint's recorded v_max,
     w_max and danger radius (``train.profile_dict``) must be the simulator's, so a profile file
-    edited between the runs is refused too. One-line ValueError naming both robots."""
+    edited between the runs is refused too; a run saved before checkpoints recorded the danger
+    radius (only v_max and w_max) is compared on those. One-line ValueError naming both
+    robots."""
     p = sim.profile
     try:
-        same = all(math.isclose(float(recorded[k]), v) for k, v in (
-            ("v_max", p.v_max), ("w_max", p.w_max), ("danger_radius", sim.danger_radius)))
+        pairs = [("v_max", p.v_max), ("w_max", p.w_max)]
+        if "danger_radius" in recorded:
+            pairs.append(("danger_radius", sim.danger_radius))
+        same = all(math.isclose(float(recorded[k]), v) for k, v in pairs)
         name = recorded.get("name", "?")
     except (KeyError, TypeError, ValueError, AttributeError):
         raise CheckpointError(f"checkpoint {str(ck_path)!r}: its robot profile is missing or "
@@ -201,7 +205,7 @@ def check_same_robot(recorded: Any, sim: SimConfig, ck_path: Path) -> None:
     if not same:
         raise ValueError(
             f"--resume: {str(ck_path)!r} was trained for {name} (v_max={recorded['v_max']}, "
-            f"w_max={recorded['w_max']}, d={recorded['danger_radius']}), not {p.name} "
+            f"w_max={recorded['w_max']}, d={recorded.get('danger_radius', '?')}), not {p.name} "
             f"(v_max={p.v_max}, w_max={p.w_max}, d={sim.danger_radius}); a resumed run keeps its "
             "robot (start a run for this one with another --out)")
 
