@@ -98,11 +98,29 @@ def agent_list(text: str) -> list[int]:
     return values
 
 
+
+def policy_list(text: str) -> list[str]:
+    """``--policies``: comma-separated registered policy names, each once (one-line errors)."""
+    from lrcam.policies import policy_names
+
+    names = [p.strip() for p in text.split(",") if p.strip()]
+    if not names:
+        raise CliError(f"--policies needs at least one name, got {text!r}")
+    for name in names:
+        if name not in policy_names():
+            raise CliError(f"unknown policy {name!r} (known: {', '.join(policy_names())})")
+    if len(set(names)) < len(names):
+        raise CliError(f"--policies names a policy twice: {text!r}")
+    return names
+
+
 # ----------------------------------------------------------------------------------------------
 # shared option groups
 
 
-def add_profile_args(p: argparse.ArgumentParser) -> None:
+def add_profile_args(p: argparse.ArgumentParser, timing: bool = True) -> None:
+    """The robot profile's flags and, with ``timing``, the delays and the noise
+    (:func:`sim_config` reads whichever were added)."""
     g = p.add_argument_group("robot profile")
     g.add_argument("--profile", default="burger", help="built-in name (burger, waffle_pi) or a "
                    "TOML file with v_max, w_max, radius (default: burger)")
@@ -114,6 +132,11 @@ def add_profile_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--alpha-max", type=positive_float_or_inf,
                    help="the motors' largest change of turn rate [rad/s^2] (default: the "
                    "profile's)")
+    if timing:
+        add_timing_args(p)
+
+
+def add_timing_args(p: argparse.ArgumentParser) -> None:
     t = p.add_argument_group("timing and sensing (lrcam.latency; default: ideal)")
     t.add_argument("--obs-delay", type=non_negative_float, default=0.0, metavar="S",
                    help="the safety layer sees poses S seconds old, a whole number of control "
@@ -174,11 +197,10 @@ def sim_config(args: argparse.Namespace) -> Any:
     from lrcam.config import SimConfig, load_profile
 
     profile = load_profile(args.profile, args.v_max, args.w_max, args.accel_max, args.alpha_max)
-    noise = {k: getattr(args, k) for k in ("pos_noise", "heading_noise")
-             if getattr(args, k) is not None}
+    given = {k: getattr(args, k, None) for k in ("obs_delay", "cmd_delay", "pos_noise",
+                                                 "heading_noise")}
     try:
-        return SimConfig(profile=profile, obs_delay=args.obs_delay, cmd_delay=args.cmd_delay,
-                         **noise)
+        return SimConfig(profile=profile, **{k: v for k, v in given.items() if v is not None})
     except ValueError as err:
         raise CliError(str(err).replace("obs_delay", "--obs-delay")
                        .replace("cmd_delay", "--cmd-delay")) from None

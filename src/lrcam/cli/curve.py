@@ -12,12 +12,13 @@ from typing import Any
 
 from lrcam.cli.common import (
     CliError,
+    add_profile_args,
     add_scenario_args,
     check_output,
     non_negative_float,
-    positive_float,
-    positive_float_or_inf,
+    policy_list,
     positive_int,
+    sim_config,
 )
 
 DEFAULT_POLICIES = "none,hj-pairwise,hj-rule,orca,lrcam"
@@ -50,15 +51,8 @@ def register(sub: Any) -> None:
     p.add_argument("--quiet", action="store_true", help="no line per point")
     add_scenario_args(p)
     p.set_defaults(scenario="random")
-    g = p.add_argument_group("robot and fixed timing")
-    g.add_argument("--profile", default="burger", help="built-in name (burger, waffle_pi) or a "
-                   "TOML file (burger)")
-    g.add_argument("--v-max", type=positive_float, help="override the forward speed [m/s]")
-    g.add_argument("--w-max", type=positive_float, help="override the largest turn rate [rad/s]")
-    g.add_argument("--accel-max", type=positive_float_or_inf,
-                   help="the motors' largest change of speed [m/s^2] (the profile's)")
-    g.add_argument("--alpha-max", type=positive_float_or_inf,
-                   help="the motors' largest change of turn rate [rad/s^2] (the profile's)")
+    add_profile_args(p, timing=False)
+    g = p.add_argument_group("fixed timing")
     g.add_argument("--cmd-delay", type=non_negative_float, default=0.0, metavar="S",
                    help="command delay at every point [s], whole periods (0)")
     add_policy_args(p)
@@ -80,20 +74,6 @@ def number_list(text: str, option: str, what: str) -> list[float]:
     if len(set(values)) < len(values):
         raise CliError(f"{option} names a value twice: {text!r}")
     return values
-
-
-def _policy_names(text: str) -> list[str]:
-    from lrcam.policies import policy_names
-
-    names = [p.strip() for p in text.split(",") if p.strip()]
-    if not names:
-        raise CliError(f"--policies needs at least one name, got {text!r}")
-    for name in names:
-        if name not in policy_names():
-            raise CliError(f"unknown policy {name!r} (known: {', '.join(policy_names())})")
-    if len(set(names)) < len(names):
-        raise CliError(f"--policies names a policy twice: {text!r}")
-    return names
 
 
 def _policy_options(names: list[str], args: argparse.Namespace) -> dict[str, dict[str, Any]]:
@@ -128,16 +108,6 @@ def _scene(args: argparse.Namespace) -> Any:
     return scenario_config(args)
 
 
-def _base_sim(args: argparse.Namespace) -> Any:
-    from lrcam.config import SimConfig, load_profile
-
-    profile = load_profile(args.profile, args.v_max, args.w_max, args.accel_max, args.alpha_max)
-    try:
-        return SimConfig(profile=profile, cmd_delay=args.cmd_delay)
-    except ValueError as err:
-        raise CliError(str(err).replace("cmd_delay", "--cmd-delay")) from None
-
-
 def _command(args: argparse.Namespace, names: list[str], delays: list[float],
              noises: list[float]) -> str:
     """The command line that makes this curve again (the values as resolved)."""
@@ -162,12 +132,12 @@ def cmd_curve(args: argparse.Namespace) -> int:
     from lrcam.cli.sim import _check_agents, _check_scene
 
     check_output(args.out, "--out", folder=True)
-    names = _policy_names(args.policies)
+    names = policy_list(args.policies)
     delays = number_list(args.obs_delays, "--obs-delays", "delay")
     noises = number_list(args.pos_noises, "--pos-noises", "noise")
     _check_agents(args.agents)
     cfg = _scene(args)
-    base = _base_sim(args)
+    base = sim_config(args)  # the robot and --cmd-delay; delay and noise are the sweep's
     try:
         pts = lib.points(base, delays, noises)
     except ValueError as err:

@@ -12,6 +12,7 @@ from lrcam.cli.common import (
     add_profile_args,
     check_output,
     cluster_jobs,
+    policy_list,
     positive_int,
     seed_value,
     sim_config,
@@ -47,20 +48,9 @@ def register(sub: Any) -> None:
 
 
 def _policies(text: str | None) -> list[str]:
-    from lrcam.policies import policy_names
     from lrcam.scoreboard import DEFAULT_POLICIES
 
-    if text is None:
-        return list(DEFAULT_POLICIES)
-    names = [p.strip() for p in text.split(",") if p.strip()]
-    if not names:
-        raise CliError(f"--policies needs at least one name, got {text!r}")
-    for name in names:
-        if name not in policy_names():
-            raise CliError(f"unknown policy {name!r} (known: {', '.join(policy_names())})")
-    if len(set(names)) < len(names):
-        raise CliError(f"--policies names a policy twice: {text!r}")
-    return names
+    return list(DEFAULT_POLICIES) if text is None else policy_list(text)
 
 
 def cmd_scoreboard(args: argparse.Namespace) -> int:
