@@ -90,6 +90,10 @@ def load_profile(
         profile = PROFILES[spec]
     elif spec.endswith(".toml"):
         profile = _profile_from_toml(Path(spec))
+    elif "," in spec:
+        raise ValueError(f"robot profile {spec!r} names several robots: a team of mixed robot "
+                         f"models is not simulated yet; give one ({', '.join(sorted(PROFILES))} "
+                         "or a .toml file)")
     else:
         names = ", ".join(sorted(PROFILES))
         raise ValueError(f"unknown robot profile {spec!r} (built-in: {names}; or a .toml file)")
