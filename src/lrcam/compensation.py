@@ -27,7 +27,7 @@ import numpy as np
 from jax import Array
 
 from lrcam.checks import number_in
-from lrcam.config import RobotProfile
+from lrcam.config import MAX_DELAY_S, RobotProfile
 from lrcam.dynamics import unicycle_step
 from lrcam.latency import rate_limit
 
@@ -37,8 +37,6 @@ HISTORY_S = 2.0
 # Segments (commands) kept at most: 6.4 s at 10 Hz, 1.3 s at 50 Hz. A fixed number, so that
 # the prediction compiles once.
 CAPACITY = 64
-# The largest command delay taken [s]: beyond it a prediction is a guess, not a compensation.
-MAX_CMD_DELAY_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -99,7 +97,7 @@ class CommandHistory:
 
     def __init__(self, profile: RobotProfile, num_robots: int, cmd_delay: float = 0.0) -> None:
         self.profile, self.n = profile, num_robots
-        self.cmd_delay = number_in(cmd_delay, "cmd_delay", 0.0, MAX_CMD_DELAY_S)
+        self.cmd_delay = number_in(cmd_delay, "cmd_delay", 0.0, MAX_DELAY_S)
         self.segments: list[_Segment] = []
         self.before = np.zeros((num_robots, 2))  # what the robots drove before the first span
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from lrcam import checks
+from lrcam.config import MAX_DELAY_S
 from lrcam.options import (
     read_choice,
     read_non_negative,
@@ -89,14 +90,9 @@ def odom_timeout(value: Any) -> float:
                             lo_open=True)
 
 
-# The largest command delay taken [s] (lrcam.compensation.MAX_CMD_DELAY_S): a prediction that
-# far ahead is a guess, not a compensation.
-MAX_CMD_DELAY_S = 2.0
-
-
 def cmd_delay(value: Any) -> float:
-    """Seconds from 0 to MAX_CMD_DELAY_S."""
-    return checks.number_in(checks.read_number(value), "", 0.0, MAX_CMD_DELAY_S)
+    """Seconds from 0 to the simulator's longest delay, lrcam.config.MAX_DELAY_S."""
+    return checks.number_in(checks.read_number(value), "", 0.0, MAX_DELAY_S)
 
 
 def optional_positive(value: Any) -> float | None:
@@ -210,7 +206,7 @@ TEAM: list[Option] = [
            "odometry's stamp along the commands sent since, to the tick + cmd_delay"),
     Option("cmd_delay", 0.0, cmd_delay,
            f"seconds from sending a command to its acting on the robot (the command path, "
-           f"the motor driver), for extrapolate; at most {MAX_CMD_DELAY_S:g} s"),
+           f"the motor driver), for extrapolate; at most {MAX_DELAY_S:g} s"),
     Option("warn_period", 2.0, read_positive,
            "at most one warning per robot and fault per period [s]"),
     Option("origins", {}, poses,
