@@ -5,11 +5,14 @@ a checkpoint on another robot that names the commands to run.
 The robot of the training runs here is a small profile file of its own (0.2 m/s, 2 rad/s); its
 HJ table is solved on a 21^3 grid (seconds) into a private cache instead of the 101^3 one that
 training loads (minutes): what is tested is which robot a run trains on and records, not the
-table's resolution."""
+table's resolution. Those runs are each a process of their own (tests/coarse_lrcam.py)."""
 
 import dataclasses
 import json
+import os
 import shlex
+import subprocess
+import sys
 from pathlib import Path
 
 import jax
@@ -18,7 +21,7 @@ import pytest
 
 from lrcam import reachability as R
 from lrcam.cli import build_parser, main
-from lrcam.config import PROFILES, RobotProfile
+from lrcam.config import PROFILES
 from lrcam.learned import checkpoint as policy_ckpt
 from lrcam.learned.model import ModelConfig
 from lrcam.policies.lrcam import shipped_checkpoint
@@ -36,37 +39,55 @@ TINY = TrainConfig(
 ROBOT = 'name = "slowbot"\nv_max = 0.2\nw_max = 2.0\nradius = 0.105\n'
 
 
+# The long runs of this file, one after the other in one fresh process (tests/coarse_lrcam.py):
+# train two iterations, resume to a third, evaluate the policy on its robot, adapt the shipped
+# policy to the robot. Each step's exit code and output go to steps.json.
+STEPS = """
+import contextlib, io, json, sys
+from lrcam.cli import main
+from lrcam.policies.lrcam import shipped_checkpoint
+from lrcam.training.adapt import adapt
+folder, robot, config = sys.argv[1:4]
+steps = {}
+def step(name, argv):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        steps[name] = [main(argv), out.getvalue(), err.getvalue()]
+step("train", ["train", "--profile", robot, "--config", config, "--out", folder + "/run",
+               "--quiet"])
+step("resume", ["train", "--resume", "--out", folder + "/run", "--iterations", "3", "--quiet"])
+step("evaluate", ["evaluate", "--policy", "lrcam", "--checkpoint", folder + "/run/policy.msgpack",
+                  "--profile", robot, "--agents", "3", "--trials", "2", "--repeats", "1",
+                  "--quiet"])
+adapt(shipped_checkpoint(), "difficult", 2, 1, folder + "/adapted.msgpack", progress=False,
+      profile=robot, overrides={"envs_per_task": 8, "minibatches": 2, "eval_every": 0})
+with open(folder + "/steps.json", "w") as fh:
+    json.dump(steps, fh)
+"""
+
+
 @pytest.fixture(scope="module")
-def coarse_tables(tmp_path_factory):
-    """Value tables of robots other than burger on a 21^3 grid, in a private cache (burger
-    keeps its shipped table)."""
-    real = R.load_table
-    folder = tmp_path_factory.mktemp("lrcam-cache")
-
-    def load(profile=None, danger_radius=None, grid=101, **kw):
-        if (isinstance(profile, RobotProfile) and danger_radius is not None and grid == 101
-                and not kw.get("config") and not R.is_shipped(profile, danger_radius,
-                                                              R.SolveConfig())):
-            return real(profile, danger_radius, grid=21, progress=False)
-        return real(profile, danger_radius, grid, **kw)
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("LRCAM_CACHE_DIR", str(folder))
-        mp.setattr(R, "load_table", load)
-        yield
-
-
-@pytest.fixture(scope="module")
-def run(tmp_path_factory, coarse_tables):
-    """Two iterations of `lrcam train --profile slowbot.toml` (a checkpoint after each)."""
+def runs(tmp_path_factory):
+    """The folder of :data:`STEPS`' runs and its steps.json, on slowbot.toml."""
     folder = tmp_path_factory.mktemp("profile-run")
-    robot = folder / "slowbot.toml"
-    robot.write_text(ROBOT)
-    config = folder / "tiny.toml"
-    config.write_text(config_toml(TINY))  # profile = "burger": --profile overrides it
-    assert main(["train", "--profile", str(robot), "--config", str(config),
-                 "--out", str(folder / "run"), "--quiet"]) == 0
-    return folder / "run", robot
+    (folder / "slowbot.toml").write_text(ROBOT)
+    (folder / "tiny.toml").write_text(config_toml(TINY))  # profile = "burger": --profile wins
+    done = subprocess.run([sys.executable, str(ROOT / "tests" / "coarse_lrcam.py"), "-c", STEPS,
+                           str(folder), str(folder / "slowbot.toml"), str(folder / "tiny.toml")],
+                          capture_output=True, text=True, cwd=ROOT,
+                          env=dict(os.environ, LRCAM_CACHE_DIR=str(folder / "cache")))
+    assert done.returncode == 0, done.stderr
+    steps = json.loads((folder / "steps.json").read_text())
+    for name, (code, _, err) in steps.items():
+        assert code == 0, f"{name}: {err}"
+    return folder, steps
+
+
+@pytest.fixture(scope="module")
+def run(runs):
+    """The training run's folder and its robot's profile file."""
+    folder, _ = runs
+    return folder / "run", folder / "slowbot.toml"
 
 
 def one_line_error(capsys) -> str:
@@ -110,7 +131,7 @@ def test_train_and_adapt_refuse_a_bogus_profile_in_one_line(tmp_path, capsys):
     assert not list(tmp_path.iterdir())  # refused before any work
 
 
-def test_a_run_records_its_robot_and_resumes_on_it_only(run, tmp_path, capsys):
+def test_a_run_records_its_robot_and_resumes_on_it_only(runs, run, tmp_path, capsys):
     folder, robot = run
     cfg = train_ckpt.read_config(folder / "checkpoint.msgpack")
     assert cfg.profile == str(robot)
@@ -128,27 +149,30 @@ def test_a_run_records_its_robot_and_resumes_on_it_only(run, tmp_path, capsys):
     edited.write_text(ROBOT.replace("w_max = 2.0", "w_max = 1.5"))
     saved = robot.read_text()
     robot.write_text(edited.read_text())
+
+    def no_solve(*args, **kw):
+        raise AssertionError("the edited robot's table was loaded before the refusal")
+
     try:
-        assert main(["train", "--resume", "--out", str(folder), "--iterations", "3",
-                     "--quiet"]) == 2
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(R, "load_table", no_solve)  # refused before minutes of solving
+            assert main(["train", "--resume", "--out", str(folder), "--iterations", "4",
+                         "--quiet"]) == 2
     finally:
         robot.write_text(saved)
     err = one_line_error(capsys)
     assert "was trained for slowbot (v_max=0.2, w_max=2.0" in err and "w_max=1.5" in err
-    # Its own robot: it goes on from the checkpoint.
-    assert main(["train", "--resume", "--out", str(folder), "--iterations", "3",
-                 "--quiet"]) == 0
-    assert json.loads(capsys.readouterr().out.splitlines()[0])["iteration"] == 3
+    # Its own robot: it went on from the checkpoint (STEPS).
+    assert json.loads(runs[1]["resume"][1].splitlines()[0])["iteration"] == 3
 
 
-def test_evaluation_takes_the_checkpoint_on_its_robot_and_refuses_it_on_another(run, capsys):
-    folder, robot = run
+def test_evaluation_takes_the_checkpoint_on_its_robot_and_refuses_it_on_another(runs, run,
+                                                                                  capsys):
+    folder, _ = run
     policy = str(folder / "policy.msgpack")
-    common = ["evaluate", "--policy", "lrcam", "--checkpoint", policy, "--agents", "3",
-              "--trials", "2", "--repeats", "1", "--quiet"]
-    assert main([*common, "--profile", str(robot)]) == 0
-    capsys.readouterr()
-    assert main([*common, "--profile", "burger"]) == 2
+    assert runs[1]["evaluate"][0] == 0  # on its own robot (STEPS)
+    assert main(["evaluate", "--policy", "lrcam", "--checkpoint", policy, "--agents", "3",
+                 "--trials", "2", "--repeats", "1", "--quiet", "--profile", "burger"]) == 2
     err = one_line_error(capsys)
     assert policy in err and "was trained for" in err and "take policy hj-pairwise" in err
 
@@ -195,17 +219,11 @@ def test_the_refusal_names_commands_that_run_as_given(monkeypatch):
         policy_ckpt.check_trained_for(shipped, recorded, custom)
 
 
-def test_adapt_trains_the_shipped_policy_on_another_robot(coarse_tables, tmp_path, capsys):
+def test_adapt_trains_the_shipped_policy_on_another_robot(runs, capsys):
     """`lrcam adapt --profile`: from the shipped burger weights, on the other robot's dynamics
     and table; the adapted policy records that robot, and a checkpoint of a robot that is not
     built in needs --profile."""
-    from lrcam.training.adapt import adapt
-
-    robot = tmp_path / "slowbot.toml"
-    robot.write_text(ROBOT)
-    out = tmp_path / "slowbot.msgpack"
-    adapt(shipped_checkpoint(), "difficult", 2, 1, out, progress=False, profile=str(robot),
-          overrides={"envs_per_task": 8, "minibatches": 2, "eval_every": 0})
+    out = runs[0] / "adapted.msgpack"  # STEPS
     _, start, _ = policy_ckpt.load_policy_checkpoint(shipped_checkpoint())
     agent, adapted, meta = policy_ckpt.load_policy_checkpoint(out)
     assert (meta["profile"]["name"], meta["profile"]["v_max"]) == ("slowbot", 0.2)
@@ -219,6 +237,6 @@ def test_adapt_trains_the_shipped_policy_on_another_robot(coarse_tables, tmp_pat
 
     assert 0 < distance(adapted, start) < 0.05 * distance(fresh, start)
     assert main(["adapt", "--checkpoint", str(out), "--agents", "2", "--iterations", "1",
-                 "--out", str(tmp_path / "again.msgpack"), "--quiet"]) == 2
+                 "--out", str(runs[0] / "again.msgpack"), "--quiet"]) == 2
     assert "not a built-in profile: give the robot to adapt it to with --profile" in \
         one_line_error(capsys)

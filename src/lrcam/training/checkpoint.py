@@ -75,6 +75,13 @@ def read_progress(path: str | Path) -> dict[str, Any]:
     return dict(json_field(read_state(p), "progress", p))
 
 
+def read_profile(path: str | Path) -> Any:
+    """The robot a train checkpoint recorded (``train.profile_dict``), read without its arrays."""
+    p = Path(path)
+    _train_state(p)
+    return json_field(read_state(p), "profile", p)
+
+
 def load_train(path: str | Path, opt_template_fn: Any) -> dict[str, Any]:
     """A train checkpoint: config, params, opt_state, key, progress, profile."""
     p = Path(path)

@@ -37,7 +37,8 @@ from lrcam.policy_options import LrcamOptions
 from lrcam.shield.frame import check_threshold, load_hj
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import EXTENDABLE, TrainConfig, differences, load_config
-from lrcam.training.loop import Run, batch_stats, carry_state, new_run, resume_run, run_iteration
+from lrcam.training.loop import (Run, batch_stats, carry_state, check_same_robot, new_run,
+                                 resume_run, run_iteration)
 
 VALIDATION_SEED = 10_007  # validation episodes; `lrcam evaluate` defaults to seed 0
 
@@ -178,6 +179,9 @@ def train(cfg: TrainConfig, run_dir: str | Path, sim: SimConfig | None = None,
     check_sim(cfg, sim)
     folder = Path(run_dir)
     counts = validation_counts or tuple(sorted(set(cfg.agents)))
+    saved = folder / "checkpoint.msgpack"
+    if resume and saved.exists():  # another robot is refused before its table is solved
+        check_same_robot(ckpt.read_profile(saved), sim, saved)
     eps = load_hj(sim)[1]  # refused before any work, as deployment would refuse it
     check_threshold("validation_gate", cfg.validation_gate, eps, "validation would "
                     "keep a network that acts only where the shield must, or too late")
