@@ -1,7 +1,8 @@
 """``python tests/coarse_lrcam.py ARGV``: ``lrcam ARGV`` in a fresh process in which the HJ table
 of a robot that has no shipped table is solved on a 21^3 grid (seconds) instead of the 101^3 one
 that training and evaluation load (minutes). ``python tests/coarse_lrcam.py -c CODE ARGS`` runs
-CODE there instead. The tables are cached where ``LRCAM_CACHE_DIR`` says (give each test run its own).
+CODE there instead. The tables are cached where ``LRCAM_CACHE_DIR`` says (a folder of the test
+run's own).
 
 tests/test_training_profile.py trains, evaluates and adapts on a robot of its own this way, in
 one process of their own: those are long XLA compilations, and in a full run a worker that had

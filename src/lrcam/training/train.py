@@ -37,8 +37,15 @@ from lrcam.policy_options import LrcamOptions
 from lrcam.shield.frame import check_threshold, load_hj
 from lrcam.training import checkpoint as ckpt
 from lrcam.training.config import EXTENDABLE, TrainConfig, differences, load_config
-from lrcam.training.loop import (Run, batch_stats, carry_state, check_same_robot, new_run,
-                                 resume_run, run_iteration)
+from lrcam.training.loop import (
+    Run,
+    batch_stats,
+    carry_state,
+    check_same_robot,
+    new_run,
+    resume_run,
+    run_iteration,
+)
 
 VALIDATION_SEED = 10_007  # validation episodes; `lrcam evaluate` defaults to seed 0
 
