@@ -83,7 +83,7 @@ def load_profile(
     A TOML profile file holds ``name``, ``v_max``, ``w_max``, ``radius`` and optionally
     ``accel_max`` and ``alpha_max`` at the top level or under a ``[profile]`` table. Changing
     v_max or w_max renames the profile ``<name>-custom`` (its HJ table differs); the rate limits
-    keep the name.
+    keep the name. A comma-separated list names a team: :func:`load_team`.
     """
     spec = spec or DEFAULT_PROFILE
     if spec in PROFILES:
@@ -92,8 +92,7 @@ def load_profile(
         profile = _profile_from_toml(Path(spec))
     elif "," in spec:
         raise ValueError(f"robot profile {spec!r} names several robots: a team of mixed robot "
-                         f"models is not simulated yet; give one ({', '.join(sorted(PROFILES))} "
-                         "or a .toml file)")
+                         "models is load_team's (SimConfig.team), not one profile")
     else:
         names = ", ".join(sorted(PROFILES))
         raise ValueError(f"unknown robot profile {spec!r} (built-in: {names}; or a .toml file)")
@@ -111,6 +110,26 @@ def load_profile(
     if changes:
         profile = dataclasses.replace(profile, **changes)
     return profile
+
+
+def load_team(
+    spec: str | None = None, v_max: float | None = None, w_max: float | None = None,
+    accel_max: float | None = None, alpha_max: float | None = None,
+) -> tuple[RobotProfile, ...]:
+    """The robots of ``spec``: comma-separated profiles (each as :func:`load_profile` reads
+    it), robot i the (i mod k)-th of the k given (``SimConfig.team``); one name is a team of
+    one. The rate limits ``accel_max`` / ``alpha_max`` apply to every robot; ``v_max`` and
+    ``w_max`` override one robot's limits and are refused for a team of several models (give
+    each its own profile file)."""
+    names = [part.strip() for part in (spec or DEFAULT_PROFILE).split(",")]
+    if not all(names):
+        raise ValueError(f"robot profiles {spec!r}: a name is empty (expected e.g. "
+                         "burger,waffle_pi)")
+    team = tuple(load_profile(n, v_max, w_max, accel_max, alpha_max) for n in names)
+    if len(set(team)) > 1 and (v_max is not None or w_max is not None):
+        raise ValueError(f"v_max and w_max override one robot's limits, not those of the team "
+                         f"{spec!r}: give each robot a profile .toml file")
+    return team
 
 
 def _profile_from_toml(path: Path) -> RobotProfile:
@@ -178,9 +197,13 @@ class SimConfig:
     """Simulator settings shared by every episode of a batch.
 
     Attributes:
-        profile: the robot model (all robots of a team share it, as the HJ table assumes).
+        profile: the robot model of every robot (as the HJ tables of the policies assume);
+            with a ``team`` of several models, the team's first (set from it).
         danger_radius: d, centre distance below which two robots have collided [m]; default
-            the profile's own pair, :func:`pair_danger_radius` (0.3 m for burger).
+            the profile's own pair, :func:`pair_danger_radius` (0.3 m for burger). A team of
+            several models takes none of its own: each pair collides at its own d_ij
+            (:mod:`lrcam.robots`), and this number is the largest pair's (what code that reads
+            one number keeps: the scenarios space robots by it).
         dt: control period [s].
         goal_tolerance: a robot within this distance of its goal has reached it [m]. It is larger
             than burger's turning radius (0.077 m), so a constant-speed goal-reaching robot can
@@ -207,6 +230,12 @@ class SimConfig:
             (:mod:`lrcam.neighbourhood`, :func:`lrcam.env.neighbour_reach`). 24 holds every
             robot that fits within the shield's one-step reach, however tightly packed
             (:func:`lrcam.neighbourhood.packing_bound`: 21 for burger, 20 for waffle_pi).
+        team: the robot models of a team of mixed models: robot i is ``team[i % len(team)]``
+            (:meth:`robot`; per-robot arrays: :mod:`lrcam.robots`). Empty (the default): every
+            robot is ``profile``. A team of one model is stored as that ``profile`` with an
+            empty team, so it is the same SimConfig (equal, one compilation) and the same
+            physics, bit for bit. Which policies run a team of several models:
+            :data:`lrcam.policies.MIXED_MODELS`.
     """
 
     profile: RobotProfile = PROFILES[DEFAULT_PROFILE]
@@ -222,8 +251,10 @@ class SimConfig:
     goal_gain: float = 4.0
     lookahead: float = 0.3
     neighbour_capacity: int = 24
+    team: tuple[RobotProfile, ...] = ()
 
     def __post_init__(self) -> None:
+        self._set_team()
         if isinstance(self.danger_radius, _FromProfile):
             object.__setattr__(self, "danger_radius",
                                pair_danger_radius(self.profile, self.profile))
@@ -235,6 +266,41 @@ class SimConfig:
         int_in(self.neighbour_capacity, "neighbour_capacity", MIN_NEIGHBOUR_CAPACITY, 4096)
         for name in ("obs_delay", "cmd_delay"):
             _delay_steps(getattr(self, name), self.dt, name)
+
+    def _set_team(self) -> None:
+        """Check ``team`` and store it canonically: a tuple of profiles, () for one model (then
+        ``profile`` is it); with several models ``profile`` is the first and the danger radius
+        the largest pair's."""
+        team = self.team
+        if not isinstance(team, tuple | list) or not all(isinstance(p, RobotProfile)
+                                                         for p in team):
+            raise ValueError(f"team must be a tuple of RobotProfile, got {team!r}")
+        team = tuple(team)
+        if team:
+            object.__setattr__(self, "profile", team[0])
+        if len(set(team)) <= 1:
+            object.__setattr__(self, "team", ())
+            return
+        object.__setattr__(self, "team", team)
+        largest = max(pair_danger_radius(a, b) for a in team for b in team)
+        # dataclasses.replace passes the largest pair's back: that one is the team's own.
+        if not (isinstance(self.danger_radius, _FromProfile) or self.danger_radius == largest):
+            raise ValueError(f"danger_radius {self.danger_radius!r} does not apply to the team "
+                             f"{self.team_names()}: each pair's d_ij follows its footprints")
+        object.__setattr__(self, "danger_radius", largest)
+
+    @property
+    def mixed_models(self) -> bool:
+        """Whether the robots are of several models (a non-empty :attr:`team`)."""
+        return bool(self.team)
+
+    def robot(self, i: int) -> RobotProfile:
+        """Robot i's model: ``team[i % len(team)]``, or ``profile``."""
+        return self.team[i % len(self.team)] if self.team else self.profile
+
+    def team_names(self) -> str:
+        """The models of the team in turn, e.g. ``'burger,waffle_pi'`` (one model: its name)."""
+        return ",".join(p.name for p in self.team) if self.team else self.profile.name
 
     @property
     def obs_steps(self) -> int:
@@ -249,14 +315,15 @@ class SimConfig:
     @property
     def timed(self) -> bool:
         """Whether timing departs from the ideal: a delay, or a rate limit on the motors."""
-        p = self.profile
-        return bool(self.obs_steps or self.cmd_steps or math.isfinite(p.accel_max)
-                    or math.isfinite(p.alpha_max))
+        return bool(self.obs_steps or self.cmd_steps or any(
+            math.isfinite(p.accel_max) or math.isfinite(p.alpha_max)
+            for p in (self.team or (self.profile,))))
 
     @property
     def obstacle_radius(self) -> float:
         """How close a robot's centre may come to a static obstacle before it has hit it [m]:
-        d/2 (0.15 m for burger), the share of d that is one robot's."""
+        d/2 (0.15 m for burger), the share of d that is one robot's. A team of several models:
+        its largest robot's; each robot's own is :func:`lrcam.robots.limits`."""
         return self.danger_radius / 2
 
     def timing_record(self) -> dict[str, Any]:
@@ -268,7 +335,14 @@ class SimConfig:
         def limit(v: float) -> float | None:
             return v if math.isfinite(v) else None
 
-        return {"profile": p.name, "v_max": p.v_max, "w_max": p.w_max, "radius_m": p.radius_m,
-                "accel_max": limit(p.accel_max), "alpha_max": limit(p.alpha_max),
-                "obs_delay": self.obs_delay, "cmd_delay": self.cmd_delay,
-                "pos_noise": self.pos_noise, "heading_noise": self.heading_noise}
+        record: dict[str, Any] = {"profile": p.name, "v_max": p.v_max, "w_max": p.w_max,
+                                  "radius_m": p.radius_m, "accel_max": limit(p.accel_max),
+                                  "alpha_max": limit(p.alpha_max),
+                                  "obs_delay": self.obs_delay, "cmd_delay": self.cmd_delay,
+                                  "pos_noise": self.pos_noise,
+                                  "heading_noise": self.heading_noise}
+        if self.team:  # a one-model record stays as it always was
+            record["team"] = [dataclasses.asdict(m) | {"accel_max": limit(m.accel_max),
+                                                       "alpha_max": limit(m.alpha_max)}
+                              for m in self.team]
+        return record

@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
+from lrcam import robots
 from lrcam.config import SimConfig
 
 
@@ -60,24 +62,37 @@ def _full_turn_towards(left: Array, dist2: Array, sim: SimConfig) -> Array:
     left rather than not at all. With a command delay of K periods the robot would chatter
     about "straight behind" (each command acts after the heading has swung past it, and the
     robot drifts away from its target for ever), so within (K + 1) w_max dt of straight behind
-    it always turns left: from there, left leads out of the band the way it turns."""
-    w_max = sim.profile.w_max
+    it always turns left: from there, left leads out of the band the way it turns. Each robot
+    at its own w_max (:func:`lrcam.robots.limits`)."""
+    w_max = robots.limits(sim, left.shape[-1]).w_max
     to_left = left >= 0
     if sim.cmd_steps:
-        band = math.sin(min((sim.cmd_steps + 1) * w_max * sim.dt, math.pi / 2))
+        if sim.mixed_models:
+            band = np.sin(np.minimum((sim.cmd_steps + 1) * w_max * sim.dt, math.pi / 2))
+        else:
+            band = math.sin(min((sim.cmd_steps + 1) * w_max * sim.dt, math.pi / 2))
         to_left = to_left | (left * left < band * band * dist2)
     return jnp.where(to_left, w_max, -w_max)
 
 
+def _speed(sim: SimConfig, w: Array, v_max: Any) -> Array:
+    """(v_max, w) [B, N, 2]: every robot at its own v_max (a float, or one per robot [N])."""
+    v = jnp.full_like(w, v_max) if not sim.mixed_models else \
+        jnp.broadcast_to(jnp.asarray(v_max, w.dtype), w.shape)
+    return jnp.stack([v, w], axis=-1)
+
+
 def goal_reaching(inp: ControllerInput) -> Array:
     """Drive at v_max and turn towards the goal: w = k sin(alpha) for the bearing error alpha
-    (= k alpha near the heading, saturating at w_max), full turn when the goal is behind."""
-    p = inp.sim.profile
+    (= k alpha near the heading, saturating at w_max), full turn when the goal is behind.
+    Each robot at its own model's limits (:func:`lrcam.robots.limits`), as every controller
+    here."""
+    p = robots.limits(inp.sim, inp.pose.shape[-2])
     ahead, left, dist2 = _goal_geometry(inp.pose, inp.goal)
     sin_alpha = left * jax.lax.rsqrt(jnp.maximum(dist2, 1e-12))
     w = jnp.clip(inp.sim.goal_gain * sin_alpha, -p.w_max, p.w_max)
     w = jnp.where(ahead < 0, _full_turn_towards(left, dist2, inp.sim), w)
-    return jnp.stack([jnp.full_like(w, p.v_max), w], axis=-1)
+    return _speed(inp.sim, w, p.v_max)
 
 
 def pure_pursuit(inp: ControllerInput) -> Array:
@@ -86,11 +101,11 @@ def pure_pursuit(inp: ControllerInput) -> Array:
     The arc from the robot to a point at distance L and bearing error alpha has curvature
     2 sin(alpha) / L = 2 left / L^2; w = v * curvature, clipped; full turn if it is behind.
     """
-    p = inp.sim.profile
+    p = robots.limits(inp.sim, inp.pose.shape[-2])
     ahead, left, dist2 = _goal_geometry(inp.pose, inp.target)
     w = jnp.clip(2.0 * p.v_max * left / jnp.maximum(dist2, 1e-12), -p.w_max, p.w_max)
     w = jnp.where(ahead < 0, _full_turn_towards(left, dist2, inp.sim), w)
-    return jnp.stack([jnp.full_like(w, p.v_max), w], axis=-1)
+    return _speed(inp.sim, w, p.v_max)
 
 
 def planned(inp: ControllerInput) -> Array:

@@ -16,8 +16,11 @@ such commands. Physics:
 - Collisions are checked at the end of each step on true positions: a travelling robot whose
   centre is closer than d to any other robot in the arena, or closer than d/2 to a static
   obstacle of the scene (:mod:`lrcam.obstacles`), collides, stops and stays there as an
-  obstacle. Within one step a pair moves at most 2 v_max dt = 0.044 m (burger), so the closest
-  approach between two checks is at most ~1 mm below what the check sees.
+  obstacle. A team of mixed models (``SimConfig.team``): each robot drives, turns, is rate
+  limited and hits obstacles at its own model's limits and radius, and each pair collides at
+  its own d_ij (:mod:`lrcam.robots`). Within one step a pair moves at most 2 v_max dt =
+  0.044 m (burger), so the closest approach between two checks is at most ~1 mm below what
+  the check sees.
 - A travelling robot within ``goal_tolerance`` of its goal (and not colliding on that step) has
   reached it; it stops and stays as an obstacle (stop-and-stay), or leaves the arena when the
   episode's ``stop_and_stay`` is off. A robot that already finished keeps its outcome if hit.
@@ -53,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from lrcam import controllers, latency, obstacles, rng
+from lrcam import controllers, latency, obstacles, rng, robots
 from lrcam.angles import wrap_angle
 from lrcam.config import SimConfig
 from lrcam.dynamics import pairwise_relative_states, relative_state
@@ -179,10 +182,10 @@ def neighbour_reach(sim: SimConfig) -> float:
     distance of at most REACH_VALUE + d + 2 pi v_max / w_max, plus the observation noise. V is
     never below l(x) = r - d by more than the distance the pair can close while the evader turns
     to flee (at most pi / w_max seconds at 2 v_max; fleeing at equal speed, no further loss);
-    docs/performance.md, "Neighbours by space"."""
-    p = sim.profile
-    return (REACH_VALUE + sim.danger_radius + 2 * math.pi * p.v_max / p.w_max
-            + REACH_NOISE_SIGMAS * sim.pos_noise)
+    docs/performance.md, "Neighbours by space". A team of mixed models: its largest d and
+    turning radius."""
+    turn = max(2 * math.pi * p.v_max / p.w_max for p in (sim.team or (sim.profile,)))
+    return REACH_VALUE + sim.danger_radius + turn + REACH_NOISE_SIGMAS * sim.pos_noise
 
 
 def visible(sim: SimConfig, num_agents: int) -> int:
@@ -273,15 +276,27 @@ def _neighbours(sim: SimConfig, spec: EpisodeSpec, state: EnvState, observed: bo
 
 def _contacts(sim: SimConfig, pose: Array, arena: Array) -> tuple[Array, Array]:
     """(squared distance of each robot's nearest neighbour in the arena [B, N] (+inf: none
-    within the reach), whether any is closer than d [B, N]), on true poses."""
+    within the reach), whether any is closer than its pair's d_ij [B, N]), on true poses."""
+    n = arena.shape[-1]
     sl = slots(pose[..., :2], pose[..., :2], arena, neighbour_reach(sim),
                sim.neighbour_capacity, CELL_CAPACITY)
-    if sl.robot.shape[-1] == arena.shape[-1]:
+    if sl.robot.shape[-1] == n:
         dist2 = jnp.where(neighbour_mask(arena), _squared_distances(pose[..., :2]), jnp.inf)
+        d = robots.danger_matrix(sim, n)  # d [N, N]; one model: the float d
     else:
         diff = sl.gather(pose[..., :2]) - pose[..., :, None, :2]
         dist2 = jnp.where(sl.valid, jnp.sum(diff * diff, axis=-1), jnp.inf)
-    return jnp.min(dist2, axis=-1), jnp.any(dist2 < sim.danger_radius**2, axis=-1)
+        d = _slot_danger(sim, sl)
+    return jnp.min(dist2, axis=-1), jnp.any(dist2 < d**2, axis=-1)
+
+
+def _slot_danger(sim: SimConfig, sl: Slots) -> Any:
+    """d_ij of each neighbour slot [B, N, M] (o_i + o_j, :mod:`lrcam.robots`); one model: the
+    float d."""
+    if not sim.mixed_models:
+        return sim.danger_radius
+    own = jnp.asarray(robots.obstacle_radii(sim, sl.robot.shape[1]))
+    return own[:, None] + own[sl.robot]
 
 
 @partial(jax.jit, static_argnums=0)
@@ -359,9 +374,12 @@ def _waypoint_in_sight(sim: SimConfig, spec: EpisodeSpec, pose: Array, fallback:
     wp = spec.waypoints
     gap = obstacles.segment_clearance(
         spec.obstacles, jnp.broadcast_to(pose[..., None, :2], wp.shape), wp)
-    r = sim.obstacle_radius
-    return controllers.visible_waypoint(wp, gap >= r + SIGHT_SHARE * (sim.danger_radius - r),
-                                        fallback)
+    if not sim.mixed_models:
+        r = sim.obstacle_radius
+        return controllers.visible_waypoint(wp, gap >= r + SIGHT_SHARE * (sim.danger_radius - r),
+                                            fallback)
+    own = robots.obstacle_radii(sim, wp.shape[1])  # each robot's, and its own pair's d = 2 o
+    return controllers.visible_waypoint(wp, gap >= (own + SIGHT_SHARE * own)[:, None], fallback)
 
 
 def default_commands(sim: SimConfig, spec: EpisodeSpec, state: EnvState) -> Array:
@@ -370,10 +388,13 @@ def default_commands(sim: SimConfig, spec: EpisodeSpec, state: EnvState) -> Arra
 
 
 def commands_from_actions(sim: SimConfig, default: Array, action: Array) -> tuple[Array, Array]:
-    """Paper actions [B, N] -> (command [B, N, 2], overriding [B, N])."""
-    p = sim.profile
+    """Paper actions [B, N] -> (command [B, N, 2], overriding [B, N]): each robot's own
+    [v_max, +-w_max] (:func:`lrcam.robots.limits`)."""
+    p = robots.limits(sim, action.shape[-1])
     turn = jnp.where(action == TURN_LEFT, p.w_max, -p.w_max)
-    avoid = jnp.stack([jnp.full_like(turn, p.v_max), turn], axis=-1)
+    speed = jnp.full_like(turn, p.v_max) if not sim.mixed_models else \
+        jnp.broadcast_to(jnp.asarray(p.v_max, turn.dtype), turn.shape)
+    avoid = jnp.stack([speed, turn], axis=-1)
     overriding = action != FOLLOW
     return jnp.where(overriding[..., None], avoid, default), overriding
 
@@ -390,7 +411,7 @@ def step(
     arena = in_arena(state.status, spec)
     nearest2, close = _contacts(sim, pose, arena)
     gap = obstacles.clearance(spec.obstacles, pose[..., :2])
-    hit = travelling & (gap < sim.obstacle_radius)
+    hit = travelling & (gap < robots.obstacle_radii(sim, pose.shape[-2]))
     collided = travelling & close | hit
 
     to_goal = pose[..., :2] - spec.goal

@@ -14,6 +14,7 @@ length zero):
 - **Rate limits**: each period a robot's (v, w) changes by at most (accel_max dt,
   alpha_max dt) towards the command acting on it (:func:`rate_limit`), as a velocity smoother
   (nav2's, the motor firmware's) does; a robot that stops (arrives, collides) stops dead.
+  In a team of mixed models each robot has its own limits (:func:`lrcam.robots.limits`).
 
 The layer's side, what it is given and how it predicts the present, is :mod:`lrcam.prediction`
 (above :mod:`lrcam.env`; this module is below it).
@@ -25,10 +26,13 @@ import math
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
+from lrcam import robots
 from lrcam.config import RobotProfile, SimConfig
 from lrcam.dynamics import unicycle_step
+from lrcam.robots import Limits
 
 
 class Timing(NamedTuple):
@@ -52,15 +56,24 @@ def init(sim: SimConfig, pose: Array) -> Timing:
                   queue=jnp.zeros((b, n, k_c, 2), jnp.float32))
 
 
-def clip_command(profile: RobotProfile, command: Array) -> Array:
-    """A (v, w) command within the robot's limits: v in [0, v_max], w in [-w_max, w_max]."""
+def clip_command(profile: RobotProfile | Limits, command: Array) -> Array:
+    """A (v, w) command within the robot's limits: v in [0, v_max], w in [-w_max, w_max]
+    (``profile``: one model, or each robot's :class:`lrcam.robots.Limits` [N])."""
     return jnp.stack([jnp.clip(command[..., 0], 0.0, profile.v_max),
                       jnp.clip(command[..., 1], -profile.w_max, profile.w_max)], axis=-1)
 
 
-def rate_limit(profile: RobotProfile, vel: Array, target: Array, dt: float) -> Array:
+def rate_limit(profile: RobotProfile | Limits, vel: Array, target: Array, dt: float) -> Array:
     """(v, w) one period after ``vel`` towards ``target``: each changed by at most
-    (accel_max dt, alpha_max dt); ``target`` itself, bit for bit, without limits."""
+    (accel_max dt, alpha_max dt); ``target`` itself, bit for bit, without limits. With each
+    robot's :class:`lrcam.robots.Limits` of a mixed team, a robot's unlimited component is
+    its target too."""
+    if isinstance(profile, Limits) and isinstance(profile.v_max, np.ndarray):
+        if not profile.rate_limited:
+            return target
+        per_robot = np.stack([profile.accel_max * dt, profile.alpha_max * dt], axis=-1)
+        limited = vel + jnp.clip(target - vel, -per_robot, per_robot)
+        return jnp.where(np.isfinite(per_robot), limited, target)
     if not (math.isfinite(profile.accel_max) or math.isfinite(profile.alpha_max)):
         return target
     bound = jnp.asarray([profile.accel_max * dt, profile.alpha_max * dt], vel.dtype)
@@ -79,7 +92,7 @@ def advance(sim: SimConfig, timing: Timing, pose: Array, command: Array, travell
     """One period of the robots' drive: ``command`` [B, N, 2] joins the queue, the command due
     now acts through the rate limits, travelling robots move along the exact arc of what they
     drive (others stand). Returns (pose [B, N, 3], the timing of the next step)."""
-    p = sim.profile
+    p = robots.limits(sim, pose.shape[-2])
     sent = clip_command(p, command)
     acting = timing.queue[..., 0, :] if sim.cmd_steps else sent
     vel = jnp.where(travelling[..., None], rate_limit(p, timing.vel, acting, sim.dt), 0.0)

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from lrcam import robots
 from lrcam.config import SimConfig
 from lrcam.dynamics import unicycle_step
 from lrcam.env import TRAVELLING, EnvState
@@ -47,7 +48,7 @@ def present(sim: SimConfig, spec: EpisodeSpec, seen: EnvState) -> EnvState:
     t = seen.timing
     if t is None or not sim.timed:
         return seen
-    p = sim.profile
+    p = robots.limits(sim, seen.pose.shape[-2])
     known = spec.filtered[..., None]
     moving = (seen.status == TRAVELLING)[..., None]
     keep = seen_velocity(sim, t)

@@ -123,7 +123,8 @@ def add_profile_args(p: argparse.ArgumentParser, timing: bool = True) -> None:
     (:func:`sim_config` reads whichever were added)."""
     g = p.add_argument_group("robot profile")
     g.add_argument("--profile", default="burger", help="built-in name (burger, waffle_pi) or a "
-                   "TOML file with v_max, w_max, radius (default: burger)")
+                   "TOML file with v_max, w_max, radius (default: burger); A,B,... a team of "
+                   "mixed models, robot i the (i mod k)-th (orca and none run it)")
     g.add_argument("--v-max", type=positive_float, help="override the forward speed [m/s]")
     g.add_argument("--w-max", type=positive_float, help="override the largest turn rate [rad/s]")
     g.add_argument("--accel-max", type=positive_float_or_inf,
@@ -193,17 +194,30 @@ def add_scenario_args(p: argparse.ArgumentParser, team_sizes: bool = False) -> N
 
 
 def sim_config(args: argparse.Namespace) -> Any:
-    """The SimConfig of the robot profile and timing options (:func:`add_profile_args`)."""
-    from lrcam.config import SimConfig, load_profile
+    """The SimConfig of the robot profile and timing options (:func:`add_profile_args`):
+    ``--profile A,B,...`` a team (``SimConfig.team``, robot i the (i mod k)-th), and with
+    ``--scenario custom`` and one scene file the robots it names
+    (:func:`lrcam.scenarios.custom.scene_sim`)."""
+    from lrcam.config import SimConfig, load_team
 
-    profile = load_profile(args.profile, args.v_max, args.w_max, args.accel_max, args.alpha_max)
+    try:
+        team = load_team(args.profile, args.v_max, args.w_max, args.accel_max, args.alpha_max)
+    except ValueError as err:
+        raise CliError(f"--profile: {err}" if "," in args.profile else str(err)) from None
     given = {k: getattr(args, k, None) for k in ("obs_delay", "cmd_delay", "pos_noise",
                                                  "heading_noise")}
     try:
-        return SimConfig(profile=profile, **{k: v for k, v in given.items() if v is not None})
+        sim = SimConfig(team=team, **{k: v for k, v in given.items() if v is not None})
     except ValueError as err:
         raise CliError(str(err).replace("obs_delay", "--obs-delay")
                        .replace("cmd_delay", "--cmd-delay")) from None
+    files = getattr(args, "scenario_file", None) or []
+    if getattr(args, "scenario", None) == "custom" and len(files) == 1 and not Path(
+            files[0]).is_dir():
+        from lrcam.scenarios.custom import scene_sim
+
+        sim = scene_sim(files[0], sim)
+    return sim
 
 
 def scenario_config(args: argparse.Namespace, num_agents: int | None = None) -> Any:

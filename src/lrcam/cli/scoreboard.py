@@ -91,8 +91,13 @@ def cmd_scoreboard(args: argparse.Namespace) -> int:
         print(f"wrote {out}/results.json, scoreboard.md, success_heatmap.png from "
               f"{len(cells)} of {len(matrix) * len(policies)} saved cells")
         return 0
+    sim = sim_config(args)
+    if sim.mixed_models:
+        raise CliError(f"--profile {args.profile}: the scoreboard runs one robot model (its rows "
+                       "may replace it), not a team of mixed models; run that team with "
+                       "lrcam evaluate --policy orca")
     with cluster_jobs(args) as map_jobs:
-        complete = run_scoreboard(out, matrix, policies, settings, sim_config(args),
+        complete = run_scoreboard(out, matrix, policies, settings, sim,
                                   progress=not args.quiet, policy_options=options,
                                   map_jobs=map_jobs)
     state = "" if complete else " (partial: cells failed, see above; a rerun retries them)"

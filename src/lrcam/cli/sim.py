@@ -163,9 +163,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     policy = _policy(args.policy, sim, args)
     state, traj = run_policy(policy, sim, spec, k_run, record=True)
     assert traj is not None
-    print(f"{args.scenario} scenario, {spec.num_agents} robots, seed {args.seed}, "
+    turn = " in turn" if len(sim.team) < spec.num_agents else ""
+    robots = f" ({sim.team_names()}{turn})" if sim.mixed_models else ""
+    print(f"{args.scenario} scenario, {spec.num_agents} robots{robots}, seed {args.seed}, "
           f"policy {args.policy}, time limit {float(spec.time_limit[0]):.1f} s")
-    _print_outcomes(spec, state)
+    _print_outcomes(spec, state, sim)
     s = summarise(spec, state)
     print(f"success {s.success_rate:.2f}  collisions {s.collision_rate:.2f}  timeouts "
           f"{s.timeout_rate:.2f}  restrictiveness {s.restrictiveness:.2f}  "
@@ -184,8 +186,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _print_outcomes(spec: Any, state: Any) -> None:
-    """One line per robot of the (single) episode: its status and finish time."""
+def _print_outcomes(spec: Any, state: Any, sim: Any) -> None:
+    """One line per robot of the (single) episode: its status and finish time (and, in a team
+    of mixed models, its model)."""
     import numpy as np
 
     from lrcam.env import STATUS_NAMES
@@ -194,7 +197,8 @@ def _print_outcomes(spec: Any, state: Any) -> None:
     finish = np.asarray(state.stats.finish_time[0])
     nominal = np.asarray(spec.nominal_time[0])
     for i, code in enumerate(status):
-        line = f"  robot {i}: {STATUS_NAMES[code]}"
+        model = f" ({sim.robot(i).name})" if sim.mixed_models else ""
+        line = f"  robot {i}{model}: {STATUS_NAMES[code]}"
         if np.isfinite(finish[i]):
             line += f" at {finish[i]:.1f} s"
         if STATUS_NAMES[code] == "reached":

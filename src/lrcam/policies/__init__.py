@@ -22,6 +22,7 @@ from lrcam.config import SimConfig
 from lrcam.options import build
 from lrcam.policy_options import OPTIONS, NoOptions
 from lrcam.protocol import PolicyFn, PolicyInit, follow_default, no_memory
+from lrcam.robots import one_model
 from lrcam.scenarios.base import EpisodeSpec
 
 
@@ -83,11 +84,22 @@ REGISTRY: dict[str, PolicyFactory] = {
 }
 
 
-def register_policy(name: str, factory: PolicyFactory, options: type = NoOptions) -> None:
+# The policies that run a team of mixed robot models (SimConfig.team); make_policy refuses the
+# others on one (the HJ layers and LR-CAM load one table, or a network, for one model).
+MIXED_MODELS: set[str] = {"none", "orca", "orca-full-speed"}
+
+
+def register_policy(name: str, factory: PolicyFactory, options: type = NoOptions,
+                    mixed_models: bool = False) -> None:
     """Add a policy: ``factory(sim, opts)`` with ``opts`` an instance of the frozen dataclass
-    ``options`` (its fields are the policy's keyword options)."""
+    ``options`` (its fields are the policy's keyword options); ``mixed_models``: it runs a team
+    of mixed robot models too (:data:`MIXED_MODELS`)."""
     REGISTRY[name] = factory
     OPTIONS[name] = options
+    if mixed_models:
+        MIXED_MODELS.add(name)
+    else:
+        MIXED_MODELS.discard(name)
 
 
 def policy_names() -> list[str]:
@@ -97,9 +109,14 @@ def policy_names() -> list[str]:
 def make_policy(name: str, sim: SimConfig, **options: Any) -> Policy:
     """Build a policy by name for the given simulator settings. ``options`` are the fields of
     its options class (:data:`lrcam.policy_options.OPTIONS`); any other name is refused with one
-    line naming it."""
+    line naming it, and so is a team of mixed robot models for a policy not in
+    :data:`MIXED_MODELS`."""
     if name not in REGISTRY:
         raise ValueError(f"unknown policy {name!r} (known: {', '.join(REGISTRY)})")
+    if name not in MIXED_MODELS:
+        runs = [n for n in REGISTRY if n in MIXED_MODELS]
+        one_model(sim, f"policy {name!r}", ", ".join(runs[:-1]) + " or " + runs[-1]
+                  if len(runs) > 1 else "".join(runs))
     opts = build(OPTIONS[name], options, f"policy {name!r}")
     made = REGISTRY[name](sim, opts)
     return made if made.options is not None else dataclasses.replace(made, options=opts)

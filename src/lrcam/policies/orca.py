@@ -17,6 +17,10 @@ The unicycle conversion, the reasons for each default (sweeps on seeds 777/778),
 keeping one ``RVOSimulator`` per episode and the caveats of a holonomic method on Dubins cars are
 in docs/baselines.md ("`orca`: how it is built and why").
 
+A team of mixed models (``SimConfig.team``): each agent has its own radius (its obstacle radius
+plus the margin, so a pair's discs sum to d_ij plus twice the margin) and maximum speed, and
+each robot's command is within its own limits (:func:`lrcam.robots.limits`).
+
 Obstacles and radii: RVO2 keeps an agent's disc, of ORCA's radius d/2 + ``radius_margin``, off an
 obstacle, so it keeps the centre that far from the obstacle's surface: the obstacle radius d/2
 (``SimConfig.obstacle_radius``, where the simulator counts a hit) plus the margin robots keep
@@ -37,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 import pyrvo
 
-from lrcam import env, obstacles
+from lrcam import env, obstacles, robots
 from lrcam.angles import wrap_angle
 from lrcam.config import SimConfig
 from lrcam.env import TRAVELLING
@@ -156,7 +160,8 @@ class OrcaPolicy:
         self._scene: dict[int, list[list[list[float]]]] = {}
 
     def _setup(self, sim: SimConfig) -> None:
-        cfg, p = self.cfg, sim.profile
+        cfg = self.cfg
+        v_max = robots.largest(sim)[0]  # a team of mixed models: its fastest, its largest disc
         self._sim = sim
         self.radius = 0.5 * sim.danger_radius + cfg.radius_margin
         sides = cfg.obstacle_sides
@@ -167,13 +172,13 @@ class OrcaPolicy:
         # Beyond this centre distance another robot cannot enter any ORCA constraint.
         reach = cfg.neighbor_dist
         if cfg.static_as == "obstacle":
-            reach = max(reach, cfg.time_horizon_obst * p.v_max + self.radius + circum)
+            reach = max(reach, cfg.time_horizon_obst * v_max + self.radius + circum)
         self.reach = reach + 1e-3
         # The obstacle radius beyond ORCA's (0 while it is d/2): every feature grows by it.
         self.inflate = max(0.0, sim.obstacle_radius + cfg.radius_margin - self.radius)
         # Beyond this distance from every feature's surface no obstacle (whose RVO2 polygon
         # stands out up to sqrt(2) inflate + the pillar overhang) enters ORCA's constraints.
-        self.reach_obst = (cfg.time_horizon_obst * p.v_max + self.radius
+        self.reach_obst = (cfg.time_horizon_obst * v_max + self.radius
                            + math.sqrt(2) * self.inflate + _PILLAR_OVERHANG_M + 1e-3)
 
     # -- Policy interface ------------------------------------------------------------------
@@ -217,8 +222,9 @@ class OrcaPolicy:
         (what ORCA sees), the robots in the arena and default commands; only ``filtered``
         robots (mixed teams; default all) are given ORCA's velocity. The others still enter
         ORCA as agents, which expects them to take half of each avoidance (docs/baselines.md)."""
-        p, dt = sim.profile, sim.dt
+        dt = sim.dt
         b, n = status.shape
+        p = robots.limits(sim, n)  # each robot's own (a team of mixed models)
         travelling = status == TRAVELLING
         if self._speed is None or self._speed.shape != (b, n):
             # Before the first step a robot is taken to be moving as its default says.
@@ -300,16 +306,32 @@ class OrcaPolicy:
                                  cfg.time_horizon_obst, self.radius, sim.profile.v_max)
         agents = np.flatnonzero(as_agent).tolist()
         for i in agents:
-            rvo.add_agent(xy[i].tolist())
+            k = rvo.add_agent(xy[i].tolist())
+            if sim.mixed_models:  # each agent's own disc and speed
+                rvo.set_agent_radius(k, self._radius(i))
+                rvo.set_agent_max_speed(k, sim.robot(i).v_max)
         static = np.flatnonzero(arena & ~as_agent)
         for i in static.tolist():
-            rvo.add_obstacle((self._polygon + xy[i]).tolist())
+            rvo.add_obstacle((self._static_polygon(i) + xy[i]).tolist())
         scene = self._scene_obstacles(e)
         for vertices in scene:
             rvo.add_obstacle(vertices)
         if static.size or scene:
             rvo.process_obstacles()
         return _Episode(rvo, signature, agents)
+
+    def _radius(self, i: int) -> float:
+        """ORCA's radius of robot i: its obstacle radius (d/2 for one model, its own
+        :func:`lrcam.robots.own_obstacle_radius` in a team of mixed models) + the margin."""
+        if not self._sim.mixed_models:
+            return self.radius
+        return robots.own_obstacle_radius(self._sim.robot(i)) + self.cfg.radius_margin
+
+    def _static_polygon(self, i: int) -> np.ndarray:
+        """The polygon [sides, 2] around the origin that stands for static robot i."""
+        if not self._sim.mixed_models:
+            return self._polygon
+        return self._polygon * (self._radius(i) / self.radius)
 
     def _scene_obstacles(self, e: int) -> list[list[list[float]]]:
         """Episode ``e``'s RVO2 obstacles (vertex lists), made once per episode: its segments,
@@ -328,8 +350,8 @@ class OrcaPolicy:
     def _unicycle(
         self, sim: SimConfig, u: np.ndarray, theta: np.ndarray, v_d: np.ndarray, w_d: np.ndarray
     ) -> np.ndarray:
-        """ORCA velocities [..., 2] -> (v, w) [..., 2] within the profile's limits."""
-        p, dt = sim.profile, sim.dt
+        """ORCA velocities [B, N, 2] -> (v, w) [B, N, 2] within each robot's limits."""
+        p, dt = robots.limits(sim, u.shape[-2]), sim.dt
         mag = np.hypot(u[..., 0], u[..., 1])
         moving = mag > _MIN_SPEED
         # No direction to go: stop, and turn as the default would.

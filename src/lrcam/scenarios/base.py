@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from lrcam import rng
+from lrcam import rng, robots
 from lrcam.checks import boolean
 from lrcam.config import SimConfig
 from lrcam.controllers import WANDERER, controller_id
@@ -203,7 +203,9 @@ def _timing(sim: SimConfig, start: Array, waypoints: Array, controller: Array, p
     first_leg = jnp.linalg.norm(waypoints[:, :, 0, :] - start[..., :2], axis=-1)
     length = jnp.where(controller == WANDERER, first_leg, length)
     # Straight-line time to get within the goal tolerance (the moment a robot counts as there).
-    nominal = jnp.maximum(length - sim.goal_tolerance, 0.0) / sim.profile.v_max
+    # Each robot at its own v_max (a team of mixed models: lrcam.robots).
+    nominal = jnp.maximum(length - sim.goal_tolerance, 0.0) / robots.limits(
+        sim, start.shape[1]).v_max
     longest = jnp.max(jnp.where(present & ~frozen, nominal, 0.0), axis=1)
     return nominal, jnp.maximum(sim.time_limit_factor * longest, sim.min_time_limit)
 
@@ -231,7 +233,8 @@ def finish_spec(
     if waypoints is None:
         waypoints = goal[:, :, None, :]
     if obstacles is not None and obstacles.num_features:
-        check_step(sim.profile.v_max * sim.dt, sim.obstacle_radius)
+        fastest, _, tightest = robots.largest(sim)
+        check_step(fastest * sim.dt, tightest)
         moving = (jnp.ones((b, n), bool) if present is None else jnp.asarray(present)) & ~(
             jnp.asarray(frozen))
         controller, waypoints = plan_goals(sim, obstacles, jnp.asarray(start), jnp.asarray(goal),

@@ -9,6 +9,9 @@
     goal = [1.5, 0.0]
     controller = "goal"        # goal | path | stationary | wanderer | a registered name
                                # (default "goal"; a wanderer cycles through its waypoints)
+    profile = "waffle_pi"      # optional: the robot's model, a built-in name or a profile
+                               # .toml file (relative: to this file's folder); default: the
+                               # simulator's robot i (--profile)
 
     [[robot]]
     start = [1.5, 0.2, 3.14]
@@ -29,8 +32,14 @@
 Every episode of a batch is the same layout (the observation noise differs). A layout that
 cannot run without a collision is refused (:func:`check_layout`): starts closer than the danger
 radius d, a goal within d of a frozen robot, (with stop-and-stay) two goals within d, and a
-moving robot's start or goal within the obstacle radius d/2 of an obstacle or inside a polygon.
+moving robot's start or goal within the obstacle radius d/2 of an obstacle or inside a polygon
+(in a team of mixed models each pair's d_ij and each robot's own obstacle radius).
 Numbers are numbers: ``true`` is not 1.
+
+Robots that name a ``profile`` make a team of mixed models: the simulator must run them as the
+file says (``SimConfig.team``, robot i the file's robot i), which :func:`scene_sim` builds from
+a simulator (the others keep its robot i); :func:`check_file` refuses a simulator whose robots
+differ from the file's.
 
 Several files, or folders of them, make a fixed test suite (``lrcam evaluate --scenario custom
 --scenario-file DIR``, :mod:`lrcam.suites`): each file keeps its own time limit, paths are padded
@@ -39,6 +48,7 @@ by repeating their last waypoint, and the results come per file and pooled.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,13 +60,14 @@ from jax import Array
 
 from lrcam import obstacles
 from lrcam.checks import boolean, shown
-from lrcam.config import SimConfig
+from lrcam.config import FROM_PROFILE, RobotProfile, SimConfig, load_profile
 from lrcam.controllers import controller_id
 from lrcam.io import read_toml
 from lrcam.limits import check_coordinates
+from lrcam.robots import danger_matrix
 from lrcam.scenarios.base import EpisodeSpec, ScenarioConfig, finish_spec
 
-_ROBOT_KEYS = {"start", "goal", "controller", "waypoints", "frozen"}
+_ROBOT_KEYS = {"start", "goal", "controller", "waypoints", "frozen", "profile"}
 _TOP_KEYS = {"robot", "time_limit", "stop_and_stay", "obstacle"}
 _OBSTACLE_KINDS = ("circle", "polygon", "wall")
 
@@ -79,6 +90,7 @@ class Layout:
     time_limit: float | None
     stop_and_stay: bool
     obstacles: tuple[Obstacle, ...] = ()
+    profiles: tuple[RobotProfile | None, ...] = ()  # [N] each robot's model; None: not named
 
     def features(self) -> tuple[np.ndarray, np.ndarray]:
         """The obstacles as (segments [S, 4], circles [C, 3]) (:mod:`lrcam.obstacles`)."""
@@ -144,6 +156,7 @@ def load_layout(path: str | Path, name: str | None = None) -> Layout:
     if not isinstance(robots, list) or not robots:
         raise ValueError(f"scenario file {str(p)!r} has no [[robot]] entries")
     starts, goals, ctrls, paths, frozen = [], [], [], [], []
+    models: list[RobotProfile | None] = []
     for i, r in enumerate(robots):
         where = f"{label}: robot {i}"
         if not isinstance(r, dict):
@@ -181,6 +194,7 @@ def load_layout(path: str | Path, name: str | None = None) -> Layout:
             path_pts = goal[None]
         else:
             raise ValueError(f"{where}: missing field 'goal' (or 'waypoints')")
+        models.append(_robot_profile(r, p.parent, where))
         starts.append(start)
         goals.append(goal)
         ctrls.append(cid)
@@ -205,7 +219,25 @@ def load_layout(path: str | Path, name: str | None = None) -> Layout:
         time_limit=None if tl is None else float(tl),
         stop_and_stay=sas,
         obstacles=obs,
+        profiles=tuple(models) if any(m is not None for m in models) else (),
     )
+
+
+def _robot_profile(robot: dict[str, Any], folder: Path, where: str) -> RobotProfile | None:
+    """A [[robot]]'s ``profile`` (None where it names none): a built-in name or a profile
+    .toml file, a relative path taken from the scene file's folder."""
+    if "profile" not in robot:
+        return None
+    spec = robot["profile"]
+    if not isinstance(spec, str) or not spec:
+        raise ValueError(f"{where}: profile must be a robot model's name or a .toml file, got "
+                         f"{shown(spec)}")
+    if spec.endswith(".toml") and not Path(spec).is_absolute():
+        spec = str(folder / spec)
+    try:
+        return load_profile(spec)
+    except ValueError as err:
+        raise ValueError(f"{where}: {err}") from None
 
 
 def load_obstacle_file(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -269,55 +301,62 @@ def _area(pts: np.ndarray) -> float:
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
-def _closest(a: np.ndarray, b: np.ndarray, pairs: np.ndarray) -> tuple[int, int, float] | None:
-    """The closest (i, j, distance) of points ``a[i]`` and ``b[j]`` among the ``pairs`` [N, N]
-    allowed (None if none is)."""
+def _closest(a: np.ndarray, b: np.ndarray, pairs: np.ndarray, d: Any
+              ) -> tuple[int, int, float, float] | None:
+    """The (i, j, distance, d_ij) of points ``a[i]`` and ``b[j]`` among the ``pairs`` [N, N]
+    allowed that comes closest to its danger radius ``d`` (a float, or d_ij [N, N]); None if no
+    pair is allowed."""
     if not pairs.any():
         return None
-    dist = np.where(pairs, np.linalg.norm(a[:, None] - b[None, :], axis=-1), np.inf)
-    i, j = np.unravel_index(np.argmin(dist), dist.shape)
-    return int(i), int(j), float(dist[i, j])
+    dist = np.linalg.norm(a[:, None] - b[None, :], axis=-1)
+    d = np.broadcast_to(np.asarray(d, np.float64), dist.shape)
+    i, j = np.unravel_index(np.argmin(np.where(pairs, dist - d, np.inf)), dist.shape)
+    return int(i), int(j), float(dist[i, j]), float(d[i, j])
 
 
-def check_layout(layout: Layout, d: float, stop_and_stay: bool, where: str) -> None:
+def check_layout(layout: Layout, d: Any, stop_and_stay: bool, where: str) -> None:
     """Refuse a layout that cannot be run without a collision: two starts closer than the danger
     radius ``d`` (a collision at t = 0), a moving robot's goal within ``d`` of a frozen robot
     (reaching it is a collision), and, with stop-and-stay (finished robots stay on their goals),
     two moving robots' goals within ``d`` of each other. A goal on another moving robot's start
-    is allowed: that robot leaves it (a swap of places)."""
+    is allowed: that robot leaves it (a swap of places). ``d``: one float, or each pair's d_ij
+    [N, N] (a team of mixed models; each robot's obstacle radius is then d_ii / 2)."""
     n = len(layout.start)
     others = ~np.eye(n, dtype=bool)
     moving, frozen = ~layout.frozen, layout.frozen
     start = layout.start[:, :2]
-    hit = _closest(start, start, others)
-    if hit and hit[2] < d:
+    hit = _closest(start, start, others, d)
+    if hit and hit[2] < hit[3]:
         raise ValueError(f"{where}: robots {hit[0]} and {hit[1]} start {hit[2]:.3f} m apart, "
-                         f"closer than d = {d:g} m (a collision at t = 0)")
-    hit = _closest(layout.goal, start, moving[:, None] & frozen[None, :])
-    if hit and hit[2] < d:
+                         f"closer than d = {hit[3]:g} m (a collision at t = 0)")
+    hit = _closest(layout.goal, start, moving[:, None] & frozen[None, :], d)
+    if hit and hit[2] < hit[3]:
         raise ValueError(f"{where}: robot {hit[0]}'s goal is {hit[2]:.3f} m from frozen robot "
-                         f"{hit[1]}, closer than d = {d:g} m (reaching it is a collision)")
-    _check_obstacles(layout, d / 2, where)
-    hit = _closest(layout.goal, layout.goal, others & moving[:, None] & moving[None, :])
-    if stop_and_stay and hit and hit[2] < d:
+                         f"{hit[1]}, closer than d = {hit[3]:g} m (reaching it is a collision)")
+    _check_obstacles(layout, np.diagonal(np.broadcast_to(np.asarray(d, np.float64), (n, n)))
+                     / 2, where)
+    hit = _closest(layout.goal, layout.goal, others & moving[:, None] & moving[None, :], d)
+    if stop_and_stay and hit and hit[2] < hit[3]:
         raise ValueError(f"{where}: robots {hit[0]} and {hit[1]} have goals {hit[2]:.3f} m "
-                         f"apart, closer than d = {d:g} m: with stop-and-stay they cannot both "
-                         "stay on them (move a goal, or let finished robots leave: "
+                         f"apart, closer than d = {hit[3]:g} m: with stop-and-stay they cannot "
+                         "both stay on them (move a goal, or let finished robots leave: "
                          "stop_and_stay = false or --no-stop-and-stay)")
 
 
-def _check_obstacles(layout: Layout, radius: float, where: str) -> None:
-    """A moving robot's start or goal closer than ``radius`` (d/2) to an obstacle, or inside a
-    polygon, is a collision the layout cannot avoid."""
+def _check_obstacles(layout: Layout, radius: np.ndarray, where: str) -> None:
+    """A moving robot's start or goal closer than its obstacle radius (``radius`` [N], d/2)
+    to an obstacle, or inside a polygon, is a collision the layout cannot avoid."""
     moving = np.flatnonzero(~layout.frozen)
     for name, xy in (("start", layout.start[moving, :2]), ("goal", layout.goal[moving])):
         for k, o in enumerate(layout.obstacles):
-            gap = o.clearance(xy)
+            gap = o.clearance(xy) - radius[moving]
             i = int(np.argmin(gap))
-            if gap[i] < radius:
-                inside = "is inside" if gap[i] == 0 else f"is {gap[i]:.3f} m from"
+            if gap[i] < 0:
+                clear = gap[i] + radius[moving[i]]
+                inside = "is inside" if clear == 0 else f"is {clear:.3f} m from"
                 raise ValueError(f"{where}: robot {moving[i]}'s {name} {inside} obstacle {k} "
-                                 f"({o.kind}), closer than d/2 = {radius:g} m (a collision)")
+                                 f"({o.kind}), closer than d/2 = {radius[moving[i]]:g} m "
+                                 "(a collision)")
 
 
 def validate(cfg: CustomConfig, sim: SimConfig) -> None:
@@ -333,7 +372,24 @@ def check_file(layout: Layout, path: str, num_agents: int, stop_and_stay: bool,
     n = len(layout.start)
     if num_agents not in (0, n):
         raise ValueError(f"{path} holds {n} robots, but {num_agents} were asked for")
-    check_layout(layout, sim.danger_radius, layout.stop_and_stay and stop_and_stay, path)
+    for i, model in enumerate(layout.profiles):
+        if model is not None and model != sim.robot(i):
+            raise ValueError(f"{path}: robot {i} is a {model.name}, but the simulator's robot "
+                             f"{i} is a {sim.robot(i).name} (run the file's robots: "
+                             "lrcam.scenarios.custom.scene_sim, as --scenario custom does)")
+    check_layout(layout, danger_matrix(sim, n), layout.stop_and_stay and stop_and_stay, path)
+
+
+def scene_sim(path: str | Path, sim: SimConfig) -> SimConfig:
+    """``sim`` running the robots of the scene file ``path``: robot i the file's profile where
+    its [[robot]] names one, else ``sim``'s robot i (``SimConfig.team``; each pair's danger
+    radius then follows the footprints). ``sim`` itself where the file names no profile, or
+    only those ``sim`` runs already."""
+    layout = load_layout(path)
+    if all(m is None or m == sim.robot(i) for i, m in enumerate(layout.profiles)):
+        return sim
+    team = tuple(m or sim.robot(i) for i, m in enumerate(layout.profiles))  # () or one each
+    return dataclasses.replace(sim, team=team, danger_radius=FROM_PROFILE)
 
 
 def sample(key: Array, cfg: CustomConfig, sim: SimConfig, num_envs: int) -> EpisodeSpec:

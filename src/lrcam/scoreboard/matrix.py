@@ -66,7 +66,7 @@ class Row:
         own: dict[str, Any] = {k: v for k, v in self.sim if k in SIM_FIELDS}
         robot = dict(self.sim).get(ROBOT_FIELD)
         if robot is not None:  # another robot: its danger radius too
-            own.update(profile=load_profile(robot), danger_radius=FROM_PROFILE)
+            own.update(profile=load_profile(robot), danger_radius=FROM_PROFILE, team=())
         motors = {k: v for k, v in self.sim if k in PROFILE_FIELDS}
         if motors:
             own["profile"] = dataclasses.replace(own.get("profile", base.profile), **motors)

@@ -22,6 +22,7 @@ from lrcam import env
 from lrcam import reachability as hj
 from lrcam.config import SimConfig
 from lrcam.env import EnvState
+from lrcam.robots import one_model
 from lrcam.scenarios.base import EpisodeSpec
 
 INF = jnp.float32(jnp.inf)
@@ -29,7 +30,8 @@ INF = jnp.float32(jnp.inf)
 
 def load_hj(sim: SimConfig) -> tuple[hj.ValueTable, float]:
     """The value table of the simulator's profile and danger radius, and the filter margin eps
-    for its control period."""
+    for its control period. A team of mixed models is refused (one table is one model's)."""
+    one_model(sim, "an HJ safety layer")
     table = hj.load_table(sim.profile, sim.danger_radius)
     return table, hj.filter_eps(table, sim.profile, sim.dt)
 
