@@ -35,6 +35,7 @@ from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.text import Annotation, Text  # noqa: E402
 from PIL import Image  # noqa: E402
 
+from lrcam import robots  # noqa: E402
 from lrcam.config import SimConfig  # noqa: E402
 from lrcam.drawing import (  # noqa: E402
     FROZEN_COLOUR,
@@ -164,7 +165,8 @@ def gif_scene(sim: SimConfig, spec: EpisodeSpec, traj: Trajectory, plan: GifPlan
     trails = LineCollection([], colors=cols[moving], linewidths=1.2, zorder=4)
     ax.add_collection(trails, autolim=False)
     crosses = ax.plot([], [], marker="x", ls="", ms=9, mew=2.5, c="red", zorder=8)[0]
-    disc = discs(ax, pose[0, shown, :2], sim.danger_radius / 2, facecolors=face,
+    own = np.broadcast_to(robots.obstacle_radii(sim, pose.shape[1]), (pose.shape[1],))
+    disc = discs(ax, pose[0, shown, :2], own[shown], facecolors=face,
                  edgecolors=edge, linewidths=0.5, zorder=6)
     size = number_size(len(shown))
     numbers = {int(i): robot_number(ax, int(i), pose[0, i, :2], edge[np.searchsorted(shown, i)],

@@ -173,8 +173,9 @@ def numbered(status: np.ndarray) -> np.ndarray:
     return present & np.isin(status[-1], (COLLIDED, TIMEOUT))
 
 
-def discs(ax: plt.Axes, xy: np.ndarray, radius: float, **kwargs: Any) -> EllipseCollection:
-    """Discs of ``radius`` [m] at the points ``xy`` [M, 2], one collection (move them with
+def discs(ax: plt.Axes, xy: np.ndarray, radius: Any, **kwargs: Any) -> EllipseCollection:
+    """Discs of ``radius`` [m] (one, or one per point [M]) at the points ``xy`` [M, 2], one
+    collection (move them with
     ``set_offsets``); ``kwargs``: the collection's colours, widths, zorder."""
     coll = EllipseCollection(np.full(len(xy), 2 * radius), np.full(len(xy), 2 * radius),
                              np.zeros(len(xy)), units="xy", offsets=np.asarray(xy).reshape(-1, 2),

@@ -68,6 +68,7 @@ from lrcam.evaluation import EvaluatedBatch, run_policy
 from lrcam.io import atomic_write_json as write_json
 from lrcam.policies import Policy
 from lrcam.policy_options import LrcamOptions
+from lrcam.robots import one_model
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.shield.gate import gate_value
 
@@ -95,6 +96,8 @@ class FailureRecorder:
                  max_records: int = DEFAULT_MAX) -> None:
         if not isinstance(max_records, int) or max_records < 1:
             raise ValueError(f"the failure cap must be an integer >= 1, got {max_records!r}")
+        one_model(sim, "--failures (its records hold each pair's HJ value)",
+                  "lrcam evaluate without --failures")
         self.policy, self.sim, self.out, self.max_records = policy, sim, Path(out), max_records
         self.records: list[dict[str, Any]] = []
         self.failing = 0  # failing episodes seen, recorded or not

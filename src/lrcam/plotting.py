@@ -18,6 +18,7 @@ from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.ticker import FormatStrFormatter, LogLocator  # noqa: E402
 
+from lrcam import robots  # noqa: E402
 from lrcam.animation import animate_trajectories  # noqa: E402
 from lrcam.config import SimConfig  # noqa: E402
 from lrcam.drawing import (  # noqa: E402
@@ -66,11 +67,11 @@ def trajectory_figure(
     present = status[0] != ABSENT
     frozen = np.flatnonzero(present & (status[0] == FROZEN))
     moving = np.flatnonzero(present & (status[0] != FROZEN))
-    r = sim.danger_radius / 2
-    discs(ax, pose[0, frozen, :2], r, facecolors=FROZEN_COLOUR, alpha=0.6, zorder=4)
+    r = np.broadcast_to(robots.obstacle_radii(sim, n), (n,))  # each robot's d_ii / 2
+    discs(ax, pose[0, frozen, :2], r[frozen], facecolors=FROZEN_COLOUR, alpha=0.6, zorder=4)
     _paths(ax, pose[:, moving, :2], cols[moving])
     _markers(ax, spec, episode, pose, over, status, cols, moving)
-    discs(ax, pose[-1, moving, :2], r, facecolors="none", edgecolors=cols[moving],
+    discs(ax, pose[-1, moving, :2], r[moving], facecolors="none", edgecolors=cols[moving],
           linewidths=0.8, zorder=4)
     size = number_size(len(frozen) + len(moving))
     for i in np.flatnonzero(numbered(status)):

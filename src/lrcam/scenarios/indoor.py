@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from lrcam import obstacles
+from lrcam import obstacles, robots
 from lrcam.checks import non_negative_float
 from lrcam.config import SimConfig
 from lrcam.controllers import controller_id
@@ -45,8 +45,9 @@ _CANDIDATES = 64
 def place_clearance(sim: SimConfig) -> float:
     """How far starts and goals keep from obstacles [m]: d (the planner's clearance), and at
     least d/2 + 2 rho, so that a robot can circle at a full turn wherever it starts, whatever
-    its heading (0.305 m for burger)."""
-    return max(sim.danger_radius, sim.obstacle_radius + 2 * sim.profile.turning_radius_m)
+    its heading (0.305 m for burger; a team of mixed models: its largest robot's d/2 and
+    turning radius)."""
+    return max(sim.danger_radius, sim.obstacle_radius + 2 * robots.largest(sim)[1])
 
 
 @dataclass(frozen=True)
