@@ -92,7 +92,8 @@ def largest(sim: SimConfig) -> tuple[float, float, float]:
             min(own_obstacle_radius(p) for p in team))
 
 
-def one_model(sim: SimConfig, what: str, runs: str = "orca, orca-full-speed or none") -> None:
+def one_model(sim: SimConfig, what: str,
+              runs: str = "none, hj-pairwise, orca or orca-full-speed") -> None:
     """Refuse a team of mixed models for ``what`` (a policy, a table) that assumes one model:
     one line naming the team and the policies that do run on it (``runs``)."""
     if sim.mixed_models:

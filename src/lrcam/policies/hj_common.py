@@ -16,15 +16,17 @@ from lrcam.policy_options import HJOptions
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.shield.frame import check_threshold, load_hj
 from lrcam.shield.scene import has_obstacles, keep_clear
+from lrcam.shield.team import TeamTables, load_team_tables
 
 # What an HJ baseline may drive to keep clear of the scene's obstacles: its avoidance turns.
 AVOID_COMMANDS = tuple((1.0, w) for w in hj.TURN_LEVELS)
 
 
-def filter_margin(sim: SimConfig, opts: HJOptions) -> tuple[hj.ValueTable, float]:
+def filter_margin(sim: SimConfig, opts: HJOptions) -> tuple[hj.ValueTable | TeamTables, float]:
     """(table, eps) of hj-pairwise and hj-mip: ``opts.eps``, default the table's one-step
-    margin for the control period, and never below it."""
-    table, eps0 = load_hj(sim)
+    margin for the control period, and never below it. A team of mixed models: its pair
+    tables and their largest margin (:func:`lrcam.shield.team.load_team_tables`)."""
+    table, eps0 = load_team_tables(sim) if sim.mixed_models else load_hj(sim)
     if opts.eps is None:
         return table, eps0
     return table, check_threshold("eps", opts.eps, eps0, "a pair can enter the tube before "
@@ -35,7 +37,7 @@ class HJParams(NamedTuple):
     """What an HJ baseline needs at run time, as a pytree (the threshold is traced too, so a
     sweep over it compiles once)."""
 
-    table: hj.ValueTable
+    table: hj.ValueTable | TeamTables
     eps: float
 
 
@@ -47,13 +49,18 @@ def avoid_command(sim: SimConfig, table: hj.ValueTable, x_j: Array) -> Array:
     return jnp.stack([jnp.full_like(w, p.v_max), w], axis=-1)
 
 
-def clear_of_obstacles(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: hj.ValueTable,
-                       x_j: Array, command: Array, overriding: Array) -> tuple[Array, Array]:
+def clear_of_obstacles(sim: SimConfig, spec: EpisodeSpec, state: EnvState,
+                       table: hj.ValueTable | TeamTables, x_j: Array, command: Array,
+                       overriding: Array) -> tuple[Array, Array]:
     """``(command, overriding)`` kept clear of the scene's obstacles: where a travelling
     robot's command is not, the clear avoidance turn with the best one-step worst case against
     the robot at x_j [B, N, 3] (:func:`lrcam.shield.scene.keep_clear`); open floor: as given."""
     if not has_obstacles(spec):
         return command, overriding
+    if isinstance(table, TeamTables):
+        raise ValueError(f"the team {sim.team_names()} of mixed robot models runs on open floor "
+                         "only: this scene has obstacles, and the obstacle tables of the "
+                         "models other than burger are not wired in yet")
     score = hj.command_worst_values(table, x_j, sim.profile, sim.dt, AVOID_COMMANDS)
     return keep_clear(sim, spec, state.pose, command, overriding,
                       state.status == TRAVELLING, score, AVOID_COMMANDS)

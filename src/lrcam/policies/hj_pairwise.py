@@ -4,7 +4,8 @@ a scene with obstacles no command of it goes into one (:func:`hj_common.clear_of
 
 This is the "extension of pairwise collision avoidance to multi-vehicle collision avoidance" that
 Chen et al. (2016) compare their MIP logic with. It guarantees safety for two robots only: a
-robot avoiding one neighbour may turn into another.
+robot avoiding one neighbour may turn into another. A team of mixed robot models runs on its
+pair tables, each pair kept apart by the robot that can (:mod:`lrcam.shield.team`).
 """
 
 from __future__ import annotations
@@ -21,14 +22,19 @@ from lrcam.policies.hj_common import HJParams, avoid_command, clear_of_obstacles
 from lrcam.policy_options import HJOptions
 from lrcam.protocol import PolicyInput
 from lrcam.shield.frame import most_critical, pair_states
+from lrcam.shield.team import TeamTables, team_avoid_command
 
 
 def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
         ) -> tuple[Array, Array, Any]:
-    x, v, _ = pair_states(inp.sim, inp.spec, inp.state, params.table)
-    _, v_min, x_j = most_critical(x, v)
+    x, v, nb = pair_states(inp.sim, inp.spec, inp.state, params.table)
+    j, v_min, x_j = most_critical(x, v)
     overriding = (v_min <= params.eps) & (inp.state.status == TRAVELLING)
-    safe = avoid_command(inp.sim, params.table, x_j)
+    if isinstance(params.table, TeamTables):  # a team of mixed models: each pair its table
+        robot_j = jnp.take_along_axis(nb.robot, j[..., None], axis=-1)[..., 0]
+        safe = team_avoid_command(inp.sim, params.table, x_j, robot_j)
+    else:
+        safe = avoid_command(inp.sim, params.table, x_j)
     command = jnp.where(overriding[..., None], safe, inp.default)
     return (*clear_of_obstacles(inp.sim, inp.spec, inp.state, params.table, x_j, command,
                                 overriding), memory)

@@ -24,6 +24,7 @@ from lrcam.config import SimConfig
 from lrcam.env import EnvState
 from lrcam.robots import one_model
 from lrcam.scenarios.base import EpisodeSpec
+from lrcam.shield.team import TeamTables, team_values
 
 INF = jnp.float32(jnp.inf)
 
@@ -42,12 +43,15 @@ class Pairs(NamedTuple):
     nb: env.Neighbours  # the slots (which robot each holds: nb.robot)
 
 
-def pair_states(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: hj.ValueTable
-                ) -> Pairs:
+def pair_states(sim: SimConfig, spec: EpisodeSpec, state: EnvState,
+                table: hj.ValueTable | TeamTables) -> Pairs:
     """x and V of every robot's neighbour slots (:func:`lrcam.env.neighbours`), V = +inf where
-    a slot holds no neighbour."""
+    a slot holds no neighbour. A team of mixed models (its :class:`TeamTables`): each pair's
+    own table, +inf for the pairs that are the other robot's (:mod:`lrcam.shield.team`)."""
     nb = env.neighbours(sim, spec, state)
-    return Pairs(nb.x, jnp.where(nb.mask, hj.values(table, nb.x), INF), nb)
+    v = (team_values(table, nb.x, nb.robot) if isinstance(table, TeamTables)
+         else hj.values(table, nb.x))
+    return Pairs(nb.x, jnp.where(nb.mask, v, INF), nb)
 
 
 def most_critical(x: Array, v: Array) -> tuple[Array, Array, Array]:

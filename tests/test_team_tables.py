@@ -1,0 +1,92 @@
+"""hj-pairwise on a team of mixed robot models (lrcam.shield.team): each pair's value is its own
+pair table's, a pair whose pursuer is faster is the faster robot's to keep apart, and on many
+random crossings of a burger and a waffle_pi the pair never collides, the waffle_pi doing the
+avoiding; a scene with obstacles is refused in one line."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from helpers import make_spec
+from lrcam import env, episodes, obstacles
+from lrcam import reachability as hj
+from lrcam.config import PROFILES, SimConfig
+from lrcam.env import COLLIDED
+from lrcam.evaluation import run_policy
+from lrcam.policies import make_policy
+from lrcam.shield.frame import pair_states
+from lrcam.shield.team import load_team_tables
+
+BURGER, WAFFLE = PROFILES["burger"], PROFILES["waffle_pi"]
+TEAM = SimConfig(team=(BURGER, WAFFLE, WAFFLE), pos_noise=0.0, heading_noise=0.0)
+
+
+def test_each_pair_reads_its_own_table_and_the_slower_robot_leaves_a_faster_one_be():
+    tables, eps = load_team_tables(TEAM)
+    assert [m.name for m in tables.models] == ["burger", "waffle_pi"]
+    assert tables.tables[1] is None  # burger evading waffle_pi: no finite tube
+    shipped = {(a, b): hj.load_pair_table(a, b) for a, b in (
+        (BURGER, BURGER), (WAFFLE, WAFFLE), (WAFFLE, BURGER))}
+    assert eps == max(hj.filter_eps(t, a, TEAM.dt) for (a, _), t in shipped.items())
+    rng = np.random.default_rng(0)
+    n = 6  # robots: burger, waffle, waffle, burger, waffle, waffle
+    starts = np.column_stack([rng.uniform(-0.8, 0.8, (n, 2)), rng.uniform(-math.pi, math.pi, n)])
+    spec = make_spec(TEAM, starts, starts[:, :2] + 5.0)
+    state = env.reset(TEAM, spec, jax.random.key(0))
+    x, v, nb = pair_states(TEAM, spec, state, tables)
+    x, v, robot = np.asarray(x[0]), np.asarray(v[0]), np.asarray(nb.robot[0])
+    for i in range(n):
+        for m in range(v.shape[1]):
+            j = robot[i, m]
+            if j == i:
+                assert v[i, m] == np.inf
+                continue
+            mi, mj = TEAM.robot(i), TEAM.robot(j)
+            if mi == BURGER and mj == WAFFLE:
+                assert v[i, m] == np.inf  # the waffle's to keep apart
+            else:
+                want = float(hj.lookup(shipped[(mi, mj)], x[i, m][None])[0][0])
+                assert v[i, m] == pytest.approx(want, abs=1e-5), (i, j)
+
+
+def test_a_burger_and_a_waffle_pi_crossing_at_any_angle_never_collide():
+    """Random crossings (any angle, any offset), each robot to its goal with its default
+    controller: without a layer most collide; with hj-pairwise none does, and only the
+    waffle_pi takes over."""
+    sim = SimConfig(team=(BURGER, WAFFLE))
+    rng = np.random.default_rng(1)
+    trials = 48
+    angle = rng.uniform(math.radians(30), math.pi, trials)
+    offset = rng.uniform(-0.15, 0.15, trials)
+    starts, goals = [], []
+    for a, o in zip(angle, offset, strict=True):  # robot 1 heads at angle a to robot 0
+        u0, u1 = np.array([1.0, 0.0]), np.array([math.cos(a), math.sin(a)])
+        meet = np.array([0.0, o])
+        starts.append([[*(meet - 2.2 * u0), 0.0], [*(-2.2 * u1), a]])
+        goals.append([meet + 2.2 * u0, 2.2 * u1])
+    specs = [make_spec(sim, st, gl) for st, gl in zip(starts, goals, strict=True)]
+    spec = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *specs)
+    outcome = {}
+    for name in ("none", "hj-pairwise"):
+        policy = make_policy(name, sim)
+        state, traj = episodes.rollout(sim, spec, jax.random.key(2), policy.act, 200,
+                                       record=True, params=policy.params,
+                                       policy_init=policy.init)
+        outcome[name] = (np.asarray(state.status), np.asarray(traj.overriding))
+    assert (outcome["none"][0] == COLLIDED).any(axis=1).mean() > 0.5  # a real conflict
+    status, overriding = outcome["hj-pairwise"]
+    assert not (status == COLLIDED).any()
+    assert not overriding[..., 0].any() and overriding[..., 1].any()
+
+
+def test_a_mixed_team_in_a_scene_with_obstacles_is_refused_in_one_line():
+    sim = SimConfig(team=(BURGER, WAFFLE))
+    pillar = obstacles.stack([(np.zeros((0, 4)), np.asarray([[0.0, 3.0, 0.3]]))])
+    spec = make_spec(sim, [[-2, 0, 0], [2, 0, math.pi]], [[2, 0], [-2, 0]])._replace(
+        obstacles=pillar)
+    with pytest.raises(ValueError, match="burger,waffle_pi of mixed robot models runs on open "
+                       "floor only: this scene has obstacles"):
+        run_policy(make_policy("hj-pairwise", sim), sim, spec, jax.random.key(1))
