@@ -282,12 +282,12 @@ def test_scene_starts_are_checked_at_each_pairs_danger_radius(tmp_path):
 # ---- policies and the CLI --------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", ["lrcam", "lrcam-shield", "hj-rule", "hj-mip"])
+@pytest.mark.parametrize("name", ["hj-rule", "hj-mip"])
 def test_one_model_policies_refuse_a_mixed_team(name):
     with pytest.raises(ValueError, match=f"policy '{name}' runs one robot model, not the team "
                        "burger,waffle_pi: per-pair HJ tables for mixed teams are not wired into "
-                       "it yet .a team of mixed models runs none, hj-pairwise, orca or "
-                       "orca-full-speed."):
+                       "it yet .a team of mixed models runs none, hj-pairwise, orca, "
+                       "orca-full-speed, lrcam or lrcam-shield."):
         make_policy(name, MIXED)
 
 
@@ -325,15 +325,15 @@ def test_orca_gives_each_agent_its_own_radius_and_speed():
         assert rvo.get_agent_max_speed(k) == pytest.approx(model.v_max)
 
 
-def test_cli_runs_a_mixed_team_with_orca_and_refuses_lrcam(capsys):
+def test_cli_runs_a_mixed_team_with_orca_and_refuses_hj_mip(capsys):
     argv = ["evaluate", "--profile", "burger,waffle_pi", "--agents", "4", "--trials", "2",
             "--repeats", "1", "--quiet"]
     assert main(argv + ["--policy", "orca"]) == 0
     assert "orca" in capsys.readouterr().out
-    assert main(argv + ["--policy", "lrcam"]) == 2
+    assert main(argv + ["--policy", "hj-mip"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
-    assert "policy 'lrcam' runs one robot model, not the team burger,waffle_pi" in err
+    assert "policy 'hj-mip' runs one robot model, not the team burger,waffle_pi" in err
 
 
 def test_cli_simulate_names_each_robots_model(tmp_path, capsys):

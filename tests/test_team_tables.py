@@ -1,7 +1,9 @@
-"""hj-pairwise on a team of mixed robot models (lrcam.shield.team): each pair's value is its own
-pair table's, a pair whose pursuer is faster is the faster robot's to keep apart, and on many
-random crossings of a burger and a waffle_pi the pair never collides, the waffle_pi doing the
-avoiding; a scene with obstacles is refused in one line."""
+"""The HJ layers on a team of mixed robot models (lrcam.shield.team): each pair's value is its
+own pair table's, a pair whose other robot is faster is read on that robot's table (the slower
+one as its pursuer), the pursuer's helping command against a hand-stepped computation; on many
+random crossings of a burger and a waffle_pi hj-pairwise never lets the pair collide, and
+LR-CAM keeps mixed circles and dense squares apart; a scene with obstacles is refused in one
+line."""
 
 import math
 
@@ -11,9 +13,10 @@ import numpy as np
 import pytest
 
 from helpers import make_spec
-from lrcam import env, episodes, obstacles
+from lrcam import env, episodes, obstacles, scenarios
 from lrcam import reachability as hj
 from lrcam.config import PROFILES, SimConfig
+from lrcam.dynamics import relative_state, reversed_relative_state, unicycle_step
 from lrcam.env import COLLIDED
 from lrcam.evaluation import run_policy
 from lrcam.policies import make_policy
@@ -45,17 +48,18 @@ def test_each_pair_reads_its_own_table_and_the_slower_robot_leaves_a_faster_one_
                 assert v[i, m] == np.inf
                 continue
             mi, mj = TEAM.robot(i), TEAM.robot(j)
-            if mi == BURGER and mj == WAFFLE:
-                assert v[i, m] == np.inf  # the waffle's to keep apart
+            if mi == BURGER and mj == WAFFLE:  # the waffle's to keep apart: on its table
+                back = np.asarray(reversed_relative_state(jnp.asarray(x[i, m])))
+                want = float(hj.lookup(shipped[(WAFFLE, BURGER)], back[None])[0][0])
             else:
                 want = float(hj.lookup(shipped[(mi, mj)], x[i, m][None])[0][0])
-                assert v[i, m] == pytest.approx(want, abs=1e-5), (i, j)
+            assert v[i, m] == pytest.approx(want, abs=1e-5), (i, j)
 
 
 def test_a_burger_and_a_waffle_pi_crossing_at_any_angle_never_collide():
     """Random crossings (any angle, any offset), each robot to its goal with its default
-    controller: without a layer most collide; with hj-pairwise none does, and only the
-    waffle_pi takes over."""
+    controller: without a layer most collide; with hj-pairwise none does, the waffle_pi taking
+    over in every one (its guarantee) and the burger helping in some."""
     sim = SimConfig(team=(BURGER, WAFFLE))
     rng = np.random.default_rng(1)
     trials = 48
@@ -79,7 +83,8 @@ def test_a_burger_and_a_waffle_pi_crossing_at_any_angle_never_collide():
     assert (outcome["none"][0] == COLLIDED).any(axis=1).mean() > 0.5  # a real conflict
     status, overriding = outcome["hj-pairwise"]
     assert not (status == COLLIDED).any()
-    assert not overriding[..., 0].any() and overriding[..., 1].any()
+    conflict = (outcome["none"][0] == COLLIDED).any(axis=1)
+    assert overriding[:, conflict, 1].any(axis=0).all() and overriding[..., 0].any()
 
 
 def test_a_mixed_team_in_a_scene_with_obstacles_is_refused_in_one_line():
@@ -90,3 +95,42 @@ def test_a_mixed_team_in_a_scene_with_obstacles_is_refused_in_one_line():
     with pytest.raises(ValueError, match="burger,waffle_pi of mixed robot models runs on open "
                        "floor only: this scene has obstacles"):
         run_policy(make_policy("hj-pairwise", sim), sim, spec, jax.random.key(1))
+
+
+def test_the_pursuers_helping_command_is_the_best_worst_case_stepped_by_hand():
+    """pursuer_command_worst_values on the waffle_pi-vs-burger table: for each burger command,
+    the least V one step ahead over the waffle's turns, both robots stepped as poses."""
+    table = hj.load_pair_table(WAFFLE, BURGER)
+    commands = ((1.0, 0.0), (1.0, 1.0), (1.0, -1.0), (0.0, 0.5))
+    rng = np.random.default_rng(4)
+    x = np.column_stack([rng.uniform(-1, 1, (16, 2)), rng.uniform(-math.pi, math.pi, 16)])
+    got = np.asarray(hj.pursuer_command_worst_values(table, jnp.asarray(x, jnp.float32), BURGER,
+                                                     TEAM.dt, commands))
+    for e, xe in enumerate(x):
+        for k, (s, w) in enumerate(commands):
+            worst = np.inf
+            for level in hj.OPPONENT_LEVELS:
+                me = unicycle_step(jnp.zeros(3), WAFFLE.v_max, level * WAFFLE.w_max, TEAM.dt)
+                it = unicycle_step(jnp.asarray(xe, jnp.float32), s * BURGER.v_max,
+                                   w * BURGER.w_max, TEAM.dt)
+                nxt = np.asarray(relative_state(me, it))
+                worst = min(worst, float(hj.lookup(table, nxt[None])[0][0]))
+            assert got[e, k] == pytest.approx(worst, abs=2e-5), (e, k)
+    with pytest.raises(ValueError, match="is not the value table's pursuer"):
+        hj.pursuer_command_worst_values(table, jnp.zeros(3), WAFFLE, TEAM.dt, commands)
+
+
+@pytest.mark.parametrize("scene,n", [("difficult", 6), ("random", 16)])
+def test_lrcam_keeps_a_mixed_team_apart(scene, n):
+    """The shipped LR-CAM on burgers and waffle_pi in turn, on their pair tables: a circle of
+    six and a dense random square of sixteen, no collision, everybody home."""
+    sim = SimConfig(team=(BURGER, WAFFLE))
+    extra = {"preset": "dense"} if scene == "random" else {}
+    spec = scenarios.sample(jax.random.key(11), scenarios.make_config(scene, num_agents=n,
+                                                                      **extra), sim, 12)
+    state, _ = run_policy(make_policy("lrcam", sim), sim, spec, jax.random.key(12))
+    status = np.asarray(state.status)
+    assert not (status == COLLIDED).any()
+    assert (status == env.REACHED).mean() >= 0.95
+    none, _ = run_policy(make_policy("none", sim), sim, spec, jax.random.key(12))
+    assert (np.asarray(none.status) == COLLIDED).any()  # a real test

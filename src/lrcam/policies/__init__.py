@@ -86,7 +86,8 @@ REGISTRY: dict[str, PolicyFactory] = {
 
 # The policies that run a team of mixed robot models (SimConfig.team); make_policy refuses the
 # others on one (the HJ layers and LR-CAM load one table, or a network, for one model).
-MIXED_MODELS: set[str] = {"none", "orca", "orca-full-speed", "hj-pairwise"}
+MIXED_MODELS: set[str] = {"none", "orca", "orca-full-speed", "hj-pairwise", "lrcam",
+                          "lrcam-shield"}
 
 
 def register_policy(name: str, factory: PolicyFactory, options: type = NoOptions,

@@ -16,7 +16,7 @@ from lrcam.policy_options import HJOptions
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.shield.frame import check_threshold, load_hj
 from lrcam.shield.scene import has_obstacles, keep_clear
-from lrcam.shield.team import TeamTables, load_team_tables
+from lrcam.shield.team import TeamTables, load_team_tables, open_floor_only
 
 # What an HJ baseline may drive to keep clear of the scene's obstacles: its avoidance turns.
 AVOID_COMMANDS = tuple((1.0, w) for w in hj.TURN_LEVELS)
@@ -57,10 +57,7 @@ def clear_of_obstacles(sim: SimConfig, spec: EpisodeSpec, state: EnvState,
     the robot at x_j [B, N, 3] (:func:`lrcam.shield.scene.keep_clear`); open floor: as given."""
     if not has_obstacles(spec):
         return command, overriding
-    if isinstance(table, TeamTables):
-        raise ValueError(f"the team {sim.team_names()} of mixed robot models runs on open floor "
-                         "only: this scene has obstacles, and the obstacle tables of the "
-                         "models other than burger are not wired in yet")
+    open_floor_only(sim, True)
     score = hj.command_worst_values(table, x_j, sim.profile, sim.dt, AVOID_COMMANDS)
     return keep_clear(sim, spec, state.pose, command, overriding,
                       state.status == TRAVELLING, score, AVOID_COMMANDS)

@@ -48,11 +48,12 @@ from lrcam.shield.standoff import (
     standoff_params,
     within_gate,
 )
+from lrcam.shield.team import TeamTables, load_team_tables
 
 
 class AgentParams(NamedTuple):
     net: Params
-    table: hj.ValueTable
+    table: hj.ValueTable | TeamTables  # a team of mixed models: its pair tables
     eps: Array  # HJ filter margin, used behind the shield
     gate: GateParams
     standoff: StandoffParams
@@ -124,7 +125,7 @@ def from_network(agent: Agent, net_params: Params, sim: SimConfig, opts: LrcamOp
     ``lrcam-shield`` behind the shield, else ``lrcam``."""
     shield = opts.shield_config()
     assert opts.circle_turns is not None
-    table, eps = load_hj(sim)
+    table, eps = load_team_tables(sim) if sim.mixed_models else load_hj(sim)
     check_threshold("gate", opts.gate, eps, "the network acts only where the shield already "
                     "must, or, without the shield, too late")
     check_threshold("horizon", agent.obs.horizon, eps, "the network sees a neighbour only "

@@ -26,6 +26,7 @@ from lrcam.reachability.filter import (
     max_one_step_drop,
     one_step_worst_values,
     optimal_turn,
+    pursuer_command_worst_values,
     relative_step,
     worst_case_turn,
 )
@@ -109,6 +110,7 @@ __all__ = [
     "WallDynamics",
     "avoid_turn",
     "command_worst_values",
+    "pursuer_command_worst_values",
     "cache_dir",
     "cache_path",
     "cache_table",

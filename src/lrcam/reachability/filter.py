@@ -37,7 +37,7 @@ OPPONENT_LEVELS: tuple[float, ...] = (-1.0, 0.0, 1.0)
 DROP_LEVELS: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0)
 
 
-def relative_step(x: Array, w_i: Array, w_j: Array, v: float, dt: float,
+def relative_step(x: Array, w_i: Array, w_j: Array, v: Array | float, dt: float,
                   v_i: Array | float | None = None) -> Array:
     """x_ij after one period with both robots at speed v (agent i at ``v_i`` if given) and turn
     rates (w_i, w_j), exact arcs.
@@ -112,6 +112,35 @@ def command_worst_values(
     w_i = c[:, 1, None] * profile.w_max
     w_j = jnp.asarray(opponent_levels, jnp.float32)[None, :] * m.w_j
     nxt = relative_step(jnp.asarray(x)[..., None, None, :], w_i, w_j, m.v_j, dt, v_i)
+    return jnp.min(values(table, nxt), axis=-1)
+
+
+@functools.partial(jax.jit, static_argnames=("pursuer", "dt", "commands", "evader_levels"))
+def pursuer_command_worst_values(
+    table: ValueTable,
+    x: Array,
+    pursuer: RobotProfile,
+    dt: float,
+    commands: tuple[tuple[float, float], ...],
+    evader_levels: tuple[float, ...] = OPPONENT_LEVELS,
+) -> Array:
+    """``[..., K]``, the pursuer's side of :func:`command_worst_values`: for each candidate
+    command ``(v_max * s, w_max * w) = commands[k]`` of robot j, the table's pursuer (at
+    relative state ``x`` = x_ij in the evader i's frame), the smallest V one step ahead over
+    the evader's turns ``w_max * evader_levels`` at its v_max (exact arcs): the command of j
+    that keeps the pair safest whatever i does. A slower robot drives it to help the faster
+    one keep their pair apart (:mod:`lrcam.shield.team`)."""
+    m = table.meta
+    if not (math.isclose(pursuer.v_max, m.v_j, rel_tol=1e-9)
+            and math.isclose(pursuer.w_max, m.w_j, rel_tol=1e-9)):
+        raise ValueError(f"profile {pursuer.name!r} (v_max={pursuer.v_max}, w_max="
+                         f"{pursuer.w_max}) is not the value table's pursuer (v_max={m.v_j}, "
+                         f"w_max={m.w_j})")
+    c = jnp.asarray(commands, jnp.float32)
+    v_j = c[:, 0, None] * pursuer.v_max
+    w_j = c[:, 1, None] * pursuer.w_max
+    w_i = jnp.asarray(evader_levels, jnp.float32)[None, :] * m.w_max
+    nxt = relative_step(jnp.asarray(x)[..., None, None, :], w_i, w_j, v_j, dt, m.v_max)
     return jnp.min(values(table, nxt), axis=-1)
 
 

@@ -24,7 +24,7 @@ from lrcam.config import SimConfig
 from lrcam.env import EnvState
 from lrcam.robots import one_model
 from lrcam.scenarios.base import EpisodeSpec
-from lrcam.shield.team import TeamTables, team_values
+from lrcam.shield.team import TeamTables, slot_values
 
 INF = jnp.float32(jnp.inf)
 
@@ -49,9 +49,7 @@ def pair_states(sim: SimConfig, spec: EpisodeSpec, state: EnvState,
     a slot holds no neighbour. A team of mixed models (its :class:`TeamTables`): each pair's
     own table, +inf for the pairs that are the other robot's (:mod:`lrcam.shield.team`)."""
     nb = env.neighbours(sim, spec, state)
-    v = (team_values(table, nb.x, nb.robot) if isinstance(table, TeamTables)
-         else hj.values(table, nb.x))
-    return Pairs(nb.x, jnp.where(nb.mask, v, INF), nb)
+    return Pairs(nb.x, jnp.where(nb.mask, slot_values(table, nb.x, nb.robot), INF), nb)
 
 
 def most_critical(x: Array, v: Array) -> tuple[Array, Array, Array]:

@@ -12,6 +12,7 @@ from lrcam.scenarios.base import EpisodeSpec
 from lrcam.shield.air3d import Commands, shield_air3d
 from lrcam.shield.config import RULE_SPEEDS, ShieldConfig
 from lrcam.shield.static import shield_static
+from lrcam.shield.team import Tables
 
 
 def rule_commands(rule: str) -> Commands:
@@ -21,7 +22,7 @@ def rule_commands(rule: str) -> Commands:
 
 
 def apply(cfg: ShieldConfig, sim: SimConfig, spec: EpisodeSpec, state: EnvState,
-          table: hj.ValueTable, eps: Array | float, command: Array, active: Array,
+          table: Tables, eps: Array | float, command: Array, active: Array,
           holding: Array | None = None) -> tuple[Array, Array]:
     """The shield of ``cfg`` behind a learned layer: ``(command [B, N, 2], guard [B, N])``.
     Where ``active`` and the shield must act (``guard``) it drives one of its rule's commands,

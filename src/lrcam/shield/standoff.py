@@ -45,13 +45,13 @@ import jax.numpy as jnp
 from jax import Array
 
 from lrcam import env, obstacles
-from lrcam import reachability as hj
 from lrcam.config import SimConfig
 from lrcam.dynamics import reversed_relative_state
 from lrcam.env import TRAVELLING, EnvState
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.shield.frame import INF
 from lrcam.shield.static import static_bound
+from lrcam.shield.team import Tables, slot_values
 
 DEFAULT_HOLD_S = 1.0  # a yielding robot holds at least this long [s]
 CLOSE = 0.75  # stuck: a moving neighbour within the gate this share of the time ...
@@ -99,7 +99,7 @@ def init_standoff(shape: tuple[int, int]) -> StandoffMemory:
 
 
 def holds(p: StandoffParams, memory: StandoffMemory, spec: EpisodeSpec, state: EnvState,
-          table: hj.ValueTable, v: Array, nb: env.Neighbours, runs: Array
+          table: Tables, v: Array, nb: env.Neighbours, runs: Array
           ) -> tuple[Array, Array]:
     """(holding [B, N], partner [B, N]): the robots that hold this step (module docstring) and
     whom each yielded to, from last step's memory, the values V [B, N, M] (+inf where a slot
@@ -114,8 +114,8 @@ def holds(p: StandoffParams, memory: StandoffMemory, spec: EpisodeSpec, state: E
     # long enough with the robot it yielded to past the gate, or held as long as a standoff
     # takes (it could not pass).
     def both_ways() -> Array:  # min(V_ij, V_ji), every neighbour; only a held robot needs it
-        return jnp.minimum(v, jnp.where(nb.mask, hj.values(table, reversed_relative_state(nb.x)),
-                                        INF))
+        back = slot_values(table, reversed_relative_state(nb.x), nb.robot, reverse=True)
+        return jnp.minimum(v, jnp.where(nb.mask, back, INF))
 
     pair = jax.lax.cond(jnp.any(held), both_ways, lambda: v)
     both = jnp.where(moving, pair, INF)

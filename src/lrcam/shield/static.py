@@ -16,8 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from lrcam import env
-from lrcam import reachability as hj
+from lrcam import env, robots
 from lrcam.compaction import compacted
 from lrcam.config import SimConfig
 from lrcam.dynamics import relative_state, unicycle_step
@@ -25,7 +24,15 @@ from lrcam.env import EnvState
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.shield.air3d import Commands
 from lrcam.shield.frame import INF, most_critical
-from lrcam.shield.scene import can_stop, candidates, scene_margins
+from lrcam.shield.scene import can_stop, candidates, has_obstacles, scene_margins
+from lrcam.shield.team import (
+    Tables,
+    critical_kinds,
+    open_floor_only,
+    robot_scale,
+    slot_values,
+    worst_values,
+)
 
 # Stationary neighbours as obstacles: the margin on the distance one step ahead, in standard
 # deviations of the observed position's noise (SimConfig.pos_noise): 4 sigma leaves a chance of
@@ -36,44 +43,54 @@ STATIC_MARGIN_SIGMAS = 4.0
 
 
 def static_bound(sim: SimConfig) -> float:
-    """The distance the static shield keeps from stationary robots [m]: d plus the margin."""
-    p = sim.profile
-    return sim.danger_radius + max(STATIC_MARGIN_SIGMAS * sim.pos_noise, p.v_max * sim.dt)
+    """The distance the static shield keeps from stationary robots [m]: d plus the margin (a
+    team of mixed models: its largest d and v_max)."""
+    return sim.danger_radius + max(STATIC_MARGIN_SIGMAS * sim.pos_noise,
+                                   robots.largest(sim)[0] * sim.dt)
 
 
-def shield_static(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: hj.ValueTable,
+def shield_static(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: Tables,
                   eps: Array | float, command: Array, active: Array, commands: Commands,
                   holding: Array | None = None) -> tuple[Array, Array]:
     """``(command [B, N, 2], guard [B, N])`` of the static shield (module docstring); robots
     ``holding`` [B, N] (the standoff tie-break's, :mod:`lrcam.shield.standoff`) are stationary
     too. In a fleet (beyond the all-pairs teams) the candidates are weighed only for the robots
     that can need the shield (:func:`_may_act`), the others keep their command: the same
-    result."""
+    result. A team of mixed models (its :class:`~lrcam.shield.team.TeamTables`): each mover
+    on its pair's table, each robot's candidates at its own limits, and the largest pair's d in
+    the bound kept from stationary robots (conservative for the smaller pairs); open floor
+    only."""
+    open_floor_only(sim, has_obstacles(spec))
     nb = env.neighbours(sim, spec, state)
     stationary = env.stationary(state.status, spec)
     if holding is not None:
         stationary = stationary | (holding & env.in_arena(state.status, spec))
     still = nb.gather(stationary) & nb.mask  # [B, N, M]
-    v = jnp.where(nb.mask & ~still, hj.values(table, nb.x), INF)  # the movers'
-    _, v_min, x_j = most_critical(nb.x, v)
+    v = jnp.where(nb.mask & ~still, slot_values(table, nb.x, nb.robot), INF)  # the movers'
+    j, v_min, x_j = most_critical(nb.x, v)
+    kind_i, kind_j = critical_kinds(table, nb.robot, j)
+    scale = robot_scale(sim, v.shape[1])
     bound = static_bound(sim)
     scene = scene_margins(sim, spec, state.pose, candidates(sim, commands, command),
                           circling=not can_stop(commands))
     if nb.robot.shape[-1] == nb.robot.shape[-2]:  # every pair: every robot, as always
         x_s = _nearest_still(nb, still)
-        return _decide(sim, table, eps, commands, bound, v_min, x_j, nb.x, nb.dist, still,
+        worst = worst_values(sim, table, x_j, kind_i, kind_j, commands)
+        return _decide(sim, worst, eps, commands, bound, scale, v_min, nb.x, nb.dist, still,
                        x_s, command, active, scene)
     # A fleet: the robots that may need the shield, each against every stationary robot for
     # the tie-break (as with every pair), and against its slots for the rest.
     b, n = active.shape
     e, i = jnp.meshgrid(jnp.arange(b), jnp.arange(n), indexing="ij")
     seen = env.observe(sim, state)
-    rows = (v_min, x_j, nb.x, nb.dist, still, command, active, e, i, scene)
+    rows = (v_min, x_j, nb.x, nb.dist, still, command, active, e, i, scene, kind_i, kind_j,
+            jnp.broadcast_to(scale, (b, n, 2)))
 
     def decide(r: tuple[Array, ...]) -> tuple[Array, Array]:
-        vm, xj, x, dist, st, cmd, act, ee, ii, sc = r
+        vm, xj, x, dist, st, cmd, act, ee, ii, sc, ki, kj, scl = r
         x_s = _nearest_still_of(state.pose[ee, ii], seen[ee], stationary[ee], ii)
-        return _decide(sim, table, eps, commands, bound, vm, xj, x, dist, st, x_s, cmd, act,
+        worst = worst_values(sim, table, xj, ki, kj, commands)
+        return _decide(sim, worst, eps, commands, bound, scl, vm, x, dist, st, x_s, cmd, act,
                        sc)
 
     need = _may_act(sim, eps, bound, v_min, nb.dist, still, active) | (scene[..., -1] < 0)
@@ -90,32 +107,33 @@ def _may_act(sim: SimConfig, eps: Array | float, bound: float, v_min: Array, dis
     ``bound`` of it or of a wall from it (walls join stationary robots less than 2 ``bound``
     apart, so every point of one lies within ``bound`` of a robot of it)."""
     near = jnp.min(jnp.where(still, dist, INF), axis=-1) < (
-        2 * bound + sim.profile.v_max * sim.dt + 1e-3)
+        2 * bound + robots.largest(sim)[0] * sim.dt + 1e-3)
     return active & ((v_min <= eps) | near)
 
 
-def _decide(sim: SimConfig, table: hj.ValueTable, eps: Array | float, commands: Commands,
-            bound: float, v_min: Array, x_j: Array, x: Array, dist: Array, still: Array,
+def _decide(sim: SimConfig, worst: Array, eps: Array | float, commands: Commands,
+            bound: float, scale: Array, v_min: Array, x: Array, dist: Array, still: Array,
             x_s: Array, command: Array, active: Array, scene: Array) -> tuple[Array, Array]:
-    """The shield's choice for robots [..., ] from their most critical mover (its V and x_j),
-    their slots (x, dist, which are stationary), the nearest stationary x_s, the command and
-    the margins of the candidates and the command to the scene's obstacles ``scene``
-    [..., K + 1] (:func:`lrcam.shield.scene.scene_margins`)."""
+    """The shield's choice for robots [..., ] from their most critical mover (its V, and each
+    candidate's one-step worst case against it ``worst`` [..., K]), their limits ``scale``
+    (v_max, w_max) [..., 2] (or [2]), their slots (x, dist, which are stationary), the nearest
+    stationary x_s, the command and the margins of the candidates and the command to the
+    scene's obstacles ``scene`` [..., K + 1] (:func:`lrcam.shield.scene.scene_margins`)."""
     guard_m = v_min <= eps
-    worst = hj.command_worst_values(table, x_j, sim.profile, sim.dt, commands)  # [..., K]
     c = jnp.asarray(commands, jnp.float32)
-    scale = jnp.asarray([sim.profile.v_max, sim.profile.w_max], jnp.float32)
+    cand = c * scale[..., None, :]  # [..., K, 2] (or [K, 2]): each robot's own commands
     mover = jnp.where(jnp.isfinite(v_min)[..., None], worst - eps, INF)  # [..., K]
     # Where each candidate and ``command`` end the step [..., K + 1, 2], in the robot's frame;
     # their margin to the closest stationary neighbour, and to the walls between them.
-    ends = jnp.concatenate([jnp.broadcast_to(_end(sim, c[:, 0] * scale[0], c[:, 1] * scale[1]),
+    ends = jnp.concatenate([jnp.broadcast_to(_end(sim, cand[..., 0], cand[..., 1]),
                                              command.shape[:-1] + c.shape),
                             _end(sim, command[..., 0], command[..., 1])[..., None, :]], axis=-2)
     disc = jnp.hypot(x[..., None, :, 0] - ends[..., :, None, 0],
                      x[..., None, :, 1] - ends[..., :, None, 1])  # [..., K + 1, M]
     # A robot already within the bound of one (a neighbour that stopped beside it) may leave:
     # an end clears it when it gains half a step's travel on the distance now.
-    need = jnp.minimum(bound, dist + sim.profile.v_max * sim.dt / 2)[..., None, :]
+    own_v = scale[..., 0, None] if sim.mixed_models else sim.profile.v_max
+    need = jnp.minimum(bound, dist + own_v * sim.dt / 2)[..., None, :]
     margin = jnp.minimum(jnp.min(jnp.where(still[..., None, :], disc - need, INF), axis=-1),
                          jnp.minimum(_wall_margin(x, dist, still, bound, ends), scene))
     obstacle, guard_s = margin[..., :-1], margin[..., -1] < 0
@@ -132,7 +150,7 @@ def _decide(sim: SimConfig, table: hj.ValueTable, eps: Array | float, commands: 
     m = jnp.where(clear, mover, -INF)
     best = m >= jnp.max(m, axis=-1, keepdims=True) - 1e-6
     order = jnp.arange(len(commands)) + len(commands) * (stop & ~away)
-    detour = jnp.sum(jnp.abs(c * scale - command[..., None, :]) / scale, axis=-1) + (
+    detour = jnp.sum(jnp.abs(cand - command[..., None, :]) / scale[..., None, :], axis=-1) + (
         2.0 * stop + 2.0 * (stop & ~away))
     allowed = jnp.where(guard_m[..., None], best,
                         jnp.where(jnp.any(ok, axis=-1, keepdims=True), ok, clear))
