@@ -282,12 +282,12 @@ def test_scene_starts_are_checked_at_each_pairs_danger_radius(tmp_path):
 # ---- policies and the CLI --------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", ["hj-rule", "hj-mip"])
+@pytest.mark.parametrize("name", ["hj-mip"])
 def test_one_model_policies_refuse_a_mixed_team(name):
     with pytest.raises(ValueError, match=f"policy '{name}' runs one robot model, not the team "
                        "burger,waffle_pi: per-pair HJ tables for mixed teams are not wired into "
-                       "it yet .a team of mixed models runs none, hj-pairwise, orca, "
-                       "orca-full-speed, lrcam or lrcam-shield."):
+                       "it yet .a team of mixed models runs none, hj-pairwise, hj-rule, "
+                       "orca, orca-full-speed, lrcam or lrcam-shield."):
         make_policy(name, MIXED)
 
 

@@ -85,8 +85,8 @@ REGISTRY: dict[str, PolicyFactory] = {
 
 
 # The policies that run a team of mixed robot models (SimConfig.team); make_policy refuses the
-# others on one (the HJ layers and LR-CAM load one table, or a network, for one model).
-MIXED_MODELS: set[str] = {"none", "orca", "orca-full-speed", "hj-pairwise", "lrcam",
+# others on one (hj-mip weighs every pair on one table).
+MIXED_MODELS: set[str] = {"none", "orca", "orca-full-speed", "hj-pairwise", "hj-rule", "lrcam",
                           "lrcam-shield"}
 
 

@@ -25,6 +25,7 @@ from lrcam.policies.hj_common import HJParams, clear_of_obstacles
 from lrcam.policy_options import HJRuleOptions
 from lrcam.protocol import PolicyInput
 from lrcam.shield.frame import check_threshold, load_hj, most_critical, pair_states
+from lrcam.shield.team import TeamTables, load_team_tables, robot_scale
 
 
 def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
@@ -33,7 +34,11 @@ def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
     _, v_min, x_j = most_critical(x, v)
     overriding = (v_min <= params.eps) & (inp.state.status == TRAVELLING)
     p, default = inp.sim.profile, inp.default
-    turn = jnp.broadcast_to(jnp.array([p.v_max, -p.w_max], default.dtype), default.shape)
+    if isinstance(params.table, TeamTables):  # a team of mixed models: each at its own limits
+        right = robot_scale(inp.sim, default.shape[1]) * jnp.asarray([1.0, -1.0], default.dtype)
+        turn = jnp.broadcast_to(right, default.shape)
+    else:
+        turn = jnp.broadcast_to(jnp.array([p.v_max, -p.w_max], default.dtype), default.shape)
     command = jnp.where(overriding[..., None], turn, default)
     return (*clear_of_obstacles(inp.sim, inp.spec, inp.state, params.table, x_j, command,
                                 overriding), memory)
@@ -41,7 +46,7 @@ def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
 
 def make(sim: SimConfig, opts: HJRuleOptions) -> Policy:
     """``opts.tau``: the value at or below which the robot turns (:class:`HJRuleOptions`)."""
-    table, eps = load_hj(sim)
+    table, eps = load_team_tables(sim) if sim.mixed_models else load_hj(sim)
     tau = check_threshold("tau", opts.tau, eps, "a pair can enter the tube before the rule "
                           "turns")
     return Policy("hj-rule", act, HJParams(table, tau))
