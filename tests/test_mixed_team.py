@@ -282,13 +282,20 @@ def test_scene_starts_are_checked_at_each_pairs_danger_radius(tmp_path):
 # ---- policies and the CLI --------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", ["hj-mip"])
-def test_one_model_policies_refuse_a_mixed_team(name):
-    with pytest.raises(ValueError, match=f"policy '{name}' runs one robot model, not the team "
-                       "burger,waffle_pi: per-pair HJ tables for mixed teams are not wired into "
-                       "it yet .a team of mixed models runs none, hj-pairwise, hj-rule, "
-                       "orca, orca-full-speed, lrcam or lrcam-shield."):
-        make_policy(name, MIXED)
+def test_a_policy_registered_for_one_model_refuses_a_mixed_team():
+    from lrcam import policies
+
+    policies.register_policy("one-model", policies.REGISTRY["hj-pairwise"],
+                             policies.OPTIONS["hj-pairwise"])
+    try:
+        with pytest.raises(ValueError, match="policy 'one-model' runs one robot model, not the "
+                           "team burger,waffle_pi: per-pair HJ tables for mixed teams are not "
+                           "wired into it yet .a team of mixed models runs none, hj-pairwise, "
+                           "hj-mip, hj-rule, orca, orca-full-speed, lrcam or lrcam-shield."):
+            make_policy("one-model", MIXED)
+        make_policy("one-model", SimConfig())  # one model: as registered
+    finally:
+        del policies.REGISTRY["one-model"], policies.OPTIONS["one-model"]
 
 
 def test_orca_keeps_a_mixed_team_apart():
@@ -325,15 +332,15 @@ def test_orca_gives_each_agent_its_own_radius_and_speed():
         assert rvo.get_agent_max_speed(k) == pytest.approx(model.v_max)
 
 
-def test_cli_runs_a_mixed_team_with_orca_and_refuses_hj_mip(capsys):
+def test_cli_runs_a_mixed_team_with_orca_and_refuses_a_bad_profile(capsys):
     argv = ["evaluate", "--profile", "burger,waffle_pi", "--agents", "4", "--trials", "2",
             "--repeats", "1", "--quiet"]
     assert main(argv + ["--policy", "orca"]) == 0
     assert "orca" in capsys.readouterr().out
-    assert main(argv + ["--policy", "hj-mip"]) == 2
+    assert main(["evaluate", "--profile", "burger,segway", "--policy", "orca"]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1
-    assert "policy 'hj-mip' runs one robot model, not the team burger,waffle_pi" in err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert "unknown robot profile 'segway'" in err
 
 
 def test_cli_simulate_names_each_robots_model(tmp_path, capsys):

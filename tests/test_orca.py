@@ -22,8 +22,9 @@ SIM = SimConfig()
 KEY = jax.random.key(0)
 B_RANDOM, N_RANDOM = 64, 6
 
-register_policy("orca", make_orca, OrcaConfig)
-register_policy("orca-full-speed", make_orca_full_speed, OrcaFullSpeedConfig)
+register_policy("orca", make_orca, OrcaConfig, mixed_models=True)
+register_policy("orca-full-speed", make_orca_full_speed, OrcaFullSpeedConfig,
+                mixed_models=True)
 
 
 def run(name, spec, sim=SIM, record=False, **options):

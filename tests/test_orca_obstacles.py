@@ -27,7 +27,7 @@ KEY = jax.random.key(0)
 NO_FEATURES = (np.zeros((0, 4)), np.zeros((0, 3)))
 WAYPOINTS = 3  # every scene's paths padded to this many waypoints (so batches line up)
 
-register_policy("orca", make_orca, OrcaConfig)
+register_policy("orca", make_orca, OrcaConfig, mixed_models=True)
 
 
 def _wall(*points):

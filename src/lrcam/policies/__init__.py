@@ -85,9 +85,9 @@ REGISTRY: dict[str, PolicyFactory] = {
 
 
 # The policies that run a team of mixed robot models (SimConfig.team); make_policy refuses the
-# others on one (hj-mip weighs every pair on one table).
-MIXED_MODELS: set[str] = {"none", "orca", "orca-full-speed", "hj-pairwise", "hj-rule", "lrcam",
-                          "lrcam-shield"}
+# others on one (a user's policy that loads one table, registered without mixed_models).
+MIXED_MODELS: set[str] = {"none", "orca", "orca-full-speed", "hj-pairwise", "hj-rule", "hj-mip",
+                          "lrcam", "lrcam-shield"}
 
 
 def register_policy(name: str, factory: PolicyFactory, options: type = NoOptions,

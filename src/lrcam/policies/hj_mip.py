@@ -26,6 +26,7 @@ import numpy as np
 from jax import Array
 
 from lrcam import reachability as hj
+from lrcam import robots
 from lrcam.config import SimConfig
 from lrcam.env import TRAVELLING, EnvState
 from lrcam.policies import Policy
@@ -35,6 +36,7 @@ from lrcam.protocol import PolicyInput
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.shield.frame import pair_states
 from lrcam.shield.scene import has_obstacles
+from lrcam.shield.team import TeamTables, team_avoid_command
 
 NO_ASSIGNMENT = -1
 
@@ -169,6 +171,8 @@ def _turns_against(params: HJParams, sim: SimConfig, x: Array, target: Array) ->
     """The one-step-optimal avoidance turn of each robot i against robot ``target[b, i]``
     [B, N]: only the assigned pairs, not all N^2 (at N = 64 that is 64 times fewer)."""
     x_j = jnp.take_along_axis(x, target[..., None, None], axis=-2)[..., 0, :]
+    if isinstance(params.table, TeamTables):  # a team of mixed models: the pair's own table
+        return team_avoid_command(sim, params.table, x_j, target)[..., 1]
     return hj.avoid_turn(params.table, x_j, sim.profile, sim.dt)
 
 
@@ -205,7 +209,8 @@ class MipPolicy:
             target[e] = self._assign(v[e], conflict[e], nearest[e])
         assigned = target >= 0
         w = np.asarray(_turns_against(params, sim, x, jnp.asarray(np.maximum(target, 0))))
-        command[assigned, 0] = sim.profile.v_max
+        command[assigned, 0] = np.broadcast_to(robots.limits(sim, w.shape[1]).v_max,
+                                               w.shape)[assigned]
         command[assigned, 1] = w[assigned]
         return (*self._clear(params, inp, x, np.where(assigned, target, nearest), command,
                              overriding), memory)
