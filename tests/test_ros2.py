@@ -400,6 +400,11 @@ GROUPS = {"head+": [(-R, 0.0, 0.0), (R, 0.02, math.pi)],
           "circle+": CIRCLE, "circle-": CIRCLE}
 TRIAL_S = 11.0
 RECIPE_ROBOTS = [f"tb3_{i}" for i in range(4)]
+# A burger and a waffle_pi head on through an LR-CAM team node of their own (--profile
+# burger,waffle_pi, and a simulator of their own with each robot's limits), 40 m from the rest.
+MIXED = ["mixed0", "mixed1"]
+MIXED_POSES = "mixed0=-1.0,40.0,0.0;mixed1=1.0,40.02,3.14159"
+D_MIXED = 0.415  # the pair's d_ij: r_burger + r_waffle_pi + 0.09
 
 
 def _names(group):
@@ -430,14 +435,20 @@ def nodes(dds):
         "recipe_sim": dds.lrcam("recipe_sim", "ros2-sim", *recipe),
         "recipe_goals": dds.lrcam("recipe_goals", "ros2-goals", *recipe),
         "recipe_team": dds.lrcam("recipe_team", "ros2", *recipe),
+        "mixed_sim": dds.lrcam("mixed_sim", "ros2-sim", "--robots", ",".join(MIXED), "--poses",
+                               MIXED_POSES, "--profile", "burger,waffle_pi"),
+        "mixed_team": dds.lrcam("mixed_team", "ros2", "--robots", ",".join(MIXED), "--profile",
+                                "burger,waffle_pi", "--policy", "lrcam"),
     }
     _, team_cfg = params.resolve(params.TEAM, {}, recipe, "lrcam")
     for ns in names:
         dds.watch_odom(ns)
     for ns in RECIPE_ROBOTS:
         dds.watch_odom(ns, team_cfg["origins"][ns])
-    for ns in ON:
+    for ns in ON + MIXED:
         dds.watch_outputs(ns)
+    for ns in MIXED:
+        dds.watch_odom(ns)
     for ns in ("f0", "f1", "f2"):
         dds.watch_outputs(ns, stamped=True)
     return procs
@@ -466,10 +477,13 @@ def trials(dds, nodes):
     groups = {g: _names(g) for g in GROUPS}
     writers = [dds.writer(ns, "cmd_vel_default" if g.endswith("+") else "cmd_vel", msgs.Twist)
                for g, ns_list in groups.items() for ns in ns_list]
+    writers += [dds.writer(ns, "cmd_vel_default", msgs.Twist) for ns in MIXED]
     wait_for(lambda: all(dds.odom[ns] for ns in groups["circle-"]), 60, "simulated robots",
              nodes["sim"])
     wait_for(lambda: all(dds.cmd[ns] for ns in ON), 60, "the team node's first commands",
              nodes["team"])
+    wait_for(lambda: all(dds.cmd[ns] for ns in MIXED), 90, "the mixed team node's first "
+             "commands", nodes["mixed_team"])
     stop = threading.Event()
 
     def drive():
@@ -484,6 +498,7 @@ def trials(dds, nodes):
     time.sleep(TRIAL_S)
     t1 = time.time()
     result = {g: _closest(dds, ns, t0, t1) for g, ns in groups.items()}
+    result["mixed"] = _closest(dds, MIXED, t0, t1)
     print(f"(closest approach, least distance travelled) [m]: {result}")
     yield result
     stop.set()
@@ -494,6 +509,13 @@ def test_head_on_pair_collides_without_the_node_and_not_with_it(trials):
     assert trials["head-"][0] < D
     assert trials["head+"][0] >= D, trials
     assert trials["head+"][1] > 1.5  # it got somewhere: not safe by standing still
+
+
+def test_a_burger_and_a_waffle_pi_head_on_keep_their_pairs_distance(trials):
+    """A team node of mixed models (--profile burger,waffle_pi) keeps the pair's own d_ij,
+    0.415 m, and both get somewhere."""
+    assert trials["mixed"][0] >= D_MIXED, trials
+    assert trials["mixed"][1] > 1.5
 
 
 def test_four_crossing_a_circle_collide_without_the_node_and_not_with_it(trials):

@@ -134,3 +134,27 @@ def test_lrcam_keeps_a_mixed_team_apart(scene, n):
     assert (status == env.REACHED).mean() >= 0.95
     none, _ = run_policy(make_policy("none", sim), sim, spec, jax.random.key(12))
     assert (np.asarray(none.status) == COLLIDED).any()  # a real test
+
+
+@pytest.mark.parametrize("policy", ["lrcam", "hj-pairwise"])
+def test_the_control_step_keeps_a_mixed_head_on_pair_apart(policy):
+    """ControlStep on a burger and a waffle_pi driving at each other (their own speeds, each
+    pose integrated here): they never come within their d_ij = 0.415 m, and each command stays
+    within its robot's own limits."""
+    from lrcam.control import ControlStep
+
+    sim = SimConfig(team=(BURGER, WAFFLE))
+    step = ControlStep(sim, policy=policy, num_robots=2)
+    poses = np.array([[-1.5, 0.0, 0.0], [1.5, 0.03, math.pi]])
+    closest, overridden = np.inf, np.zeros(2, bool)
+    for _ in range(200):
+        default = np.array([[BURGER.v_max, 0.0], [WAFFLE.v_max, 0.0]])
+        cmd, over, _ = step(poses, default)
+        assert cmd[0, 0] <= BURGER.v_max + 1e-6 and abs(cmd[1, 1]) <= WAFFLE.w_max + 1e-6
+        overridden |= over
+        poses = np.asarray(unicycle_step(jnp.asarray(poses, jnp.float32),
+                                         jnp.asarray(cmd[:, 0], jnp.float32),
+                                         jnp.asarray(cmd[:, 1], jnp.float32), sim.dt), np.float64)
+        closest = min(closest, float(np.hypot(*(poses[0, :2] - poses[1, :2]))))
+    assert closest >= 0.415 and overridden[1]
+    assert poses[0, 0] > poses[1, 0] + 1.0  # past each other

@@ -30,6 +30,7 @@ from lrcam.checks import number_in
 from lrcam.config import MAX_DELAY_S, RobotProfile
 from lrcam.dynamics import unicycle_step
 from lrcam.latency import rate_limit
+from lrcam.robots import Limits
 
 # How far back the history reaches [s]: a pose older than this is predicted from its twist. The
 # ROS nodes stop a robot whose odometry is older than odom_timeout, itself at most 2 s.
@@ -95,7 +96,8 @@ class CommandHistory:
     """What a control step sent its robots and when, the last :data:`CAPACITY` commands within
     :data:`HISTORY_S`; all times on the caller's clock. Not thread-safe (one caller)."""
 
-    def __init__(self, profile: RobotProfile, num_robots: int, cmd_delay: float = 0.0) -> None:
+    def __init__(self, profile: RobotProfile | Limits, num_robots: int, cmd_delay: float = 0.0
+                 ) -> None:
         self.profile, self.n = profile, num_robots
         self.cmd_delay = number_in(cmd_delay, "cmd_delay", 0.0, MAX_DELAY_S)
         self.segments: list[_Segment] = []

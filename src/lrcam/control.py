@@ -40,7 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lrcam import env
+from lrcam import env, robots
 from lrcam import reachability as hj
 from lrcam.checks import positive_int
 from lrcam.compensation import CommandHistory, Plan, Stamps, idle_plan, predict
@@ -53,6 +53,7 @@ from lrcam.policies import make_policy
 from lrcam.protocol import PolicyInput
 from lrcam.scenarios.base import finish_spec
 from lrcam.shield.frame import pair_states
+from lrcam.shield.team import TeamTables, load_team_tables
 
 
 class ControlStep:
@@ -63,10 +64,13 @@ class ControlStep:
         positive_int(num_robots, "num_robots")
         self.sim = dataclasses.replace(sim, pos_noise=0.0, heading_noise=0.0)
         self.n = num_robots
-        self.history = CommandHistory(self.sim.profile, num_robots, cmd_delay)
+        self.limits = robots.limits(self.sim, num_robots)  # one model: its floats
+        self.history = CommandHistory(self.limits, num_robots, cmd_delay)
         opts = {k: v for k, v in options.items() if v is not None}
         self.policy = make_policy(policy, self.sim, **opts)
-        self.table = hj.load_table(self.sim.profile, self.sim.danger_radius, progress=False)
+        self.table: hj.ValueTable | TeamTables = (
+            load_team_tables(self.sim)[0] if self.sim.mixed_models
+            else hj.load_table(self.sim.profile, self.sim.danger_radius, progress=False))
         zeros = jnp.zeros((1, num_robots, 2), jnp.float32)
         start = jnp.zeros((1, num_robots, 3), jnp.float32)
         self.spec = finish_spec(self.sim, start, zeros, jnp.zeros((1, num_robots), jnp.int32),
@@ -174,7 +178,7 @@ class ControlStep:
         self.predicted = np.where(act[:, None], np.asarray(seen, np.float64), poses)
         cmd = np.array(cmd, np.float64)
         over = np.asarray(over, bool) & act
-        lim = self.sim.profile
+        lim = self.limits
         cmd[:, 0] = np.clip(cmd[:, 0], 0.0, lim.v_max)
         cmd[:, 1] = np.clip(cmd[:, 1], -lim.w_max, lim.w_max)
         cmd[~act] = 0.0

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import rospy
@@ -23,7 +24,8 @@ from lrcam.ros.robots import GoalFollower
 
 
 class GoalNode:
-    def __init__(self, cfg: dict[str, Any], v_max: float, w_max: float) -> None:
+    def __init__(self, cfg: dict[str, Any], v_max: Sequence[float], w_max: Sequence[float]
+                 ) -> None:
         self.follower = GoalFollower(cfg, v_max, w_max)
         self.robots = self.follower.robots
         self.lock = threading.Lock()  # orders the ticks' publishing before the shutdown's zeros
@@ -64,14 +66,14 @@ class GoalNode:
 
 
 def run(flags: dict[str, Any], ros_args: list[str], name: str = "lrcam_goals") -> int:
-    from lrcam.config import load_profile
+    from lrcam.ros.robots import team_limits
 
     rospy.init_node(name, argv=[name, *ros_args])
     exit_code = exit_code_on_shutdown()
     cfg = settings.finish_goals(settings.resolve(
         settings.GOALS, flags, lambda n: rospy.get_param("~" + n, settings.MISSING)))
-    profile = load_profile(cfg["profile"], cfg["v_max"], cfg["w_max"])
-    node = GoalNode(cfg, profile.v_max, profile.w_max)
+    v_max, w_max, _ = team_limits(cfg, len(cfg["robots"]))
+    node = GoalNode(cfg, v_max, w_max)
     rospy.on_shutdown(node.shutdown)
     rospy.loginfo(f"lrcam_goals: {', '.join(node.robots)} -> /<ns>/{cfg['cmd_topic']}")
     spin_at(cfg["rate"], node.tick)

@@ -217,7 +217,7 @@ def run(flags: dict[str, Any], ros_args: list[str], name: str = "lrcam") -> int:
     rospy.on_shutdown(node.shutdown)
     robots = ", ".join(team.robots)
     rospy.loginfo(f"lrcam: {cfg['policy']} for {robots} at {cfg['rate']:g} Hz "
-                  f"({team.sim.profile.name}, d = {team.sim.danger_radius:g} m; compiled in "
+                  f"({team.sim.team_names()}, d = {team.sim.danger_radius:g} m; compiled in "
                   f"{compile_s:.1f} s); /<ns>/{cfg['odom_topic']} + /<ns>/{cfg['default_topic']}"
                   f" -> /<ns>/{cfg['cmd_topic']}")
     node.start()

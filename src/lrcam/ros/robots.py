@@ -13,17 +13,40 @@ import numpy as np
 from lrcam.ros.kinematics import arc_step, compose, goal_command, relative, yaw_from_quaternion
 
 
+def per_robot(limit: float | Sequence[float], n: int) -> list[float]:
+    """One limit per robot: ``limit`` for each of ``n``, or the ``n`` given."""
+    values = [float(limit)] * n if isinstance(limit, int | float) else [float(x) for x in limit]
+    if len(values) != n:
+        raise ValueError(f"{len(values)} limits for {n} robots")
+    return values
+
+
+def team_limits(cfg: dict[str, Any], n: int) -> tuple[list[float], list[float], str]:
+    """(v_max, w_max) of each of ``n`` robots and the team's models for a log line, from a
+    node's ``profile`` setting (one profile, or a comma-separated team: robot i the (i mod k)-th)
+    and its ``v_max`` / ``w_max`` overrides."""
+    from lrcam.config import SimConfig, load_team
+    from lrcam.robots import robots as models
+
+    sim = SimConfig(team=load_team(cfg["profile"], cfg["v_max"], cfg["w_max"]))
+    team = models(sim, n)
+    return [p.v_max for p in team], [p.w_max for p in team], sim.team_names()
+
+
 class SimulatedRobots:
     """Unicycles driven by the latest command of each (it acts from when it arrives, clipped to
     the limits; non-finite commands are refused). Thread-safe. ``origins``: the pose of each
-    robot's odometry frame in the shared frame (odometry is reported in that frame)."""
+    robot's odometry frame in the shared frame (odometry is reported in that frame).
+    ``v_max`` / ``w_max``: one limit for every robot, or one each (a team of mixed models)."""
 
     def __init__(self, robots: Sequence[str], poses: dict[str, tuple[float, float, float]],
-                 v_max: float, w_max: float, now: float, cmd_timeout: float = 0.0,
+                 v_max: float | Sequence[float], w_max: float | Sequence[float], now: float,
+                 cmd_timeout: float = 0.0,
                  origins: dict[str, tuple[float, float, float]] | None = None) -> None:
         self.robots = list(robots)
         n = len(self.robots)
-        self.v_max, self.w_max, self.cmd_timeout = v_max, w_max, cmd_timeout
+        self.v_max, self.w_max = per_robot(v_max, n), per_robot(w_max, n)
+        self.cmd_timeout = cmd_timeout
         self.pose = np.array([poses.get(ns, (0.0, float(i), 0.0))
                               for i, ns in enumerate(self.robots)], np.float64)
         origins = origins or {}
@@ -45,8 +68,8 @@ class SimulatedRobots:
             return False
         with self.lock:
             self._advance(i, now)
-            self.cmd[i] = (min(max(v, -self.v_max), self.v_max),
-                           min(max(w, -self.w_max), self.w_max))
+            v_max, w_max = self.v_max[i], self.w_max[i]
+            self.cmd[i] = (min(max(v, -v_max), v_max), min(max(w, -w_max), w_max))
             self.cmd_time[i] = now
         return True
 
@@ -67,14 +90,15 @@ class GoalFollower:
     """Each robot drives to its goals in turn (:func:`lrcam.ros.kinematics.goal_command`); stale
     odometry (or none yet) gives zero. Thread-safe: ``set_pose`` from subscriber threads."""
 
-    def __init__(self, cfg: dict[str, Any], v_max: float, w_max: float) -> None:
+    def __init__(self, cfg: dict[str, Any], v_max: float | Sequence[float],
+                 w_max: float | Sequence[float]) -> None:
         self.cfg = cfg
         self.robots: list[str] = list(cfg["robots"])
         n = len(self.robots)
         self.goals = [cfg["goals"][ns] for ns in self.robots]
         self.next = [0] * n
         self.done = [False] * n
-        self.v_max, self.w_max = v_max, w_max
+        self.v_max, self.w_max = per_robot(v_max, n), per_robot(w_max, n)
         self.origins = [cfg["origins"].get(ns, (0.0, 0.0, 0.0)) for ns in self.robots]
         self.poses: list[tuple[float, float, float] | None] = [None] * n
         self.times = [0.0] * n
@@ -108,7 +132,7 @@ class GoalFollower:
         v = w = 0.0
         while not self.done[i]:
             goal = self.goals[i][self.next[i]]
-            v, w, reached = goal_command(pose, goal, self.v_max, self.w_max, cfg["gain"],
+            v, w, reached = goal_command(pose, goal, self.v_max[i], self.w_max[i], cfg["gain"],
                                          cfg["tolerance"])
             if not reached:
                 break

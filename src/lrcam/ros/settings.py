@@ -182,7 +182,8 @@ def _unless_unset(read: Callable[[Any], Any]) -> Callable[[Any], Any]:
 POLICY: list[Option] = _policy_settings()
 
 _PROFILE = [
-    Option("profile", "burger", read_text, "robot profile: burger, waffle_pi or a TOML file"),
+    Option("profile", "burger", read_text, "robot profile: burger, waffle_pi or a TOML file; "
+           "several, comma-separated, give robot i the (i mod k)-th (a team of mixed models)"),
     Option("v_max", None, optional_positive, "override the profile's forward speed [m/s]"),
     Option("w_max", None, optional_positive, "override the profile's largest turn rate [rad/s]"),
 ]

@@ -9,6 +9,7 @@ No collisions: robots pass through each other, so a test can measure how close t
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import rospy
@@ -22,7 +23,8 @@ from lrcam.ros.robots import SimulatedRobots
 
 
 class SimNode:
-    def __init__(self, cfg: dict[str, Any], v_max: float, w_max: float) -> None:
+    def __init__(self, cfg: dict[str, Any], v_max: Sequence[float], w_max: Sequence[float]
+                 ) -> None:
         self.robots: list[str] = list(cfg["robots"])
         self.cfg = cfg
         self.plant = SimulatedRobots(self.robots, cfg["poses"], v_max, w_max, rospy.get_time(),
@@ -54,14 +56,14 @@ class SimNode:
 
 
 def run(flags: dict[str, Any], ros_args: list[str], name: str = "lrcam_sim") -> int:
-    from lrcam.config import load_profile
+    from lrcam.ros.robots import team_limits
 
     rospy.init_node(name, argv=[name, *ros_args])
     exit_code = exit_code_on_shutdown()
     cfg = settings.finish_sim(settings.resolve(
         settings.SIM, flags, lambda n: rospy.get_param("~" + n, settings.MISSING)))
-    profile = load_profile(cfg["profile"], cfg["v_max"], cfg["w_max"])
-    node = SimNode(cfg, profile.v_max, profile.w_max)
-    rospy.loginfo(f"lrcam_sim: {len(node.robots)} robots ({profile.name}) at {cfg['rate']:g} Hz")
+    v_max, w_max, models = team_limits(cfg, len(cfg["robots"]))
+    node = SimNode(cfg, v_max, w_max)
+    rospy.loginfo(f"lrcam_sim: {len(node.robots)} robots ({models}) at {cfg['rate']:g} Hz")
     spin_at(cfg["rate"], node.tick)
     return exit_code()

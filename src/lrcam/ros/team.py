@@ -46,6 +46,7 @@ from lrcam.angles import wrap_angle
 from lrcam.compensation import Stamps
 from lrcam.config import SimConfig
 from lrcam.limits import MAX_COORDINATE_M
+from lrcam.robots import limits as robot_limits
 from lrcam.ros.kinematics import compose, yaw_from_quaternion
 
 # Where a robot with no odometry yet is placed: far from everything, 100 m apart.
@@ -68,6 +69,8 @@ class _Robot:
     default_fault: str | None = None
     inconsistent: str | None = None  # the last reading no robot could have produced: why
     settled_at: float = -math.inf  # readings must be consistent up to this stamp to clear it
+    v_max: float = math.inf  # its model's limits (a team of mixed models: each its own)
+    w_max: float = math.inf
 
 
 @dataclass(frozen=True)
@@ -146,7 +149,8 @@ class TeamFilter:
         # Delay compensation needs a control step that keeps a history (ControlStep's stamps and
         # record); a stand-in without one (a test double) is given the poses as measured.
         self.predicts = self.extrapolate and callable(getattr(self.control, "record", None))
-        self.state = [_Robot() for _ in self.robots]
+        self.state = [_Robot(v_max=sim.robot(i).v_max, w_max=sim.robot(i).w_max)
+                      for i in range(len(self.robots))]
         self.lock = threading.Lock()
         self.throttle = Throttle(warn_period)
         self.faulty: list[str | None] = [None] * self.n
@@ -239,13 +243,12 @@ class TeamFilter:
         dt = t - r.pose_time
         if dt < 0:
             return f"odometry stamp went back {-dt:.3f} s (out of order, or two sources)"
-        p = self.sim.profile
-        moved, reach = float(np.hypot(*(pose[:2] - r.pose[:2]))), p.v_max * dt + JUMP_SLACK_M
+        moved, reach = float(np.hypot(*(pose[:2] - r.pose[:2]))), r.v_max * dt + JUMP_SLACK_M
         turned = abs(wrap_angle(float(pose[2] - r.pose[2])))
         if moved > reach:
             return (f"odometry jumped {moved:.2f} m in {dt:.2f} s, more than the robot can move "
                     f"({reach:.2f} m; two sources, or a reset)")
-        if turned > p.w_max * dt + JUMP_SLACK_RAD:
+        if turned > r.w_max * dt + JUMP_SLACK_RAD:
             return (f"odometry turned {turned:.2f} rad in {dt:.2f} s, faster than the robot can "
                     "(two sources, or a reset)")
         return None
@@ -371,7 +374,7 @@ class TeamFilter:
         """Commands for every robot at time ``now``. Never raises: a policy failure gives every
         robot a zero command and an error message."""
         t0 = time.perf_counter()
-        lim = self.sim.profile
+        lim = robot_limits(self.sim, self.n)
         poses, default, active, known, passed, enabled, reasons, stamps = self._inputs(now)
         # lrcam's robots drive forwards only (the HJ game's model): reversing becomes a stop.
         default[:, 0] = np.clip(default[:, 0], 0.0, lim.v_max)
@@ -447,10 +450,10 @@ class TeamFilter:
 
 def build_team(cfg: dict[str, Any]) -> TeamFilter:
     """The team filter for resolved team-node settings (:data:`lrcam.ros.settings.TEAM`)."""
-    from lrcam.config import load_profile
+    from lrcam.config import load_team
     from lrcam.ros.settings import POLICY
 
-    sim = SimConfig(profile=load_profile(cfg["profile"], cfg["v_max"], cfg["w_max"]))
+    sim = SimConfig(team=load_team(cfg["profile"], cfg["v_max"], cfg["w_max"]))
     options = {o.name: cfg[o.name] for o in POLICY if cfg.get(o.name) is not None}
     team = TeamFilter(sim, cfg["robots"], cfg["policy"], odom_timeout=cfg["odom_timeout"],
                       default_timeout=cfg["default_timeout"], extrapolate=cfg["extrapolate"],

@@ -8,16 +8,14 @@ import time
 from functools import partial
 from typing import Any
 
-from lrcam.ros.robots import GoalFollower
+from lrcam.ros.robots import GoalFollower, team_limits
 from lrcam.ros2 import msgs
 from lrcam.ros2.wire import Wire, log, spin
 
 
 def run(cfg: dict[str, Any], name: str) -> int:
-    from lrcam.config import load_profile
-
-    profile = load_profile(cfg["profile"], cfg["v_max"], cfg["w_max"])
-    follower = GoalFollower(cfg, profile.v_max, profile.w_max)
+    v_max, w_max, _ = team_limits(cfg, len(cfg["robots"]))
+    follower = GoalFollower(cfg, v_max, w_max)
     robots = follower.robots
     wire = Wire(cfg["domain_id"])
     cmd_type = msgs.TwistStamped if cfg["cmd_stamped"] else msgs.Twist

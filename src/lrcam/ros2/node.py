@@ -213,7 +213,7 @@ def run(cfg: dict[str, Any], name: str) -> int:
     wire = Wire(cfg["domain_id"])
     node = TeamNode(wire, team, cfg, name)
     log("INFO", name, f"{cfg['policy']} for {', '.join(team.robots)} at {cfg['rate']:g} Hz "
-        f"({team.sim.profile.name}, d = {team.sim.danger_radius:g} m; compiled in "
+        f"({team.sim.team_names()}, d = {team.sim.danger_radius:g} m; compiled in "
         f"{compile_s:.1f} s); domain {cfg['domain_id']}, CYCLONEDDS_URI="
         f"{os.environ.get('CYCLONEDDS_URI', '(unset)')}; /<ns>/{cfg['odom_topic']} + "
         f"/<ns>/{cfg['default_topic']} -> /<ns>/{cfg['cmd_topic']}")

@@ -409,7 +409,7 @@ def run(cfg: dict[str, Any], name: str) -> int:
     if slow:
         log.warn(slow)
     log.info(f"{cfg['policy']} for {', '.join(team.robots)} at {cfg['rate']:g} Hz "
-             f"({team.sim.profile.name}, d = {team.sim.danger_radius:g} m; compiled in "
+             f"({team.sim.team_names()}, d = {team.sim.danger_radius:g} m; compiled in "
              f"{compile_s:.1f} s); rclpy, domain {cfg['domain_id']}, ROS 2 "
              f"{cfg.get('distro') or '(distribution unknown)'}: commands "
              f"{'TwistStamped' if cfg['cmd_stamped'] else 'Twist'}, defaults "

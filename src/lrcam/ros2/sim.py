@@ -9,7 +9,7 @@ from functools import partial
 from typing import Any
 
 from lrcam.ros.kinematics import quaternion_from_yaw
-from lrcam.ros.robots import SimulatedRobots
+from lrcam.ros.robots import SimulatedRobots, team_limits
 from lrcam.ros2 import msgs
 from lrcam.ros2.wire import Wire, log, spin
 
@@ -25,11 +25,9 @@ def _odometry(ns: str, pose: Any, cmd: Any, now: float) -> msgs.Odometry:
 
 
 def run(cfg: dict[str, Any], name: str) -> int:
-    from lrcam.config import load_profile
-
-    profile = load_profile(cfg["profile"], cfg["v_max"], cfg["w_max"])
     robots = list(cfg["robots"])
-    plant = SimulatedRobots(robots, cfg["poses"], profile.v_max, profile.w_max, time.time(),
+    v_max, w_max, models = team_limits(cfg, len(robots))
+    plant = SimulatedRobots(robots, cfg["poses"], v_max, w_max, time.time(),
                             cfg["cmd_timeout"], cfg["origins"])
     wire = Wire(cfg["domain_id"])
     cmd_type = msgs.TwistStamped if cfg["cmd_stamped"] else msgs.Twist
@@ -49,6 +47,6 @@ def run(cfg: dict[str, Any], name: str) -> int:
         for i, ns in enumerate(robots):
             writers[i].write(_odometry(ns, poses[i], cmds[i], now))
 
-    log("INFO", name, f"{len(robots)} robots ({profile.name}) at {cfg['rate']:g} Hz, domain "
+    log("INFO", name, f"{len(robots)} robots ({models}) at {cfg['rate']:g} Hz, domain "
         f"{cfg['domain_id']}")
     return spin(cfg["rate"], tick)
