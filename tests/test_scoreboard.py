@@ -184,9 +184,14 @@ def test_timing_rows_carry_their_delays_and_rate_limits_into_the_cells_simulator
 
 def test_robot_rows_run_a_waffle_pi_team_with_its_own_danger_radius():
     robots = {r.name: r for r in rows() if r.family == "robots"}
-    assert set(robots) == {"waffle_pi, random dense N=16", "waffle_pi, difficult N=6"}
+    assert set(robots) == {"waffle_pi, random dense N=16", "waffle_pi, difficult N=6",
+                           "burger,waffle_pi, random dense N=16", "burger,waffle_pi, difficult N=6"}
     sim = robots["waffle_pi, difficult N=6"].sim_config(SimConfig(obs_delay=0.1))
     assert (sim.profile.name, sim.danger_radius, sim.obs_steps) == ("waffle_pi", 0.53, 1)
+    assert not sim.mixed_models
+    mixed = robots["burger,waffle_pi, difficult N=6"].sim_config(SimConfig(obs_delay=0.1))
+    assert mixed.team_names() == "burger,waffle_pi" and mixed.obs_steps == 1
+    assert mixed.danger_radius == pytest.approx(0.53)  # the largest pair's; each its own d_ij
     slow = Row("x", "robots", "difficult", 6, sim=(("alpha_max", 3.2), ("profile", "waffle_pi")))
     assert (slow.sim_config(SimConfig()).profile.w_max, slow.sim_config(
         SimConfig()).profile.alpha_max) == (1.82, 3.2)

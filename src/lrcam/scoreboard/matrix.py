@@ -18,7 +18,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from lrcam.config import FROM_PROFILE, SimConfig, load_profile
+from lrcam.config import FROM_PROFILE, SimConfig, load_team
 
 # Policies the scoreboard runs by default, in its columns' order (any registered name may be
 # added with --policies).
@@ -38,8 +38,9 @@ class Row:
         max_episodes: (trials, repeats) at most, for rows too costly for the scoreboard's own
             (fleets); (0, 0): the scoreboard's. Its name says so.
         sim: overrides of the scoreboard's simulator settings, as (name, value) pairs
-            (hashable, sorted): ``profile`` (a built-in robot's name) replaces the robot and
-            with it the danger radius, fields of :data:`SIM_FIELDS` replace the SimConfig's,
+            (hashable, sorted): ``profile`` (a built-in robot's name, or several
+            comma-separated: a team of mixed models) replaces the robots and with them the
+            danger radii, fields of :data:`SIM_FIELDS` replace the SimConfig's,
             those of :data:`PROFILE_FIELDS` the robot profile's (:meth:`sim_config`); () keeps
             them.
     """
@@ -65,11 +66,13 @@ class Row:
         SimConfig's one-line ValueError."""
         own: dict[str, Any] = {k: v for k, v in self.sim if k in SIM_FIELDS}
         robot = dict(self.sim).get(ROBOT_FIELD)
-        if robot is not None:  # another robot: its danger radius too
-            own.update(profile=load_profile(robot), danger_radius=FROM_PROFILE, team=())
         motors = {k: v for k, v in self.sim if k in PROFILE_FIELDS}
-        if motors:
-            own["profile"] = dataclasses.replace(own.get("profile", base.profile), **motors)
+        if robot is not None or motors:  # other robots (their radii too), or their motors
+            team = load_team(robot) if robot is not None else (base.team or (base.profile,))
+            team = tuple(dataclasses.replace(m, **motors) for m in team)
+            own.update(profile=team[0], team=team)
+            if robot is not None:
+                own["danger_radius"] = FROM_PROFILE
         return dataclasses.replace(base, **own) if own else base
 
     def episodes(self, trials: int, repeats: int) -> tuple[int, int]:
@@ -125,8 +128,9 @@ def timing_rows() -> list[Row]:
     return out
 
 
-# Robot rows (issue 36): a team of another TurtleBot3 model on the timing family's scenes.
-ROBOTS = ("waffle_pi",)
+# Robot rows (issue 36): a team of another TurtleBot3 model, and one of burgers and waffle_pi in
+# turn, on the timing family's scenes.
+ROBOTS = ("waffle_pi", "burger,waffle_pi")
 
 
 def robot_rows() -> list[Row]:
