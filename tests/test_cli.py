@@ -46,9 +46,9 @@ def test_simulate_custom_scenario_reaches_goals(tmp_path, capsys):
          "--profile: unknown robot profile 'segway'"),
         (["evaluate", "--profile", "burger,waffle_pi", "--v-max", "0.2"],
          "v_max and w_max override one robot's limits, not those of the team"),
-        (["evaluate", "--profile", "burger,waffle_pi", "--policy", "hj-rule"],
-         "policy 'hj-rule' runs one robot model, not the team burger,waffle_pi: per-pair HJ "
-         "tables for mixed teams are not wired into it yet"),
+        (["scoreboard", "--profile", "burger,waffle_pi", "--out", "unused"],
+         "--profile burger,waffle_pi: the scoreboard runs one robot model (its rows may replace "
+         "it), not a team of mixed models"),
         (["simulate", "--frozen", "9"], "frozen robots must be in [0, 6], got 9"),
         (["bench", "sim", "--envs", "0"], "--envs: must be >= 1"),
         (["simulate", "--scenario", "crossing", "--agents", "3"],
