@@ -1,23 +1,25 @@
 """Test settings: JAX on the CPU with one XLA thread and the older CPU runtime (as the CLI
-uses), set before JAX loads, and no persistent JAX compilation cache (a
-``JAX_COMPILATION_CACHE_DIR`` set by the caller is used as it is).
+uses), set before JAX loads, XLA's optimizations on (as the CLI has them), and one persistent
+JAX compilation cache for the whole run.
 
-Why no cache: the suite used to share one for the whole run (workers and ``lrcam``
-subprocesses), and writing an executable to it (its serialization, ``put_executable_and_time``)
-segfaulted inside XLA in two of the three worker crashes seen in full runs (jax 0.10.2; the
-third crashed in a compile), about one full run in two and never a file run alone. Without a
-cache nothing is serialized; a program shared by several files or a CLI subprocess is compiled
-again in each process.
+The cache is a fresh temporary folder made by the process that starts the run (pytest's
+controller under xdist, whose workers and every ``lrcam`` subprocess inherit the variable) and
+removed when that process ends: a program compiled once (the same shapes in several files, a
+CLI run in a subprocess) is loaded, not compiled again, and no run sees an earlier run's cache.
+A ``JAX_COMPILATION_CACHE_DIR`` set by the caller is used as it is and kept.
 
-XLA's optimizations are off (``JAX_DISABLE_MOST_OPTIMIZATIONS``, inherited by every ``lrcam``
-subprocess too): the suite is compile-bound (backend compilation was 800 of its 1390 worker-seconds
-with them on), and most programs it compiles run a few steps. Tests marked ``optimized`` (the HJ
-solves and the long rollouts, which run longer than they compile) turn them back on, fixtures
-included. Measured on this 2-core machine, whole suite: 688 s with optimizations everywhere,
-544 s with none, 516 s with the marked tests on (docs/performance.md, "The test suite"). The CLI
-and the library keep XLA's optimizations; a caller's own setting of the variable is kept."""
+XLA's optimizations stay on. From 2026-12-24 the suite turned them off
+(``JAX_DISABLE_MOST_OPTIMIZATIONS``: 688 s to 516 s, the suite is compile-bound), and from then
+on about one full run in two lost a worker to a segfault inside XLA's compile of a large
+program (or its serialization into the cache), in a different test each time and never in a
+file run alone; with them on, as the CLI and every user run, no such crash was seen in the
+weeks before. Tests marked ``optimized`` (the HJ solves, the long rollouts) turn them on
+explicitly, so a caller who turns them off (``JAX_DISABLE_MOST_OPTIMIZATIONS=1``, for speed)
+still runs those as they are meant to run."""
 
 import os
+import shutil
+import tempfile
 
 import pytest
 
@@ -25,8 +27,19 @@ from lrcam import XLA_FLAGS  # imports nothing, so JAX is not loaded yet
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("XLA_FLAGS", XLA_FLAGS)
-os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+_CACHE: str | None = None
+if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+    _CACHE = tempfile.mkdtemp(prefix="lrcam-tests-jax-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+    # Most of the suite's programs compile in well under JAX's default threshold of 1 s.
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
 _RUN_SETTING = pytest.StashKey[bool]()
+
+
+def pytest_unconfigure(config):
+    """The process that made the run's compilation cache removes it."""
+    if _CACHE is not None:
+        shutil.rmtree(_CACHE, ignore_errors=True)
 
 
 # The files that keep a worker longest, longest first (seconds of one worker in a full run with
