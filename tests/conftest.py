@@ -1,6 +1,14 @@
 """Test settings: JAX on the CPU with one XLA thread and the older CPU runtime (as the CLI
-uses), set before JAX loads, XLA's optimizations on (as the CLI has them), and one persistent
-JAX compilation cache for the whole run.
+uses), set before JAX loads; XLA's optimizations off except for the tests marked ``optimized``;
+one persistent JAX compilation cache for the whole run; and a worker's compiled programs unloaded
+before they reach the kernel's cap on memory mappings.
+
+XLA's optimizations are off (``JAX_DISABLE_MOST_OPTIMIZATIONS``, inherited by every ``lrcam``
+subprocess too): the suite is compile-bound and most programs it compiles run a few steps.
+Tests marked ``optimized`` (the HJ solves and the long rollouts, which run longer than they
+compile) turn them back on, fixtures included. The CLI and the library keep XLA's
+optimizations; a caller's own setting of the variable is kept (docs/performance.md, "The test
+suite").
 
 The cache is a fresh temporary folder made by the process that starts the run (pytest's
 controller under xdist, whose workers and every ``lrcam`` subprocess inherit the variable) and
@@ -8,14 +16,11 @@ removed when that process ends: a program compiled once (the same shapes in seve
 CLI run in a subprocess) is loaded, not compiled again, and no run sees an earlier run's cache.
 A ``JAX_COMPILATION_CACHE_DIR`` set by the caller is used as it is and kept.
 
-XLA's optimizations stay on. From 2026-12-24 the suite turned them off
-(``JAX_DISABLE_MOST_OPTIMIZATIONS``: 688 s to 516 s, the suite is compile-bound), and from then
-on about one full run in two lost a worker to a segfault inside XLA's compile of a large
-program (or its serialization into the cache), in a different test each time and never in a
-file run alone; with them on, as the CLI and every user run, no such crash was seen in the
-weeks before. Tests marked ``optimized`` (the HJ solves, the long rollouts) turn them on
-explicitly, so a caller who turns them off (``JAX_DISABLE_MOST_OPTIMIZATIONS=1``, for speed)
-still runs those as they are meant to run."""
+A worker compiles thousands of programs, each holding about a dozen memory mappings while it
+stays loaded; once they hold half the kernel's cap (``vm.max_map_count``), the teardown of the
+test that got there unloads them (:mod:`lrcam.programs`). Past the cap XLA's next compile
+segfaults, which is what crashed a worker late in about one full run in two from 2026-12-24 on
+(blamed first on the optimizations and the cache; measured 2026-12-25)."""
 
 import os
 import shutil
@@ -24,9 +29,11 @@ import tempfile
 import pytest
 
 from lrcam import XLA_FLAGS  # imports nothing, so JAX is not loaded yet
+from lrcam.programs import release_if_crowded  # nor does this
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("XLA_FLAGS", XLA_FLAGS)
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 _CACHE: str | None = None
 if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
     _CACHE = tempfile.mkdtemp(prefix="lrcam-tests-jax-")
@@ -68,6 +75,10 @@ def pytest_runtest_setup(item):
 
 @pytest.hookimpl(wrapper=True, trylast=True)
 def pytest_runtest_teardown(item, nextitem):
+    """Puts back the run's optimization setting; and, once a worker's compiled programs hold
+    half the kernel's cap on memory mappings, unloads them (lrcam.programs: past the cap
+    XLA's next compile segfaults, which is what crashed a worker in about one full run in
+    two before 2026-12-25)."""
     try:
         return (yield)
     finally:
@@ -75,6 +86,7 @@ def pytest_runtest_teardown(item, nextitem):
             import jax
 
             jax.config.update("jax_disable_most_optimizations", item.stash[_RUN_SETTING])
+        release_if_crowded()
 
 
 def pytest_collection_modifyitems(config, items):

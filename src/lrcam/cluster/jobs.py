@@ -12,6 +12,8 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from lrcam.programs import release_if_crowded
+
 
 @dataclass(frozen=True)
 class Job:
@@ -35,10 +37,20 @@ class Done:
 JobMap = Callable[[Callable[..., Any], Sequence[Job]], Iterator[Done]]
 
 
+def released(fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args)``, then :func:`lrcam.programs.release_if_crowded`: a process that runs
+    many cells (each compiling its own programs) stays within the kernel's cap on memory
+    mappings. Every JobMap runs its jobs through this."""
+    try:
+        return fn(*args)
+    finally:
+        release_if_crowded()
+
+
 def serial(fn: Callable[..., Any], jobs: Sequence[Job]) -> Iterator[Done]:
     """Every job in this process, in order; an exception ends the run (nothing is caught)."""
     for i, job in enumerate(jobs):
-        yield Done(i, fn(*job.args))
+        yield Done(i, released(fn, *job.args))
 
 
 def one_line(err: BaseException) -> str:

@@ -10,7 +10,7 @@ from collections.abc import Callable, Iterator, Sequence
 from types import ModuleType
 from typing import Any
 
-from lrcam.cluster.jobs import Done, Job, JobMap, one_line
+from lrcam.cluster.jobs import Done, Job, JobMap, one_line, released
 
 
 def ray_map(ray: ModuleType) -> JobMap:
@@ -20,9 +20,9 @@ def ray_map(ray: ModuleType) -> JobMap:
     def run(fn: Callable[..., Any], jobs: Sequence[Job]) -> Iterator[Done]:
         if not jobs:
             return
-        task = ray.remote(num_cpus=1, max_retries=0)(fn)
+        task = ray.remote(num_cpus=1, max_retries=0)(released)
         slots = max(int(ray.cluster_resources().get("CPU", 1)), 1)
-        index = {task.remote(*job.args): i for i, job in enumerate(jobs)}
+        index = {task.remote(fn, *job.args): i for i, job in enumerate(jobs)}
         pending = list(index)
         try:
             while pending:
