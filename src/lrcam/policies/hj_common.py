@@ -14,9 +14,9 @@ from lrcam.config import SimConfig
 from lrcam.env import TRAVELLING, EnvState
 from lrcam.policy_options import HJOptions
 from lrcam.scenarios.base import EpisodeSpec
-from lrcam.shield.frame import check_threshold, load_hj
+from lrcam.shield.frame import check_threshold, load_tables
 from lrcam.shield.scene import has_obstacles, keep_clear
-from lrcam.shield.team import TeamTables, load_team_tables, open_floor_only
+from lrcam.shield.team import TeamTables, open_floor_only
 
 # What an HJ baseline may drive to keep clear of the scene's obstacles: its avoidance turns.
 AVOID_COMMANDS = tuple((1.0, w) for w in hj.TURN_LEVELS)
@@ -25,8 +25,8 @@ AVOID_COMMANDS = tuple((1.0, w) for w in hj.TURN_LEVELS)
 def filter_margin(sim: SimConfig, opts: HJOptions) -> tuple[hj.ValueTable | TeamTables, float]:
     """(table, eps) of hj-pairwise and hj-mip: ``opts.eps``, default the table's one-step
     margin for the control period, and never below it. A team of mixed models: its pair
-    tables and their largest margin (:func:`lrcam.shield.team.load_team_tables`)."""
-    table, eps0 = load_team_tables(sim) if sim.mixed_models else load_hj(sim)
+    tables and their largest margin (:func:`lrcam.shield.frame.load_tables`)."""
+    table, eps0 = load_tables(sim)
     if opts.eps is None:
         return table, eps0
     return table, check_threshold("eps", opts.eps, eps0, "a pair can enter the tube before "

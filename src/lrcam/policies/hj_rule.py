@@ -24,8 +24,8 @@ from lrcam.policies import Policy
 from lrcam.policies.hj_common import HJParams, clear_of_obstacles
 from lrcam.policy_options import HJRuleOptions
 from lrcam.protocol import PolicyInput
-from lrcam.shield.frame import check_threshold, load_hj, most_critical, pair_states
-from lrcam.shield.team import TeamTables, load_team_tables, robot_scale
+from lrcam.shield.frame import check_threshold, load_tables, most_critical, pair_states
+from lrcam.shield.team import TeamTables, robot_scale
 
 
 def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
@@ -46,7 +46,7 @@ def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
 
 def make(sim: SimConfig, opts: HJRuleOptions) -> Policy:
     """``opts.tau``: the value at or below which the robot turns (:class:`HJRuleOptions`)."""
-    table, eps = load_team_tables(sim) if sim.mixed_models else load_hj(sim)
+    table, eps = load_tables(sim)
     tau = check_threshold("tau", opts.tau, eps, "a pair can enter the tube before the rule "
                           "turns")
     return Policy("hj-rule", act, HJParams(table, tau))

@@ -35,7 +35,7 @@ from lrcam.protocol import PolicyInput
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.shield import guard
 from lrcam.shield.config import ShieldConfig
-from lrcam.shield.frame import check_threshold, load_hj, pair_states
+from lrcam.shield.frame import check_threshold, load_tables, pair_states
 from lrcam.shield.gate import GateParams, circling, gate_params, gate_value
 from lrcam.shield.standoff import (
     DEFAULT_HOLD_S,
@@ -48,7 +48,7 @@ from lrcam.shield.standoff import (
     standoff_params,
     within_gate,
 )
-from lrcam.shield.team import TeamTables, load_team_tables
+from lrcam.shield.team import TeamTables
 
 
 class AgentParams(NamedTuple):
@@ -125,7 +125,7 @@ def from_network(agent: Agent, net_params: Params, sim: SimConfig, opts: LrcamOp
     ``lrcam-shield`` behind the shield, else ``lrcam``."""
     shield = opts.shield_config()
     assert opts.circle_turns is not None
-    table, eps = load_team_tables(sim) if sim.mixed_models else load_hj(sim)
+    table, eps = load_tables(sim)
     check_threshold("gate", opts.gate, eps, "the network acts only where the shield already "
                     "must, or, without the shield, too late")
     check_threshold("horizon", agent.obs.horizon, eps, "the network sees a neighbour only "

@@ -24,7 +24,7 @@ from lrcam.config import SimConfig
 from lrcam.env import EnvState
 from lrcam.robots import one_model
 from lrcam.scenarios.base import EpisodeSpec
-from lrcam.shield.team import TeamTables, slot_values
+from lrcam.shield.team import TeamTables, load_team_tables, slot_values
 
 INF = jnp.float32(jnp.inf)
 
@@ -35,6 +35,13 @@ def load_hj(sim: SimConfig) -> tuple[hj.ValueTable, float]:
     one_model(sim, "an HJ safety layer")
     table = hj.load_table(sim.profile, sim.danger_radius)
     return table, hj.filter_eps(table, sim.profile, sim.dt)
+
+
+def load_tables(sim: SimConfig) -> tuple[hj.ValueTable | TeamTables, float]:
+    """What a deployed HJ layer decides on: :func:`load_hj` for a team of one model, the pair
+    tables and their largest margin for a team of mixed models
+    (:func:`lrcam.shield.team.load_team_tables`)."""
+    return load_team_tables(sim) if sim.mixed_models else load_hj(sim)
 
 
 class Pairs(NamedTuple):
