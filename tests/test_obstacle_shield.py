@@ -10,8 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lrcam import evaluation, obstacles, policies
-from lrcam.config import SimConfig
+from lrcam import evaluation, obstacles, policies, robots, scenarios
+from lrcam.config import PROFILES, SimConfig
 from lrcam.controllers import controller_id
 from lrcam.dynamics import unicycle_step
 from lrcam.metrics import summarise
@@ -23,7 +23,7 @@ from lrcam.shield import scene
 SIM = SimConfig()
 
 
-def _straight_through(features, num_envs: int, n: int, side: float, seed: int):
+def _straight_through(features, num_envs: int, n: int, side: float, seed: int, sim=SIM):
     """Rooms of the indoor families' kind (``features(rng)``: one episode's walls), starts and
     goals drawn as theirs are, and every robot driving straight at its goal, walls or not (a
     path robot: nothing is planned)."""
@@ -31,12 +31,12 @@ def _straight_through(features, num_envs: int, n: int, side: float, seed: int):
     obs = obstacles.stack([features(rng) for _ in range(num_envs)])
     box = jnp.broadcast_to(jnp.asarray([-side, -side / 2, side, side / 2], jnp.float32),
                            (num_envs, n, 4))
-    start, goal, ok = indoor._draw(jax.random.key(seed), obs, box, box, SIM.danger_radius,
-                                   indoor.place_clearance(SIM), 1.5,
+    start, goal, ok = indoor._draw(jax.random.key(seed), obs, box, box, sim.danger_radius,
+                                   indoor.place_clearance(sim), 1.5,
                                    jnp.zeros((num_envs, n), bool))
     assert bool(jnp.all(ok))
     path = jnp.full((num_envs, n), controller_id("path"), jnp.int32)
-    return finish_spec(SIM, start, goal, path, jnp.zeros((num_envs, n), bool), True,
+    return finish_spec(sim, start, goal, path, jnp.zeros((num_envs, n), bool), True,
                        time_limit=40.0, obstacles=obs)
 
 
@@ -72,6 +72,36 @@ def test_no_layer_lets_a_robot_reach_an_obstacle(rooms, policy):
         s = summarise(spec, state)
         assert s.obstacle_collision_rate == 0.0
         assert s.min_clearance_m >= SIM.obstacle_radius
+
+
+MIXED = SimConfig(team=(PROFILES["burger"], PROFILES["waffle_pi"]))
+
+
+@pytest.mark.parametrize("policy", ["lrcam", "hj-pairwise"])
+def test_a_mixed_team_never_reaches_an_obstacle_each_robot_at_its_own_radius(policy):
+    """A team of burgers and waffle_pi (obstacle radii 0.15 and 0.265 m) in the same random
+    rooms: each robot on its model's obstacle table (lrcam's stop rule) or circle at its own
+    turning radius (hj-pairwise's circle test); none reaches an obstacle, as the simulator
+    counts it, robot by robot at its own radius, where without a layer many do."""
+    specs = []
+    for k, (name, extra) in enumerate((("clutter", {}), ("doorway", {"door": 1.2}))):
+        cfg = scenarios.make_config(name, num_agents=6, **extra)
+        spec = scenarios.sample(jax.random.key(k), cfg, MIXED, 8)  # then straight at the goal:
+        specs.append(spec._replace(controller=jnp.full_like(spec.controller,
+                                                            controller_id("goal"))))
+    radius = np.asarray(robots.obstacle_radii(MIXED, 6))
+    for spec in specs:
+        none, _ = evaluation.run_policy(policies.make_policy("none", MIXED), MIXED, spec,
+                                        jax.random.key(0))
+        assert summarise(spec, none).obstacle_collision_rate > 0.1
+        state, traj = evaluation.run_policy(policies.make_policy(policy, MIXED), MIXED, spec,
+                                            jax.random.key(0), record=True)
+        assert summarise(spec, state).obstacle_collision_rate == 0.0
+        pose = jnp.moveaxis(traj.pose, 0, 1)  # [B, T + 1, N, 3]
+        b, t, n = pose.shape[:3]
+        gap = np.asarray(obstacles.clearance(spec.obstacles, pose[..., :2].reshape(b, t * n, 2)))
+        gap = gap.reshape(b, t, n)
+        assert (gap >= radius - 1e-4).all(), float((gap - radius).min())
 
 
 def test_the_circle_test_is_kept_by_the_full_turn():

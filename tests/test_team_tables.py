@@ -2,8 +2,8 @@
 own pair table's, a pair whose other robot is faster is read on that robot's table (the slower
 one as its pursuer), the pursuer's helping command against a hand-stepped computation; on many
 random crossings of a burger and a waffle_pi hj-pairwise never lets the pair collide, and
-LR-CAM keeps mixed circles and dense squares apart; a scene with obstacles is refused in one
-line."""
+LR-CAM keeps mixed circles and dense squares apart; against a scene's obstacles each robot is
+weighed as a team of its own model would be."""
 
 import math
 
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from helpers import make_spec
-from lrcam import env, episodes, obstacles, scenarios
+from lrcam import env, episodes, obstacles, robots, scenarios
 from lrcam import reachability as hj
 from lrcam.config import PROFILES, SimConfig
 from lrcam.dynamics import relative_state, reversed_relative_state, unicycle_step
@@ -87,14 +87,43 @@ def test_a_burger_and_a_waffle_pi_crossing_at_any_angle_never_collide():
     assert overriding[:, conflict, 1].any(axis=0).all() and overriding[..., 0].any()
 
 
-def test_a_mixed_team_in_a_scene_with_obstacles_is_refused_in_one_line():
-    sim = SimConfig(team=(BURGER, WAFFLE))
-    pillar = obstacles.stack([(np.zeros((0, 4)), np.asarray([[0.0, 3.0, 0.3]]))])
-    spec = make_spec(sim, [[-2, 0, 0], [2, 0, math.pi]], [[2, 0], [-2, 0]])._replace(
-        obstacles=pillar)
-    with pytest.raises(ValueError, match="burger,waffle_pi of mixed robot models runs on open "
-                       "floor only: this scene has obstacles"):
-        run_policy(make_policy("hj-pairwise", sim), sim, spec, jax.random.key(1))
+@pytest.mark.parametrize("circling", [False, True])
+def test_each_robot_weighs_the_obstacles_as_a_team_of_its_own_model_would(circling):
+    """The obstacle layer on a burger/waffle_pi team: each robot's candidates, and their
+    margins to walls and a pillar, are those a team of its model alone gets (its own speeds,
+    obstacle radius 0.15 or 0.265 m, obstacle table or turning circle); a waffle_pi's differ
+    from a burger's at the same pose."""
+    from lrcam.shield import scene
+
+    mixed = SimConfig(team=(BURGER, WAFFLE), pos_noise=0.0, heading_noise=0.0)
+    alone = {m.name: SimConfig(profile=m, pos_noise=0.0, heading_noise=0.0)
+             for m in (BURGER, WAFFLE)}
+    walls = np.asarray([[-3.0, -1.2, 3.0, -1.2], [-3.0, 1.2, 3.0, 1.2], [1.5, -1.2, 1.5, 0.2]])
+    room = obstacles.stack([(walls, np.asarray([[-0.8, 0.4, 0.25]]))])
+    rng = np.random.default_rng(7)
+    n = 8
+    pose = np.column_stack([rng.uniform(-2.8, 2.8, n), rng.uniform(-0.9, 0.9, n),
+                            rng.uniform(-math.pi, math.pi, n)])
+    spec = make_spec(mixed, pose, pose[:, :2])._replace(obstacles=room)
+    rule = ((1.0, 0.0), (1.0, 1.0), (1.0, -1.0), (0.0, 0.5)) if not circling else (
+        (1.0, 0.0), (1.0, 1.0), (1.0, -1.0))
+    command = jnp.asarray(rng.uniform([0, -1], [0.2, 1], (1, n, 2)), jnp.float32)
+    p = jnp.asarray(pose[None], jnp.float32)
+
+    def margins(sim):
+        cand = scene.candidates(sim, rule, command)
+        return np.asarray(cand), np.asarray(scene.scene_margins(sim, spec, p, cand, circling))
+
+    got_c, got = margins(mixed)
+    own = {name: margins(sim) for name, sim in alone.items()}
+    for i in range(n):
+        name = mixed.robot(i).name
+        assert alone[name].obstacle_radius == pytest.approx(
+            float(np.asarray(robots.obstacle_radii(mixed, n))[i]))
+        np.testing.assert_allclose(got_c[0, i], own[name][0][0, i], rtol=1e-6)
+        np.testing.assert_allclose(got[0, i], own[name][1][0, i], rtol=1e-5, atol=1e-5)
+    waffles = [i for i in range(n) if mixed.robot(i) == WAFFLE]
+    assert np.abs(got[0, waffles] - own["burger"][1][0, waffles]).max() > 0.05
 
 
 def test_the_pursuers_helping_command_is_the_best_worst_case_stepped_by_hand():

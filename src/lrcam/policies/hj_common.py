@@ -16,7 +16,7 @@ from lrcam.policy_options import HJOptions
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.shield.frame import check_threshold, load_tables
 from lrcam.shield.scene import has_obstacles, keep_clear
-from lrcam.shield.team import TeamTables, open_floor_only
+from lrcam.shield.team import TeamTables, pair_kinds, worst_values
 
 # What an HJ baseline may drive to keep clear of the scene's obstacles: its avoidance turns.
 AVOID_COMMANDS = tuple((1.0, w) for w in hj.TURN_LEVELS)
@@ -50,14 +50,15 @@ def avoid_command(sim: SimConfig, table: hj.ValueTable, x_j: Array) -> Array:
 
 
 def clear_of_obstacles(sim: SimConfig, spec: EpisodeSpec, state: EnvState,
-                       table: hj.ValueTable | TeamTables, x_j: Array, command: Array,
-                       overriding: Array) -> tuple[Array, Array]:
+                       table: hj.ValueTable | TeamTables, x_j: Array, robot_j: Array,
+                       command: Array, overriding: Array) -> tuple[Array, Array]:
     """``(command, overriding)`` kept clear of the scene's obstacles: where a travelling
     robot's command is not, the clear avoidance turn with the best one-step worst case against
-    the robot at x_j [B, N, 3] (:func:`lrcam.shield.scene.keep_clear`); open floor: as given."""
+    the robot ``robot_j`` [B, N] at x_j [B, N, 3] (on their pair's table in a team of mixed
+    models; :func:`lrcam.shield.scene.keep_clear`); open floor: as given."""
     if not has_obstacles(spec):
         return command, overriding
-    open_floor_only(sim, True)
-    score = hj.command_worst_values(table, x_j, sim.profile, sim.dt, AVOID_COMMANDS)
+    kind_i, kind_j = pair_kinds(table, robot_j)
+    score = worst_values(sim, table, x_j, kind_i, kind_j, AVOID_COMMANDS)
     return keep_clear(sim, spec, state.pose, command, overriding,
                       state.status == TRAVELLING, score, AVOID_COMMANDS)

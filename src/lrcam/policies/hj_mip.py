@@ -180,7 +180,7 @@ def _turns_against(params: HJParams, sim: SimConfig, x: Array, target: Array) ->
 def _keep_clear(params: HJParams, sim: SimConfig, spec: EpisodeSpec, state: EnvState, x: Array,
                 target: Array, command: Array, overriding: Array) -> tuple[Array, Array]:
     x_j = jnp.take_along_axis(x, target[..., None, None], axis=-2)[..., 0, :]
-    return clear_of_obstacles(sim, spec, state, params.table, x_j, command, overriding)
+    return clear_of_obstacles(sim, spec, state, params.table, x_j, target, command, overriding)
 
 
 class MipPolicy:

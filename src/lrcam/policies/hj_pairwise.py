@@ -30,14 +30,14 @@ def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
     x, v, nb = pair_states(inp.sim, inp.spec, inp.state, params.table)
     j, v_min, x_j = most_critical(x, v)
     overriding = (v_min <= params.eps) & (inp.state.status == TRAVELLING)
+    robot_j = jnp.take_along_axis(nb.robot, j[..., None], axis=-1)[..., 0]
     if isinstance(params.table, TeamTables):  # a team of mixed models: each pair its table
-        robot_j = jnp.take_along_axis(nb.robot, j[..., None], axis=-1)[..., 0]
         safe = team_avoid_command(inp.sim, params.table, x_j, robot_j)
     else:
         safe = avoid_command(inp.sim, params.table, x_j)
     command = jnp.where(overriding[..., None], safe, inp.default)
-    return (*clear_of_obstacles(inp.sim, inp.spec, inp.state, params.table, x_j, command,
-                                overriding), memory)
+    return (*clear_of_obstacles(inp.sim, inp.spec, inp.state, params.table, x_j, robot_j,
+                                command, overriding), memory)
 
 
 def make(sim: SimConfig, opts: HJOptions) -> Policy:

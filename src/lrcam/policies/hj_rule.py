@@ -30,8 +30,8 @@ from lrcam.shield.team import TeamTables, robot_scale
 
 def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
         ) -> tuple[Array, Array, Any]:
-    x, v, _ = pair_states(inp.sim, inp.spec, inp.state, params.table)
-    _, v_min, x_j = most_critical(x, v)
+    x, v, nb = pair_states(inp.sim, inp.spec, inp.state, params.table)
+    j, v_min, x_j = most_critical(x, v)
     overriding = (v_min <= params.eps) & (inp.state.status == TRAVELLING)
     p, default = inp.sim.profile, inp.default
     if isinstance(params.table, TeamTables):  # a team of mixed models: each at its own limits
@@ -40,8 +40,9 @@ def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
     else:
         turn = jnp.broadcast_to(jnp.array([p.v_max, -p.w_max], default.dtype), default.shape)
     command = jnp.where(overriding[..., None], turn, default)
-    return (*clear_of_obstacles(inp.sim, inp.spec, inp.state, params.table, x_j, command,
-                                overriding), memory)
+    return (*clear_of_obstacles(inp.sim, inp.spec, inp.state, params.table, x_j,
+                                jnp.take_along_axis(nb.robot, j[..., None], axis=-1)[..., 0],
+                                command, overriding), memory)
 
 
 def make(sim: SimConfig, opts: HJRuleOptions) -> Policy:

@@ -10,8 +10,8 @@ from lrcam.config import SimConfig
 from lrcam.env import EnvState
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.shield.frame import most_critical, pair_states
-from lrcam.shield.scene import has_obstacles, keep_clear
-from lrcam.shield.team import Tables, critical_kinds, open_floor_only, robot_scale, worst_values
+from lrcam.shield.scene import keep_clear
+from lrcam.shield.team import Tables, critical_kinds, robot_scale, worst_values
 
 # A rule's commands, as fractions (of v_max, of w_max), in tie-break order.
 Commands = tuple[tuple[float, float], ...]
@@ -26,7 +26,6 @@ def shield_air3d(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: Tabl
     ``command`` unchanged; then, in a scene with obstacles, kept clear of them
     (:func:`lrcam.shield.scene.keep_clear`). A team of mixed models: each pair on its table,
     each robot at its own limits (:mod:`lrcam.shield.team`)."""
-    open_floor_only(sim, has_obstacles(spec))
     x, v, nb = pair_states(sim, spec, state, table)
     j, v_min, x_j = most_critical(x, v)
     guard = (v_min <= eps) & active

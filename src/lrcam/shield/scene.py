@@ -34,12 +34,14 @@ Open floor (no features) skips all of it when the program is traced.
 from __future__ import annotations
 
 import functools
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
-from lrcam import obstacles
+from lrcam import obstacles, robots
 from lrcam import reachability as hj
 from lrcam.angles import wrap_angle
 from lrcam.config import SimConfig
@@ -70,6 +72,38 @@ def obstacle_table(sim: SimConfig) -> hj.ObstacleTable:
     return _table(p.v_max, p.w_max, sim.obstacle_radius)
 
 
+class _Robots(NamedTuple):
+    """What the obstacle layer reads of each robot: the floats of a team of one model, or
+    columns [1, N, 1] (broadcast against [B, N, K]) of a team of mixed models, whose robot i
+    has model ``models[kind[i]]`` and that model's own obstacle radius and obstacle table."""
+
+    scale: Array  # (v_max, w_max): [2], or [N, 1, 2]
+    rho: Any  # turning radius v_max / w_max [m]
+    radius: Any  # obstacle radius [m]
+    kind: Array | None  # model index [1, N, 1] (None: one model)
+    tables: tuple[hj.ObstacleTable, ...]
+
+
+def _robots(sim: SimConfig, n: int) -> _Robots:
+    """:class:`_Robots` of robot slots 0 .. n-1."""
+    if not sim.mixed_models:
+        p = sim.profile
+        return _Robots(jnp.asarray([p.v_max, p.w_max], jnp.float32), p.turning_radius_m,
+                       sim.obstacle_radius, None, (obstacle_table(sim),))
+    models = tuple(dict.fromkeys(sim.team))
+    team = robots.robots(sim, n)
+    kind = np.asarray([models.index(p) for p in team], np.int32)
+
+    def column(values: list[float]) -> Array:
+        return jnp.asarray(values, jnp.float32).reshape(1, n, 1)
+
+    scale = jnp.asarray([[p.v_max, p.w_max] for p in team], jnp.float32)[:, None, :]
+    tables = tuple(_table(m.v_max, m.w_max, robots.own_obstacle_radius(m)) for m in models)
+    return _Robots(scale, column([p.turning_radius_m for p in team]),
+                   column([robots.own_obstacle_radius(p) for p in team]),
+                   jnp.asarray(kind).reshape(1, n, 1), tables)
+
+
 def has_obstacles(spec: EpisodeSpec) -> bool:
     """Whether the batch holds any obstacle feature (a static shape: decided when traced)."""
     return spec.obstacles.num_features > 0
@@ -77,7 +111,13 @@ def has_obstacles(spec: EpisodeSpec) -> bool:
 
 def feature_reach(sim: SimConfig) -> float:
     """How far from a robot a feature can still decide a candidate [m]: a candidate ends
-    within v_max dt of it, V_o >= s - d/2 - rho, and the circle test looks 2 rho + d/2 out."""
+    within v_max dt of it, V_o >= s - d/2 - rho, and the circle test looks 2 rho + d/2 out (a
+    team of mixed models: the largest of each)."""
+    if sim.mixed_models:  # the largest of the team's models
+        team = sim.team
+        return (max(robots.own_obstacle_radius(p) for p in team)
+                + max(2 * p.turning_radius_m for p in team) + max(p.v_max for p in team) * sim.dt
+                + OBSTACLE_EPS + CIRCLE_EPS)
     p = sim.profile
     return (sim.obstacle_radius + 2 * p.turning_radius_m + p.v_max * sim.dt + OBSTACLE_EPS
             + CIRCLE_EPS)
@@ -112,29 +152,38 @@ def scene_margins(sim: SimConfig, spec: EpisodeSpec, pose: Array, command: Array
 
 def _margins(sim: SimConfig, caps: Array, ends: Array, stopped: Array, circling: bool) -> Array:
     """:func:`scene_margins` against the capsules ``caps`` [B, N, F, 5] of each robot, for the
-    step ends ``ends`` [B, N, K, 3] (``stopped`` [B, N, K]: candidates of zero speed)."""
+    step ends ``ends`` [B, N, K, 3] (``stopped`` [B, N, K]: candidates of zero speed). A team of
+    mixed models: each robot at its own turning radius and obstacle radius, on its model's
+    obstacle table."""
+    r = _robots(sim, ends.shape[1])
     if circling:
-        rho = sim.profile.turning_radius_m
+        rho = r.rho if r.kind is None else r.rho[..., None]
         side = jnp.stack([-jnp.sin(ends[..., 2]), jnp.cos(ends[..., 2])], axis=-1) * rho
         centres = jnp.stack([ends[..., :2] + side, ends[..., :2] - side], axis=-2)  # [B,N,K,2,2]
         gap, _ = obstacles.capsule_points(caps[:, :, None, None], centres)  # [B, N, K, 2, F]
         free = jnp.max(jnp.min(gap, axis=-1), axis=-1)
-        return free - rho - sim.obstacle_radius - CIRCLE_EPS
+        return free - r.rho - r.radius - CIRCLE_EPS
     dist, near = obstacles.capsule_points(caps[:, :, None], ends[..., :2])  # [B, N, K, F]
     to = near - ends[..., None, :2]
     phi = wrap_angle(ends[..., None, 2] - jnp.arctan2(to[..., 1], to[..., 0]))
-    value = hj.obstacle_value(obstacle_table(sim), dist, phi)
-    value = jnp.where(stopped[..., None], dist - sim.obstacle_radius, value)
+    value = hj.obstacle_value(r.tables[0], dist, phi)
+    radius = r.radius
+    if r.kind is not None:  # a team of mixed models: each robot on its model's own table
+        for k, table in enumerate(r.tables[1:], start=1):
+            value = jnp.where((r.kind == k)[..., None], hj.obstacle_value(table, dist, phi),
+                              value)
+        radius = r.radius[..., None]
+    value = jnp.where(stopped[..., None], dist - radius, value)
     return jnp.min(value, axis=-1) - OBSTACLE_EPS
 
 
 def candidates(sim: SimConfig, commands: tuple[tuple[float, float], ...], command: Array
                ) -> Array:
-    """A rule's ``commands`` (fractions of v_max, w_max) and ``command`` [B, N, 2] as absolute
-    commands [B, N, K + 1, 2], the given command last."""
-    c = jnp.asarray(commands, jnp.float32) * jnp.asarray(
-        [sim.profile.v_max, sim.profile.w_max], jnp.float32)
-    rule = jnp.broadcast_to(c, command.shape[:-1] + c.shape)
+    """A rule's ``commands`` (fractions of v_max, w_max; each robot's own in a team of mixed
+    models) and ``command`` [B, N, 2] as absolute commands [B, N, K + 1, 2], the given command
+    last."""
+    c = jnp.asarray(commands, jnp.float32) * _robots(sim, command.shape[1]).scale
+    rule = jnp.broadcast_to(c, command.shape[:-1] + c.shape[-2:])
     return jnp.concatenate([rule, command[..., None, :]], axis=-2)
 
 

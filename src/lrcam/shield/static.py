@@ -24,11 +24,10 @@ from lrcam.env import EnvState
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.shield.air3d import Commands
 from lrcam.shield.frame import INF, most_critical
-from lrcam.shield.scene import can_stop, candidates, has_obstacles, scene_margins
+from lrcam.shield.scene import can_stop, candidates, scene_margins
 from lrcam.shield.team import (
     Tables,
     critical_kinds,
-    open_floor_only,
     robot_scale,
     slot_values,
     worst_values,
@@ -60,7 +59,6 @@ def shield_static(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: Tab
     on its pair's table, each robot's candidates at its own limits, and the largest pair's d in
     the bound kept from stationary robots (conservative for the smaller pairs); open floor
     only."""
-    open_floor_only(sim, has_obstacles(spec))
     nb = env.neighbours(sim, spec, state)
     stationary = env.stationary(state.status, spec)
     if holding is not None:

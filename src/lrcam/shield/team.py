@@ -124,12 +124,17 @@ def slot_values(table: Tables, x: Array, robot: Array, reverse: bool = False) ->
 def critical_kinds(table: Tables, robot: Array, j: Array) -> tuple[Array, Array]:
     """(robot i's model, its slot ``j``'s robot's model), int32 [B, N] each, of the slots
     ``robot`` [B, N, M]; zeros for a team of one model."""
+    return pair_kinds(table, jnp.take_along_axis(robot, j[..., None], axis=-1)[..., 0])
+
+
+def pair_kinds(table: Tables, robot_j: Array) -> tuple[Array, Array]:
+    """(robot i's model, robot ``robot_j[b, i]``'s model), int32 [B, N] each; zeros for a
+    team of one model."""
     if not isinstance(table, TeamTables):
-        zero = jnp.zeros(j.shape, jnp.int32)
+        zero = jnp.zeros(robot_j.shape, jnp.int32)
         return zero, zero
-    kind = jnp.asarray(table.kind_of(robot.shape[1]))
-    robot_j = jnp.take_along_axis(robot, j[..., None], axis=-1)[..., 0]
-    return jnp.broadcast_to(kind[None, :], j.shape), kind[robot_j]
+    kind = jnp.asarray(table.kind_of(robot_j.shape[1]))
+    return jnp.broadcast_to(kind[None, :], robot_j.shape), kind[robot_j]
 
 
 def worst_values(sim: SimConfig, table: Tables, x_j: Array, kind_i: Array, kind_j: Array,
@@ -162,15 +167,6 @@ def robot_scale(sim: SimConfig, n: int) -> Array:
     if not sim.mixed_models:
         return jnp.asarray([lim.v_max, lim.w_max], jnp.float32)
     return jnp.stack([jnp.asarray(lim.v_max), jnp.asarray(lim.w_max)], axis=-1)
-
-
-def open_floor_only(sim: SimConfig, has_obstacles: bool) -> None:
-    """Refuse a team of mixed models in a scene with obstacles (each model would need its
-    own obstacle table; only burger's is wired in), in one line."""
-    if sim.mixed_models and has_obstacles:
-        raise ValueError(f"the team {sim.team_names()} of mixed robot models runs on open "
-                         "floor only: this scene has obstacles, and the obstacle tables of the "
-                         "models other than burger are not wired in yet")
 
 
 def team_avoid_command(sim: SimConfig, tt: TeamTables, x_j: Array, robot_j: Array) -> Array:
