@@ -124,7 +124,8 @@ def add_profile_args(p: argparse.ArgumentParser, timing: bool = True) -> None:
     g = p.add_argument_group("robot profile")
     g.add_argument("--profile", default="burger", help="built-in name (burger, waffle_pi) or a "
                    "TOML file with v_max, w_max, radius (default: burger); A,B,... a team of "
-                   "mixed models, robot i the (i mod k)-th (orca and none run it)")
+                   "mixed models, robot i the (i mod k)-th (every policy runs it; training and "
+                   "--failures take one model)")
     g.add_argument("--v-max", type=positive_float, help="override the forward speed [m/s]")
     g.add_argument("--w-max", type=positive_float, help="override the largest turn rate [rad/s]")
     g.add_argument("--accel-max", type=positive_float_or_inf,

@@ -94,8 +94,9 @@ def cmd_scoreboard(args: argparse.Namespace) -> int:
     sim = sim_config(args)
     if sim.mixed_models:
         raise CliError(f"--profile {args.profile}: the scoreboard runs one robot model (its rows "
-                       "may replace it), not a team of mixed models; run that team with "
-                       "lrcam evaluate --policy orca")
+                       "may replace it), not a team of mixed models; its rows named "
+                       "'burger,waffle_pi' run such a team (--rows burger,waffle_pi), and "
+                       "lrcam evaluate --profile A,B runs any team with every policy")
     with cluster_jobs(args) as map_jobs:
         complete = run_scoreboard(out, matrix, policies, settings, sim,
                                   progress=not args.quiet, policy_options=options,

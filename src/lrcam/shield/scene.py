@@ -28,6 +28,10 @@ overridden by a clear candidate of the layer's rule (where none is, the least ba
   one wall it is the V_o test where the robot approaches the wall (both say
   s - d/2 >= rho (1 - |sin phi|)), and stricter where it heads away.
 
+A team of mixed robot models: each robot at its own speeds, turning radius and obstacle radius
+(:func:`lrcam.robots.own_obstacle_radius`), on its own model's obstacle table, exactly as a team
+of its model alone would be weighed.
+
 Open floor (no features) skips all of it when the program is traced.
 """
 
