@@ -51,6 +51,7 @@ from lrcam.angles import wrap_angle
 from lrcam.config import SimConfig
 from lrcam.dynamics import unicycle_step
 from lrcam.scenarios.base import EpisodeSpec
+from lrcam.shield.team import robot_scale
 
 # The margin on V_o [m]: the table's interpolation error (under 1 mm at the shipped grid) and
 # float32 rounding of poses metres from the origin, with room to spare.
@@ -92,20 +93,18 @@ def _robots(sim: SimConfig, n: int) -> _Robots:
     """:class:`_Robots` of robot slots 0 .. n-1."""
     if not sim.mixed_models:
         p = sim.profile
-        return _Robots(jnp.asarray([p.v_max, p.w_max], jnp.float32), p.turning_radius_m,
-                       sim.obstacle_radius, None, (obstacle_table(sim),))
+        return _Robots(robot_scale(sim, n), p.turning_radius_m, sim.obstacle_radius, None,
+                       (obstacle_table(sim),))
     models = tuple(dict.fromkeys(sim.team))
-    team = robots.robots(sim, n)
-    kind = np.asarray([models.index(p) for p in team], np.int32)
+    kind = np.asarray([models.index(p) for p in robots.robots(sim, n)], np.int32)
+    lim = robots.limits(sim, n)
 
-    def column(values: list[float]) -> Array:
+    def column(values: np.ndarray) -> Array:
         return jnp.asarray(values, jnp.float32).reshape(1, n, 1)
 
-    scale = jnp.asarray([[p.v_max, p.w_max] for p in team], jnp.float32)[:, None, :]
     tables = tuple(_table(m.v_max, m.w_max, robots.own_obstacle_radius(m)) for m in models)
-    return _Robots(scale, column([p.turning_radius_m for p in team]),
-                   column([robots.own_obstacle_radius(p) for p in team]),
-                   jnp.asarray(kind).reshape(1, n, 1), tables)
+    return _Robots(robot_scale(sim, n)[:, None, :], column(lim.v_max / lim.w_max),
+                   column(lim.obstacle_radius), jnp.asarray(kind).reshape(1, n, 1), tables)
 
 
 def has_obstacles(spec: EpisodeSpec) -> bool:
