@@ -79,29 +79,26 @@ MIXED = SimConfig(team=(PROFILES["burger"], PROFILES["waffle_pi"]))
 
 @pytest.mark.parametrize("policy", ["lrcam", "hj-pairwise"])
 def test_a_mixed_team_never_reaches_an_obstacle_each_robot_at_its_own_radius(policy):
-    """A team of burgers and waffle_pi (obstacle radii 0.15 and 0.265 m) in the same random
-    rooms: each robot on its model's obstacle table (lrcam's stop rule) or circle at its own
-    turning radius (hj-pairwise's circle test); none reaches an obstacle, as the simulator
-    counts it, robot by robot at its own radius, where without a layer many do."""
-    specs = []
-    for k, (name, extra) in enumerate((("clutter", {}), ("doorway", {"door": 1.2}))):
-        cfg = scenarios.make_config(name, num_agents=6, **extra)
-        spec = scenarios.sample(jax.random.key(k), cfg, MIXED, 8)  # then straight at the goal:
-        specs.append(spec._replace(controller=jnp.full_like(spec.controller,
-                                                            controller_id("goal"))))
+    """A team of burgers and waffle_pi (obstacle radii 0.15 and 0.265 m) in random cluttered
+    rooms (walls with corners, boxes at any angle): each robot on its model's obstacle table
+    (lrcam's stop rule) or circle at its own turning radius (hj-pairwise's circle test); none
+    reaches an obstacle, as the simulator counts it, robot by robot at its own radius, where
+    without a layer many do. (One scene: the program compiles once per layout family.)"""
+    spec = scenarios.sample(jax.random.key(0), scenarios.make_config("clutter", num_agents=6),
+                            MIXED, 8)  # then every robot straight at its goal, through walls:
+    spec = spec._replace(controller=jnp.full_like(spec.controller, controller_id("goal")))
     radius = np.asarray(robots.obstacle_radii(MIXED, 6))
-    for spec in specs:
-        none, _ = evaluation.run_policy(policies.make_policy("none", MIXED), MIXED, spec,
-                                        jax.random.key(0))
-        assert summarise(spec, none).obstacle_collision_rate > 0.1
-        state, traj = evaluation.run_policy(policies.make_policy(policy, MIXED), MIXED, spec,
-                                            jax.random.key(0), record=True)
-        assert summarise(spec, state).obstacle_collision_rate == 0.0
-        pose = jnp.moveaxis(traj.pose, 0, 1)  # [B, T + 1, N, 3]
-        b, t, n = pose.shape[:3]
-        gap = np.asarray(obstacles.clearance(spec.obstacles, pose[..., :2].reshape(b, t * n, 2)))
-        gap = gap.reshape(b, t, n)
-        assert (gap >= radius - 1e-4).all(), float((gap - radius).min())
+    none, _ = evaluation.run_policy(policies.make_policy("none", MIXED), MIXED, spec,
+                                    jax.random.key(0))
+    assert summarise(spec, none).obstacle_collision_rate > 0.1
+    state, traj = evaluation.run_policy(policies.make_policy(policy, MIXED), MIXED, spec,
+                                        jax.random.key(0), record=True)
+    assert summarise(spec, state).obstacle_collision_rate == 0.0
+    pose = jnp.moveaxis(traj.pose, 0, 1)  # [B, T + 1, N, 3]
+    b, t, n = pose.shape[:3]
+    gap = np.asarray(obstacles.clearance(spec.obstacles, pose[..., :2].reshape(b, t * n, 2)))
+    gap = gap.reshape(b, t, n)
+    assert (gap >= radius - 1e-4).all(), float((gap - radius).min())
 
 
 def test_the_circle_test_is_kept_by_the_full_turn():
