@@ -22,7 +22,7 @@ from lrcam.policies.hj_common import HJParams, avoid_command, clear_of_obstacles
 from lrcam.policy_options import HJOptions
 from lrcam.protocol import PolicyInput
 from lrcam.shield.frame import most_critical, pair_states
-from lrcam.shield.team import TeamTables, team_avoid_command
+from lrcam.shield.team import TeamTables, slot_robot, team_avoid_command
 
 
 def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
@@ -30,7 +30,7 @@ def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
     x, v, nb = pair_states(inp.sim, inp.spec, inp.state, params.table)
     j, v_min, x_j = most_critical(x, v)
     overriding = (v_min <= params.eps) & (inp.state.status == TRAVELLING)
-    robot_j = jnp.take_along_axis(nb.robot, j[..., None], axis=-1)[..., 0]
+    robot_j = slot_robot(nb.robot, j)
     if isinstance(params.table, TeamTables):  # a team of mixed models: each pair its table
         safe = team_avoid_command(inp.sim, params.table, x_j, robot_j)
     else:

@@ -25,7 +25,7 @@ from lrcam.policies.hj_common import HJParams, clear_of_obstacles
 from lrcam.policy_options import HJRuleOptions
 from lrcam.protocol import PolicyInput
 from lrcam.shield.frame import check_threshold, load_tables, most_critical, pair_states
-from lrcam.shield.team import TeamTables, robot_scale
+from lrcam.shield.team import robot_scale, slot_robot
 
 
 def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
@@ -33,16 +33,12 @@ def act(params: HJParams, inp: PolicyInput, memory: Any, key: Array
     x, v, nb = pair_states(inp.sim, inp.spec, inp.state, params.table)
     j, v_min, x_j = most_critical(x, v)
     overriding = (v_min <= params.eps) & (inp.state.status == TRAVELLING)
-    p, default = inp.sim.profile, inp.default
-    if isinstance(params.table, TeamTables):  # a team of mixed models: each at its own limits
-        right = robot_scale(inp.sim, default.shape[1]) * jnp.asarray([1.0, -1.0], default.dtype)
-        turn = jnp.broadcast_to(right, default.shape)
-    else:
-        turn = jnp.broadcast_to(jnp.array([p.v_max, -p.w_max], default.dtype), default.shape)
-    command = jnp.where(overriding[..., None], turn, default)
+    default = inp.default
+    # A full right turn at each robot's own limits (a team of mixed models: robot by robot).
+    right = robot_scale(inp.sim, default.shape[1]) * jnp.asarray([1.0, -1.0], default.dtype)
+    command = jnp.where(overriding[..., None], jnp.broadcast_to(right, default.shape), default)
     return (*clear_of_obstacles(inp.sim, inp.spec, inp.state, params.table, x_j,
-                                jnp.take_along_axis(nb.robot, j[..., None], axis=-1)[..., 0],
-                                command, overriding), memory)
+                                slot_robot(nb.robot, j), command, overriding), memory)
 
 
 def make(sim: SimConfig, opts: HJRuleOptions) -> Policy:

@@ -57,8 +57,8 @@ def shield_static(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: Tab
     that can need the shield (:func:`_may_act`), the others keep their command: the same
     result. A team of mixed models (its :class:`~lrcam.shield.team.TeamTables`): each mover
     on its pair's table, each robot's candidates at its own limits, and the largest pair's d in
-    the bound kept from stationary robots (conservative for the smaller pairs); open floor
-    only."""
+    the bound kept from stationary robots (conservative for the smaller pairs), and against the
+    scene's obstacles each robot as a team of its own model (:mod:`lrcam.shield.scene`)."""
     nb = env.neighbours(sim, spec, state)
     stationary = env.stationary(state.status, spec)
     if holding is not None:

@@ -121,10 +121,16 @@ def slot_values(table: Tables, x: Array, robot: Array, reverse: bool = False) ->
     return hj.values(table, x)
 
 
+def slot_robot(robot: Array, j: Array) -> Array:
+    """The robot [B, N] that each robot's slot ``j`` [B, N] holds, of the slots ``robot``
+    [B, N, M] (:attr:`lrcam.env.Neighbours.robot`)."""
+    return jnp.take_along_axis(robot, j[..., None], axis=-1)[..., 0]
+
+
 def critical_kinds(table: Tables, robot: Array, j: Array) -> tuple[Array, Array]:
     """(robot i's model, its slot ``j``'s robot's model), int32 [B, N] each, of the slots
     ``robot`` [B, N, M]; zeros for a team of one model."""
-    return pair_kinds(table, jnp.take_along_axis(robot, j[..., None], axis=-1)[..., 0])
+    return pair_kinds(table, slot_robot(robot, j))
 
 
 def pair_kinds(table: Tables, robot_j: Array) -> tuple[Array, Array]:
