@@ -23,13 +23,16 @@ from lrcam.shield import scene
 SIM = SimConfig()
 
 
-def _straight_through(features, num_envs: int, n: int, side: float, seed: int, sim=SIM):
+def _straight_through(features, num_envs: int, n: int, side: float, seed: int, sim=SIM,
+                      height: float | None = None):
     """Rooms of the indoor families' kind (``features(rng)``: one episode's walls), starts and
-    goals drawn as theirs are, and every robot driving straight at its goal, walls or not (a
-    path robot: nothing is planned)."""
+    goals drawn as theirs are in [-side, side] x [-height / 2, height / 2] (height: side), and
+    every robot driving straight at its goal, walls or not (a path robot: nothing is
+    planned)."""
     rng = np.random.default_rng(seed)
     obs = obstacles.stack([features(rng) for _ in range(num_envs)])
-    box = jnp.broadcast_to(jnp.asarray([-side, -side / 2, side, side / 2], jnp.float32),
+    h = side if height is None else height
+    box = jnp.broadcast_to(jnp.asarray([-side, -h / 2, side, h / 2], jnp.float32),
                            (num_envs, n, 4))
     start, goal, ok = indoor._draw(jax.random.key(seed), obs, box, box, sim.danger_radius,
                                    indoor.place_clearance(sim), 1.5,
@@ -43,6 +46,14 @@ def _straight_through(features, num_envs: int, n: int, side: float, seed: int, s
 def _clutter(rng):
     parts = [indoor.box_walls(-3, -1.5, 3, 1.5)] + [
         indoor.rectangle(*rng.uniform([-2.5, -1.2], [2.5, 1.2]), *rng.uniform(0.3, 0.9, 2),
+                         rng.uniform(0, np.pi)) for _ in range(6)]
+    return np.concatenate(parts), np.zeros((0, 3))
+
+
+def _square_clutter(rng):
+    """The clutter family's room: a 6 m square with 6 rectangles of 0.3 to 1 m at any angle."""
+    parts = [indoor.box_walls(-3, -3, 3, 3)] + [
+        indoor.rectangle(*rng.uniform(-3, 3, 2), *rng.uniform(0.3, 1.0, 2),
                          rng.uniform(0, np.pi)) for _ in range(6)]
     return np.concatenate(parts), np.zeros((0, 3))
 
@@ -83,10 +94,8 @@ def test_a_mixed_team_never_reaches_an_obstacle_each_robot_at_its_own_radius(pol
     rooms (walls with corners, boxes at any angle): each robot on its model's obstacle table
     (lrcam's stop rule) or circle at its own turning radius (hj-pairwise's circle test); none
     reaches an obstacle, as the simulator counts it, robot by robot at its own radius, where
-    without a layer many do. (One scene: the program compiles once per layout family.)"""
-    spec = scenarios.sample(jax.random.key(0), scenarios.make_config("clutter", num_agents=6),
-                            MIXED, 8)  # then every robot straight at its goal, through walls:
-    spec = spec._replace(controller=jnp.full_like(spec.controller, controller_id("goal")))
+    without a layer many do."""
+    spec = _straight_through(_square_clutter, 8, 6, 2.7, 0, sim=MIXED, height=5.4)
     radius = np.asarray(robots.obstacle_radii(MIXED, 6))
     none, _ = evaluation.run_policy(policies.make_policy("none", MIXED), MIXED, spec,
                                     jax.random.key(0))
