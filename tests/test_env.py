@@ -10,7 +10,7 @@ import pytest
 
 from helpers import make_spec
 from lrcam import env, episodes, protocol, scenarios
-from lrcam.config import SimConfig
+from lrcam.config import PROFILES, SimConfig
 from lrcam.env import ABSENT, COLLIDED, FROZEN, REACHED, SURVIVED, TIMEOUT, TRAVELLING
 from lrcam.metrics import summarise
 from lrcam.scenarios.base import pad_spec
@@ -183,8 +183,12 @@ def test_a_batch_equals_its_episodes_run_alone():
         assert np.allclose(np.asarray(alone.pose[0]), np.asarray(together.pose[k]), atol=1e-5)
 
 
-def test_single_robot_goal_reaching_gets_to_random_goals_within_the_limit():
-    # Goals anywhere, including right beside or behind the robot (inside its turning circle).
+@pytest.mark.parametrize("team", [("burger",), ("waffle_pi",), ("waffle_pi", "burger")])
+def test_single_robot_goal_reaching_gets_to_random_goals_within_the_limit(team):
+    # Goals anywhere, including right beside or behind the robot (inside its turning circle:
+    # a waffle_pi's, 0.143 m, can hold a goal beyond the 0.1 m tolerance all round, and it
+    # then slows onto the arc through the goal instead of circling it for ever).
+    sim = SimConfig(team=tuple(PROFILES[name] for name in team))
     rng = np.random.default_rng(3)
     b = 400
     start = np.column_stack([np.zeros(b), np.zeros(b), rng.uniform(-np.pi, np.pi, b)])
@@ -195,14 +199,14 @@ def test_single_robot_goal_reaching_gets_to_random_goals_within_the_limit():
     from lrcam.scenarios.base import finish_spec
 
     spec = finish_spec(
-        SIM,
+        sim,
         jnp.asarray(start[:, None], jnp.float32),
         jnp.asarray(goal[:, None], jnp.float32),
         jnp.full((b, 1), controller_id("goal")),
         jnp.zeros((b, 1), bool),
         True,
     )
-    state, _ = run(spec, record=False)
+    state, _ = run(spec, sim, record=False)
     assert np.all(np.asarray(state.status) == REACHED)
     assert np.all(np.asarray(state.stats.finish_time[:, 0]) <= np.asarray(spec.time_limit))
 

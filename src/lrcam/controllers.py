@@ -86,13 +86,38 @@ def goal_reaching(inp: ControllerInput) -> Array:
     """Drive at v_max and turn towards the goal: w = k sin(alpha) for the bearing error alpha
     (= k alpha near the heading, saturating at w_max), full turn when the goal is behind.
     Each robot at its own model's limits (:func:`lrcam.robots.limits`), as every controller
-    here."""
+    here. A robot whose turning circle holds the goal farther than ``goal_tolerance`` inside
+    it would circle the goal for ever at v_max; it slows onto the arc to the goal instead
+    (:func:`_onto_the_arc`)."""
     p = robots.limits(inp.sim, inp.pose.shape[-2])
     ahead, left, dist2 = _goal_geometry(inp.pose, inp.goal)
     sin_alpha = left * jax.lax.rsqrt(jnp.maximum(dist2, 1e-12))
     w = jnp.clip(inp.sim.goal_gain * sin_alpha, -p.w_max, p.w_max)
     w = jnp.where(ahead < 0, _full_turn_towards(left, dist2, inp.sim), w)
-    return _speed(inp.sim, w, p.v_max)
+    command = _speed(inp.sim, w, p.v_max)
+    return _onto_the_arc(inp.sim, p, ahead, left, dist2, command)
+
+
+def _onto_the_arc(sim: SimConfig, p: robots.Limits, ahead: Array, left: Array, dist2: Array,
+                  command: Array) -> Array:
+    """``command`` [B, N, 2], except where the goal lies inside the robot's turning circle (of
+    radius rho = v_max / w_max, on the goal's side) more than ``goal_tolerance`` from it: at
+    v_max and w_max the robot would circle round the goal without ever coming within the
+    tolerance (a waffle_pi, rho = 0.143 m, can; a burger, rho = 0.077 m below the 0.1 m
+    tolerance, cannot). There it drives the arc that runs from its pose, along its heading,
+    through the goal (radius R = dist^2 / (2 |left|) < rho) at w_max and v = w_max R, as a
+    regulated pure pursuit slows for a tight curve. A team whose every robot turns tighter
+    than the tolerance keeps ``command`` as it is, bit for bit."""
+    rho = np.asarray(p.v_max, np.float32) / np.asarray(p.w_max, np.float32)
+    reach = rho - sim.goal_tolerance  # [N] or a float: the circle's reach past the tolerance
+    if not np.any(reach > 0):
+        return command
+    side = jnp.abs(left)
+    inside = (reach > 0) & (ahead * ahead + jnp.square(side - rho) < jnp.square(reach))
+    radius = dist2 / jnp.maximum(2.0 * side, 1e-9)
+    w_max = jnp.broadcast_to(jnp.asarray(p.w_max, command.dtype), side.shape)
+    arc = jnp.stack([w_max * radius, jnp.where(left >= 0, w_max, -w_max)], axis=-1)
+    return jnp.where(inside[..., None], arc, command)
 
 
 def pure_pursuit(inp: ControllerInput) -> Array:
