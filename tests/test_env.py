@@ -313,3 +313,29 @@ def test_the_danger_radius_follows_the_footprints():
     _, info = env.step(burgers, spec, env.reset(burgers, spec, KEY), jnp.zeros((1, 2, 2)),
                        jnp.zeros((1, 2), bool))
     assert not np.asarray(info.collided).any()
+
+
+@pytest.mark.parametrize("name", ["burger", "waffle_pi"])
+def test_the_ros_goal_follower_commands_what_the_goal_controller_does(name):
+    """lrcam.ros.kinematics.goal_command (the ROS goal node's, one robot in plain floats) and
+    the simulator's goal controller agree on random poses round a goal, inside the turning
+    circle (where a waffle_pi slows onto the arc) and beyond it."""
+    from lrcam.controllers import ControllerInput, goal_reaching
+    from lrcam.ros.kinematics import goal_command
+
+    sim = SimConfig(profile=PROFILES[name])
+    p = sim.profile
+    rng = np.random.default_rng(7)
+    r = np.concatenate([rng.uniform(0.1, 0.35, 300), rng.uniform(0.35, 3.0, 100)])
+    a = rng.uniform(-np.pi, np.pi, 400)
+    pose = np.column_stack([r * np.cos(a), r * np.sin(a), rng.uniform(-np.pi, np.pi, 400)])
+    goal = np.zeros((400, 2))
+    ours = np.asarray(goal_reaching(ControllerInput(
+        jnp.asarray(pose[:, None], jnp.float32), jnp.asarray(goal[:, None], jnp.float32),
+        jnp.asarray(goal[:, None], jnp.float32), jnp.zeros(400), sim)))[:, 0]
+    ros = np.asarray([goal_command(tuple(q), (0.0, 0.0), p.v_max, p.w_max, sim.goal_gain,
+                                   sim.goal_tolerance)[:2] for q in pose])
+    assert np.allclose(ours, ros, atol=2e-4), np.abs(ours - ros).max(axis=0)
+    slowed = ours[:, 0] < p.v_max - 1e-6
+    assert slowed.any() == (name == "waffle_pi")  # only a turning circle beyond the tolerance
+    assert np.all(np.abs(ours[slowed, 1]) == np.float32(p.w_max))

@@ -88,7 +88,10 @@ def goal_command(pose: tuple[float, float, float], goal: tuple[float, float], v_
                  w_max: float, gain: float, tolerance: float) -> tuple[float, float, bool]:
     """The goal-reaching default controller of the simulator, for one robot: drive at v_max and
     turn by ``w = gain * sin(bearing error)`` (saturated at w_max), a full turn when the goal is
-    behind; stop within ``tolerance`` of the goal. Returns (v, w, reached)."""
+    behind, onto the arc through the goal at w_max where the turning circle holds the goal
+    more than ``tolerance`` inside it (the simulator's ``_onto_the_arc``: at v_max the robot
+    would circle the goal for ever); stop within ``tolerance`` of the goal. Returns (v, w,
+    reached)."""
     x, y, th = pose
     dx, dy = goal[0] - x, goal[1] - y
     dist = math.hypot(dx, dy)
@@ -100,4 +103,7 @@ def goal_command(pose: tuple[float, float, float], goal: tuple[float, float], v_
         w = w_max if left >= 0.0 else -w_max
     else:
         w = min(max(gain * left / dist, -w_max), w_max)
+    rho = v_max / w_max
+    if rho > tolerance and math.hypot(ahead, abs(left) - rho) < rho - tolerance:
+        return w_max * dist * dist / (2.0 * abs(left)), math.copysign(w_max, left), False
     return v_max, w, False
