@@ -151,6 +151,47 @@ def test_lrcam_predicting_the_present_keeps_teams_apart_with_delays():
     assert runs[False] > 0
 
 
+def test_the_margin_keeps_lrcam_off_a_robot_it_does_not_command_under_delays():
+    """One lrcam robot crossing a square past a wanderer it does not command (outside
+    ``filtered``; its present is predicted at the twist it was seen with, while it swings its
+    turn rate between its ring's points), poses 0.3 s old and commands 0.1 s late: from every
+    start whose predicted V clears the margin m_j (0.594 m here, lrcam.shield.unseen) and eps,
+    the shield's robot never touches it; without the margin it does in some starts."""
+    from lrcam import reachability as hj
+    from lrcam.controllers import controller_id
+    from lrcam.dynamics import relative_state
+    from lrcam.scenarios.base import finish_spec
+    from lrcam.shield.unseen import unseen_margins
+
+    sim = SimConfig(obs_delay=0.3, cmd_delay=0.1)
+    rng = np.random.default_rng(0)
+    b = 384
+    start, goal = np.zeros((b, 2, 3)), np.zeros((b, 2, 2))
+    y = rng.uniform(-0.5, 0.5, (2, b))
+    start[:, 0] = np.column_stack([np.full(b, -1.5), y[0], rng.uniform(-0.3, 0.3, b)])
+    goal[:, 0] = np.column_stack([np.full(b, 1.5), y[1]])
+    a, r = rng.uniform(-np.pi, np.pi, b), rng.uniform(0.8, 1.5, b)
+    start[:, 1] = np.column_stack([r * np.cos(a), r * np.sin(a), rng.uniform(-np.pi, np.pi, b)])
+    goal[:, 1] = -start[:, 1, :2]
+    ctrl = jnp.asarray([[controller_id("goal"), controller_id("wanderer")]] * b, jnp.int32)
+    spec = finish_spec(sim, jnp.asarray(start, jnp.float32), jnp.asarray(goal, jnp.float32),
+                       ctrl, jnp.zeros((b, 2), bool), True, time_limit=30.0,
+                       filtered=jnp.asarray(np.tile([True, False], (b, 1))))
+    table = hj.load_table(sim.profile, sim.danger_radius)
+    margin = float(unseen_margins(sim, table)[0])
+    assert margin == pytest.approx(0.594, abs=2e-3)
+    v0 = np.asarray(hj.values(table, relative_state(spec.start[:, 0], spec.start[:, 1])))
+    fair = v0 > margin + hj.filter_eps(table, sim.profile, sim.dt)
+    assert fair.mean() > 0.6
+    hits = {}
+    for on in (True, False):
+        state, _ = run_policy(make_policy("lrcam", sim, unseen_margin=on), sim, spec,
+                              jax.random.key(1))
+        hits[on] = int(np.sum(np.asarray(state.status[:, 0])[fair] == env.COLLIDED))
+    assert hits[True] == 0
+    assert hits[False] > 0
+
+
 def test_the_layer_is_given_the_view():
     sim = SimConfig(obs_delay=0.1)
     _, states, spec = _drive(sim, _random_commands(6), steps=5)

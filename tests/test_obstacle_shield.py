@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lrcam import evaluation, obstacles, policies, robots, scenarios
+from lrcam import evaluation, obstacles, policies, robots
 from lrcam.config import PROFILES, SimConfig
 from lrcam.controllers import controller_id
 from lrcam.dynamics import unicycle_step

@@ -215,6 +215,10 @@ class LrcamOptions:
         True, "lrcam: with delays or rate limits, decide on the present predicted from the "
         "delayed poses and the commands in flight (off: on the poses as they arrive)",
         read_on_off)
+    unseen_margin: bool = option(
+        True, "lrcam behind its shield, with delays: take a pair with a robot the layer does "
+        "not command (outside --filtered) lower by the most its predicted present can be off, "
+        "so the shield's guarantee holds against it (off: more live, unguarded)", read_on_off)
 
     def __post_init__(self) -> None:
         if self.checkpoint is not None and not isinstance(self.checkpoint, str):
@@ -227,6 +231,7 @@ class LrcamOptions:
             raise ValueError(f"gate must be a positive safety value (or inf), got {self.gate!r}")
         boolean(self.gate_parked, "gate_parked")
         boolean(self.predict, "predict")
+        boolean(self.unseen_margin, "unseen_margin")
         _optional(boolean, self.static_obstacles, "static_obstacles")
         turns = self.circle_turns
         if turns is not None and (isinstance(turns, bool) or not (

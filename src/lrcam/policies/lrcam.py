@@ -49,6 +49,7 @@ from lrcam.shield.standoff import (
     within_gate,
 )
 from lrcam.shield.team import TeamTables
+from lrcam.shield.unseen import robot_margins, unseen_margins
 
 
 class AgentParams(NamedTuple):
@@ -57,6 +58,7 @@ class AgentParams(NamedTuple):
     eps: Array  # HJ filter margin, used behind the shield
     gate: GateParams
     standoff: StandoffParams
+    unseen: Array | None  # per model: the margin of a neighbour it predicts blind (None: none)
 
 
 class DeployedMemory(NamedTuple):
@@ -107,9 +109,11 @@ def _act(agent: Agent, shield: ShieldConfig | None, predict: bool, params: Agent
                             g.circle_limit)
     command = hold_commands(command, holding)
     if shield is not None:
+        unseen = None if params.unseen is None or not predict else \
+            robot_margins(params.unseen, params.table, spec, state)
         command, guarded = guard.apply(shield, sim, spec, state, params.table, params.eps,
                                        command, travelling & uses & ~holding,
-                                       holding if shield.static_obstacles else None)
+                                       holding if shield.static_obstacles else None, unseen)
         overriding = overriding | guarded
     overriding = overriding | holding
     close = within_gate(params.standoff, v, nb, state.status, holding)
@@ -135,7 +139,8 @@ def from_network(agent: Agent, net_params: Params, sim: SimConfig, opts: LrcamOp
                          gate=gate_params(opts.gate, opts.gate_parked, opts.gate_frozen(),
                                           opts.circle_turns),
                          standoff=standoff_params(sim, opts.standoff_s, DEFAULT_HOLD_S,
-                                                  opts.gate, eps))
+                                                  opts.gate, eps),
+                         unseen=unseen_margins(sim, table) if opts.unseen_margin else None)
     return Policy(name or ("lrcam-shield" if shield else "lrcam"),
                   _act_fn(agent, shield, opts.predict), params, init=_init_fn(agent),
                   options=opts)

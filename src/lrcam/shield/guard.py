@@ -23,15 +23,19 @@ def rule_commands(rule: str) -> Commands:
 
 def apply(cfg: ShieldConfig, sim: SimConfig, spec: EpisodeSpec, state: EnvState,
           table: Tables, eps: Array | float, command: Array, active: Array,
-          holding: Array | None = None) -> tuple[Array, Array]:
+          holding: Array | None = None, unseen: Array | None = None) -> tuple[Array, Array]:
     """The shield of ``cfg`` behind a learned layer: ``(command [B, N, 2], guard [B, N])``.
     Where ``active`` and the shield must act (``guard``) it drives one of its rule's commands,
     elsewhere ``command`` passes unchanged (:mod:`lrcam.shield.air3d`,
     :mod:`lrcam.shield.static`). ``holding`` [B, N]: robots the standoff tie-break holds
-    (:mod:`lrcam.shield.standoff`), stationary for the others; it needs static obstacles."""
+    (:mod:`lrcam.shield.standoff`), stationary for the others; it needs static obstacles.
+    ``unseen`` [B, N]: how much lower each robot's pairs with the others are taken, as a
+    neighbour whose present was predicted without its commands
+    (:func:`lrcam.shield.unseen.robot_margins`); None: nothing."""
     commands = rule_commands(cfg.rule)
     if cfg.static_obstacles:
-        return shield_static(sim, spec, state, table, eps, command, active, commands, holding)
+        return shield_static(sim, spec, state, table, eps, command, active, commands, holding,
+                             unseen)
     if holding is not None:
         raise ValueError("the standoff tie-break needs the shield's static obstacles")
-    return shield_air3d(sim, spec, state, table, eps, command, active, commands)
+    return shield_air3d(sim, spec, state, table, eps, command, active, commands, unseen)

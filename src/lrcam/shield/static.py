@@ -32,6 +32,7 @@ from lrcam.shield.team import (
     slot_values,
     worst_values,
 )
+from lrcam.shield.unseen import critical_margin, lowered
 
 # Stationary neighbours as obstacles: the margin on the distance one step ahead, in standard
 # deviations of the observed position's noise (SimConfig.pos_noise): 4 sigma leaves a chance of
@@ -50,7 +51,8 @@ def static_bound(sim: SimConfig) -> float:
 
 def shield_static(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: Tables,
                   eps: Array | float, command: Array, active: Array, commands: Commands,
-                  holding: Array | None = None) -> tuple[Array, Array]:
+                  holding: Array | None = None, unseen: Array | None = None
+                  ) -> tuple[Array, Array]:
     """``(command [B, N, 2], guard [B, N])`` of the static shield (module docstring); robots
     ``holding`` [B, N] (the standoff tie-break's, :mod:`lrcam.shield.standoff`) are stationary
     too. In a fleet (beyond the all-pairs teams) the candidates are weighed only for the robots
@@ -58,14 +60,18 @@ def shield_static(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: Tab
     result. A team of mixed models (its :class:`~lrcam.shield.team.TeamTables`): each mover
     on its pair's table, each robot's candidates at its own limits, and the largest pair's d in
     the bound kept from stationary robots (conservative for the smaller pairs), and against the
-    scene's obstacles each robot as a team of its own model (:mod:`lrcam.shield.scene`)."""
+    scene's obstacles each robot as a team of its own model (:mod:`lrcam.shield.scene`).
+    ``unseen`` [B, N]: each robot's pairs as a mover taken that much lower
+    (:mod:`lrcam.shield.unseen`)."""
     nb = env.neighbours(sim, spec, state)
     stationary = env.stationary(state.status, spec)
     if holding is not None:
         stationary = stationary | (holding & env.in_arena(state.status, spec))
     still = nb.gather(stationary) & nb.mask  # [B, N, M]
     v = jnp.where(nb.mask & ~still, slot_values(table, nb.x, nb.robot), INF)  # the movers'
+    v, lower = lowered(v, nb, unseen)
     j, v_min, x_j = most_critical(nb.x, v)
+    m_j = jnp.broadcast_to(critical_margin(lower, j), v_min.shape + (1,))  # [B, N, 1]
     kind_i, kind_j = critical_kinds(table, nb.robot, j)
     scale = robot_scale(sim, v.shape[1])
     bound = static_bound(sim)
@@ -73,7 +79,7 @@ def shield_static(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: Tab
                           circling=not can_stop(commands))
     if nb.robot.shape[-1] == nb.robot.shape[-2]:  # every pair: every robot, as always
         x_s = _nearest_still(nb, still)
-        worst = worst_values(sim, table, x_j, kind_i, kind_j, commands)
+        worst = worst_values(sim, table, x_j, kind_i, kind_j, commands) - m_j
         return _decide(sim, worst, eps, commands, bound, scale, v_min, nb.x, nb.dist, still,
                        x_s, command, active, scene)
     # A fleet: the robots that may need the shield, each against every stationary robot for
@@ -82,12 +88,12 @@ def shield_static(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: Tab
     e, i = jnp.meshgrid(jnp.arange(b), jnp.arange(n), indexing="ij")
     seen = env.observe(sim, state)
     rows = (v_min, x_j, nb.x, nb.dist, still, command, active, e, i, scene, kind_i, kind_j,
-            jnp.broadcast_to(scale, (b, n, 2)))
+            jnp.broadcast_to(scale, (b, n, 2)), m_j)
 
     def decide(r: tuple[Array, ...]) -> tuple[Array, Array]:
-        vm, xj, x, dist, st, cmd, act, ee, ii, sc, ki, kj, scl = r
+        vm, xj, x, dist, st, cmd, act, ee, ii, sc, ki, kj, scl, mj = r
         x_s = _nearest_still_of(state.pose[ee, ii], seen[ee], stationary[ee], ii)
-        worst = worst_values(sim, table, xj, ki, kj, commands)
+        worst = worst_values(sim, table, xj, ki, kj, commands) - mj
         return _decide(sim, worst, eps, commands, bound, scl, vm, x, dist, st, x_s, cmd, act,
                        sc)
 
