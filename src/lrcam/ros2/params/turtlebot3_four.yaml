@@ -39,6 +39,7 @@ lrcam:
     circle_turns: auto      # 2 behind the shield, else never
     standoff_s: auto        # 12 with static obstacles, else never
     predict: true           # with delays or rate limits: decide on the predicted present
+    unseen_margin: true     # with delays: a robot it does not command kept the margin away
     # auto: as the ROS 2 distribution expects. Jazzy and later bring-ups (ros2_control's
     # diff_drive_controller) take geometry_msgs/msg/TwistStamped on cmd_vel, Humble's Twist;
     # Jazzy's Nav2 publishes Twist (TwistStamped from Kilted on, or with enable_stamped_cmd_vel).
