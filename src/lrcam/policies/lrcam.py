@@ -109,7 +109,7 @@ def _act(agent: Agent, shield: ShieldConfig | None, predict: bool, params: Agent
                             g.circle_limit)
     command = hold_commands(command, holding)
     if shield is not None:
-        unseen = None if params.unseen is None or not predict else \
+        unseen = None if params.unseen is None else \
             robot_margins(params.unseen, params.table, spec, state)
         command, guarded = guard.apply(shield, sim, spec, state, params.table, params.eps,
                                        command, travelling & uses & ~holding,
@@ -140,7 +140,9 @@ def from_network(agent: Agent, net_params: Params, sim: SimConfig, opts: LrcamOp
                                           opts.circle_turns),
                          standoff=standoff_params(sim, opts.standoff_s, DEFAULT_HOLD_S,
                                                   opts.gate, eps),
-                         unseen=unseen_margins(sim, table) if opts.unseen_margin else None)
+                         # The margin covers a predicted present: none without prediction.
+                         unseen=unseen_margins(sim, table)
+                         if opts.unseen_margin and opts.predict else None)
     return Policy(name or ("lrcam-shield" if shield else "lrcam"),
                   _act_fn(agent, shield, opts.predict), params, init=_init_fn(agent),
                   options=opts)
