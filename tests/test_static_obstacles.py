@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from helpers import make_spec
-from lrcam import env, scenarios
+from lrcam import env, obstacles, scenarios
 from lrcam.config import SimConfig
 from lrcam.dynamics import unicycle_step
 from lrcam.evaluation import run_policy
@@ -136,3 +136,30 @@ def test_static_obstacles_are_checked():
         make_policy("lrcam", SIM, static_obstacles=1)
     with pytest.raises(ValueError, match="static_obstacles needs the shield rule stop"):
         make_policy("lrcam", SIM, static_obstacles=True, shield_rule="turn")
+
+
+def test_a_robot_stopped_by_a_wall_turns_away_from_the_wall_not_from_a_parked_robot():
+    """Facing a wall 0.17 m off (every move ends too close to it), a robot parked a metre off on
+    its other side: the shield stops it and turns it in place away from the wall. Turning away
+    from the parked robot instead would face it to the wall, its default would turn it back,
+    and it would stay there for ever (measured in the doorway)."""
+    heading = np.pi / 2 - 0.3  # north, a little east: the wall's nearest point on its left
+    spec = make_spec(QUIET, [[0, 0.33, heading], [1.0, -0.2, 0]], [[0, -1], [0, 0]],
+                     frozen=[False, True])
+    spec = spec._replace(obstacles=obstacles.stack([(np.array([[-3, 0.5, 3, 0.5]]),
+                                                     np.zeros((0, 3)))]))
+    state = env.reset(QUIET, spec, jax.random.key(0))
+    policy = make_policy("lrcam-shield", QUIET)
+    v = QUIET.profile.v_max
+    cmd = np.broadcast_to(np.asarray([v, 0.0], np.float32), (1, 2, 2))
+    out, guarded = _SHIELD(ShieldConfig("stop", True), QUIET, spec, state, policy.params.table,
+                           policy.params.eps, cmd, state.status == env.TRAVELLING)
+    out = np.asarray(out)[0, 0]
+    assert bool(np.asarray(guarded)[0, 0])
+    assert out[0] == 0 and out[1] < 0  # stopped, turning right: away from the wall on its left
+    # Mirrored (the wall's point on its right, the parked robot on its left): it turns left.
+    spec = spec._replace(start=spec.start * np.array([-1, 1, -1]) + np.array([0, 0, np.pi]))
+    state = env.reset(QUIET, spec, jax.random.key(0))
+    out, _ = _SHIELD(ShieldConfig("stop", True), QUIET, spec, state, policy.params.table,
+                     policy.params.eps, cmd, state.status == env.TRAVELLING)
+    assert np.asarray(out)[0, 0, 0] == 0 and np.asarray(out)[0, 0, 1] > 0

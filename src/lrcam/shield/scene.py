@@ -180,6 +180,19 @@ def _margins(sim: SimConfig, caps: Array, ends: Array, stopped: Array, circling:
     return jnp.min(value, axis=-1) - OBSTACLE_EPS
 
 
+def nearest_side(spec: EpisodeSpec, pose: Array) -> tuple[Array, Array]:
+    """``(dist, left)`` [B, N]: each robot's distance to the nearest obstacle surface and that
+    point's lateral coordinate in the robot's frame (> 0: on its left); +inf and 0 on open
+    floor."""
+    if not has_obstacles(spec):
+        return jnp.full(pose.shape[:-1], jnp.inf), jnp.zeros(pose.shape[:-1])
+    dist, near = obstacles.nearest_points(spec.obstacles, pose[..., :2])
+    k = jnp.argmin(dist, axis=-1)
+    p = jnp.take_along_axis(near, k[..., None, None], axis=-2)[..., 0, :] - pose[..., :2]
+    left = jnp.cos(pose[..., 2]) * p[..., 1] - jnp.sin(pose[..., 2]) * p[..., 0]
+    return jnp.min(dist, axis=-1), left
+
+
 def candidates(sim: SimConfig, commands: tuple[tuple[float, float], ...], command: Array
                ) -> Array:
     """A rule's ``commands`` (fractions of v_max, w_max; each robot's own in a team of mixed

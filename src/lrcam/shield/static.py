@@ -24,7 +24,7 @@ from lrcam.env import EnvState
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.shield.air3d import Commands
 from lrcam.shield.frame import INF, most_critical
-from lrcam.shield.scene import can_stop, candidates, scene_margins
+from lrcam.shield.scene import can_stop, candidates, nearest_side, scene_margins
 from lrcam.shield.team import (
     Tables,
     critical_kinds,
@@ -77,8 +77,10 @@ def shield_static(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: Tab
     bound = static_bound(sim)
     scene = scene_margins(sim, spec, state.pose, candidates(sim, commands, command),
                           circling=not can_stop(commands))
+    wall = nearest_side(spec, state.pose)
     if nb.robot.shape[-1] == nb.robot.shape[-2]:  # every pair: every robot, as always
-        x_s = _nearest_still(nb, still)
+        x_s = _or_wall(sim, _nearest_still(nb, still), jnp.min(jnp.where(still, nb.dist, INF),
+                                                                axis=-1), *wall)
         worst = worst_values(sim, table, x_j, kind_i, kind_j, commands) - m_j
         return _decide(sim, worst, eps, commands, bound, scale, v_min, nb.x, nb.dist, still,
                        x_s, command, active, scene)
@@ -88,11 +90,12 @@ def shield_static(sim: SimConfig, spec: EpisodeSpec, state: EnvState, table: Tab
     e, i = jnp.meshgrid(jnp.arange(b), jnp.arange(n), indexing="ij")
     seen = env.observe(sim, state)
     rows = (v_min, x_j, nb.x, nb.dist, still, command, active, e, i, scene, kind_i, kind_j,
-            jnp.broadcast_to(scale, (b, n, 2)), m_j)
+            jnp.broadcast_to(scale, (b, n, 2)), m_j, *wall)
 
     def decide(r: tuple[Array, ...]) -> tuple[Array, Array]:
-        vm, xj, x, dist, st, cmd, act, ee, ii, sc, ki, kj, scl, mj = r
-        x_s = _nearest_still_of(state.pose[ee, ii], seen[ee], stationary[ee], ii)
+        vm, xj, x, dist, st, cmd, act, ee, ii, sc, ki, kj, scl, mj, w_d, w_left = r
+        x_s = _or_wall(sim, *_nearest_still_of(state.pose[ee, ii], seen[ee], stationary[ee],
+                                               ii), w_d, w_left)
         worst = worst_values(sim, table, xj, ki, kj, commands) - mj
         return _decide(sim, worst, eps, commands, bound, scl, vm, x, dist, st, x_s, cmd, act,
                        sc)
@@ -172,17 +175,31 @@ def _nearest_still(nb: env.Neighbours, still: Array) -> Array:
     return jnp.take_along_axis(nb.x, k[..., None, None], axis=-2)[..., 0, :]
 
 
-def _nearest_still_of(pose: Array, seen: Array, stationary: Array, me: Array) -> Array:
+def _nearest_still_of(pose: Array, seen: Array, stationary: Array, me: Array
+                      ) -> tuple[Array, Array]:
     """:func:`_nearest_still` for rows of a fleet, against every robot: ``pose`` [C, 3] (the
     rows' own), ``seen`` [C, N, 3] and ``stationary`` [C, N] (their episodes'), ``me`` [C]
-    (their robot). The same distances and ties as with every pair, wherever the nearest
-    stationary robot is: one row against N robots, for the few rows that need it."""
+    (their robot), and its distance [C] (+inf: none). The same distances and ties as with every
+    pair, wherever the nearest stationary robot is: one row against N robots, for the few rows
+    that need it."""
     x = relative_state(pose[:, None, :], seen)
     diff = pose[:, None, :2] - seen[..., :2]
     dist = jnp.sqrt(jnp.sum(diff * diff, axis=-1))
     other = jnp.arange(seen.shape[1])[None, :] != me[:, None]
-    k = jnp.argmin(jnp.where(stationary & other, dist, INF), axis=-1)
-    return jnp.take_along_axis(x, k[:, None, None], axis=-2)[:, 0, :]
+    dist = jnp.where(stationary & other, dist, INF)
+    k = jnp.argmin(dist, axis=-1)
+    return jnp.take_along_axis(x, k[:, None, None], axis=-2)[:, 0, :], jnp.min(dist, axis=-1)
+
+
+def _or_wall(sim: SimConfig, x_s: Array, dist_s: Array, dist_o: Array, left_o: Array) -> Array:
+    """``x_s`` [..., 3], the nearest stationary robot (at ``dist_s``) the stops turn away from,
+    with its side replaced by the nearest obstacle's (``dist_o``, ``left_o``: its distance and
+    lateral coordinate in the robot's frame) where that is nearer on the shield's terms (its
+    margin of d/2 against the stationary robot's bound): a robot stopped by a wall turns away
+    from the wall, not from a parked robot a metre off, which would turn it to face the wall
+    while its default turns it back, for ever (measured in the doorway)."""
+    wall = dist_o - sim.obstacle_radius < dist_s - static_bound(sim)
+    return x_s.at[..., 1].set(jnp.where(wall, left_o, x_s[..., 1]))
 
 
 def _stop_away(c: Array, x_s: Array) -> tuple[Array, Array]:
