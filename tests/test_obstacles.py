@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from lrcam import controllers, env, evaluation, obstacles, policies
+from lrcam import env, evaluation, obstacles, policies
 from lrcam.cli import main
 from lrcam.config import SimConfig
 from lrcam.controllers import controller_id
@@ -205,40 +205,3 @@ def test_the_two_rooms_swap_groups_and_nobody_starts_or_parks_in_the_passage(nam
             place_clearance(SIM) - 1e-5)
     with pytest.raises(ValueError, match=r"mouth \[m\] must be a number in \[0, 1.5\], got 2"):
         scenarios.sample(jax.random.key(3), scenarios.make_config(name, mouth=2), SIM, 1)
-
-
-def test_a_robot_pushed_against_a_wall_heads_back_to_its_path_not_through_the_wall(tmp_path):
-    """A planned robot that a safety layer pushed against the wall beside a door sees none of
-    its waypoints (every straight line from it starts within the sight clearance), and its
-    path's lookahead point lies through the wall: facing it, the shield would stop it for
-    ever (measured in the doorway). It heads back to its path instead: a point of the path it
-    reaches in a straight line coming no closer to an obstacle than it already is."""
-    from lrcam.scenarios import rooms
-
-    walls = rooms.walls(3.0, 0.0, 0.9)
-    lines = "\n".join(f"[[obstacle]]\nwall = [[{a:g}, {b:g}], [{c:g}, {d:g}]]"
-                      for a, b, c, d in walls)
-    path = _scene(tmp_path, lines, "[[robot]]\nstart = [-2.0, -1.0, 0.0]\ngoal = [2.0, -1.0]\n")
-    spec = custom.sample(jax.random.key(0), custom.CustomConfig(path=path), SIM, 1)
-    assert int(spec.controller[0, 0]) == controller_id("planned")
-    last = int(controllers.last_waypoint(spec.waypoints)[0, 0])
-    assert last >= 1  # round the door's corner
-    ys = np.linspace(-1.3, -0.7, 7)
-    n = len(ys)
-    wide = jax.tree_util.tree_map(  # the episode n times, one pose each
-        lambda a: jnp.repeat(a, n, axis=0) if jnp.ndim(a) and a.shape[0] == 1 else a, spec)
-    state = env.reset(SIM, wide, jax.random.key(1))
-    pose = jnp.stack([jnp.full(n, -0.17), jnp.asarray(ys, jnp.float32), jnp.zeros(n)], -1)
-    for index in range(last + 1):  # whatever part of the path it had come to
-        at = state._replace(pose=pose[:, None], waypoint=jnp.full((n, 1), index, jnp.int32))
-        own = np.asarray(obstacles.clearance(wide.obstacles, at.pose[..., :2]))
-        assert own.max() < 0.2  # within the sight clearance: no waypoint in sight
-        ahead = controllers.lookahead_point(at.pose, wide.start, wide.waypoints, at.waypoint,
-                                            SIM.lookahead)
-        target = env.controller_input(SIM, wide, at).target
-        gap = np.asarray(obstacles.segment_clearance(wide.obstacles, at.pose[..., :2], target))
-        assert np.all(gap >= own - 2e-3), (index, gap, own)
-        if index == last:  # the lookahead point lies through the wall, for every pose
-            through = np.asarray(obstacles.segment_clearance(wide.obstacles, at.pose[..., :2],
-                                                             ahead))
-            assert np.all(through < SIM.obstacle_radius), through

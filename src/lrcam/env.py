@@ -56,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from lrcam import controllers, latency, obstacles, rng, robots, sight
+from lrcam import controllers, latency, obstacles, rng, robots
 from lrcam.angles import wrap_angle
 from lrcam.config import SimConfig
 from lrcam.dynamics import pairwise_relative_states, relative_state
@@ -352,8 +352,7 @@ def controller_input(
                            spec.goal, ahead)
         if spec.obstacles.num_features:  # planned paths: the farthest waypoint in sight
             target = jnp.where((spec.controller == controllers.PLANNED)[..., None],
-                               sight.waypoint_in_sight(sim, spec, state.pose, target),
-                               target)
+                               _waypoint_in_sight(sim, spec, state.pose, target), target)
     return controllers.ControllerInput(
         pose=state.pose,
         goal=goal,
@@ -361,6 +360,26 @@ def controller_input(
         t=state.step.astype(jnp.float32) * sim.dt,
         sim=sim,
     )
+
+
+# A waypoint is in sight when the straight segment to it keeps this share of the way from d/2
+# to d (the planner's clearance) from every obstacle: 0.225 m for burger.
+SIGHT_SHARE = 0.5
+
+
+def _waypoint_in_sight(sim: SimConfig, spec: EpisodeSpec, pose: Array, fallback: Array
+                       ) -> Array:
+    """The farthest waypoint of each path that the robot reaches in a straight line keeping
+    clear of the obstacles (:func:`lrcam.controllers.visible_waypoint`)."""
+    wp = spec.waypoints
+    gap = obstacles.segment_clearance(
+        spec.obstacles, jnp.broadcast_to(pose[..., None, :2], wp.shape), wp)
+    if not sim.mixed_models:
+        r = sim.obstacle_radius
+        return controllers.visible_waypoint(wp, gap >= r + SIGHT_SHARE * (sim.danger_radius - r),
+                                            fallback)
+    own = robots.obstacle_radii(sim, wp.shape[1])  # each robot's, and its own pair's d = 2 o
+    return controllers.visible_waypoint(wp, gap >= (own + SIGHT_SHARE * own)[:, None], fallback)
 
 
 def default_commands(sim: SimConfig, spec: EpisodeSpec, state: EnvState) -> Array:
