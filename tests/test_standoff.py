@@ -72,13 +72,13 @@ def test_of_two_robots_in_a_standoff_the_second_holds_still_until_the_first_is_p
     assert np.asarray(state.status)[0].tolist() == [env.REACHED, env.REACHED]
 
 
-def _holds(sim, starts, stuck, feature=None):
-    """Who holds after one step of ``lrcam`` from ``starts`` with ``stuck`` robots stuck; an
-    optional wall segment ``feature`` [4] in the scene."""
+def _holds(sim, starts, stuck, walls=()):
+    """Who holds after one step of ``lrcam`` from ``starts`` with ``stuck`` robots stuck; wall
+    segments ``walls`` [S, 4] in the scene."""
     n = len(starts)
     spec = make_spec(sim, starts, [[3, 0]] * n)
-    if feature is not None:
-        spec = spec._replace(obstacles=obstacles.stack([(np.float32([feature]),
+    if len(walls):
+        spec = spec._replace(obstacles=obstacles.stack([(np.float32(walls),
                                                          np.zeros((0, 3), np.float32))]))
     policy = make_policy("lrcam", sim)
     memory = _stuck(policy.init(policy.params, sim, spec), stuck)
@@ -94,11 +94,19 @@ def test_only_a_stuck_pair_yields_and_never_where_it_would_close_a_passage():
     # A third robot within both gates: a crowd, not a standoff of two.
     crowd = pair + [[-0.35, 0, 0]]
     assert _holds(QUIET, crowd, [0, 1, 2]) == [False, False, False]
-    # A wall below robot 1: it yields only where robot 0 can pass it on the planner's terms.
+    # Walls: robot 1 yields only where robot 0 can pass it on the planner's terms, a lane
+    # b + d wide beside it: beside one wall at any gap, in a corridor only if it is that wide
+    # on robot 1's far side.
     lane = static_bound(QUIET) + QUIET.danger_radius
-    for gap, holds in ((lane - 0.05, False), (lane + 0.05, True)):
-        wall = [-2, -0.2 - gap, 2, -0.2 - gap]
-        assert _holds(QUIET, pair, [0, 1], wall) == [False, holds], gap
+    below = [-2, -0.4, 2, -0.4]  # 0.2 m below robot 1
+    assert _holds(QUIET, pair, [0, 1], [below]) == [False, True]
+    for room, holds in ((lane - 0.05, False), (lane + 0.05, True)):
+        above = [-2, -0.2 + room, 2, -0.2 + room]
+        assert _holds(QUIET, pair, [0, 1], [below, above]) == [False, holds], room
+    # In the middle of a corridor 2 (lane - 0.05) wide, nearer neither wall: no lane beside it.
+    half = lane - 0.05
+    middle = [[-2, -0.2 - half, 2, -0.2 - half], [-2, -0.2 + half, 2, -0.2 + half]]
+    assert _holds(QUIET, pair, [0, 1], middle) == [False, False]
 
 
 def test_a_holding_robot_stays_while_a_mover_is_within_the_one_step_margin():

@@ -14,10 +14,11 @@ symmetry, so a rule of priority does, as people do at a door:
 - Two stuck robots, each the other's only moving neighbour within the gate (a standoff of two,
   not a crowd), both running the layer: the one without priority *yields* (priority: the lower
   robot number, one fixed order, so no cycle of yields). Where the scene has obstacles it
-  yields only where the other can pass it on the planner's terms: at least the static bound
-  plus d (the planner's clearance) from every obstacle, 0.64 m for burger. A robot holding in a
-  corridor or a door would close it: measured, yields there turned two-way corridor traffic
-  into gridlock (docs/lrcam.md, "Standoffs").
+  yields only where the other can pass it on the planner's terms (:func:`room_to_pass`): a
+  lane beside it, the static bound b from it and the planner's clearance d from every
+  obstacle (b + d = 0.64 m for burger). A robot holding in the middle of a corridor or a door
+  would close it (measured: yields anywhere turned two-way corridor traffic into gridlock);
+  one holding against a wall leaves the lane on its far side (docs/lrcam.md, "Standoffs").
 - A yielding robot *holds*: it stops and stays where it is. Every other robot's shield takes it
   as a stationary obstacle (:mod:`lrcam.shield.static`: no step ends within d + margin of it),
   and it does not open their gates, so the robot with priority follows its default round it,
@@ -67,7 +68,8 @@ class StandoffParams(NamedTuple):
     hold_steps: Array  # int32
     gate: Array  # float32
     eps: Array  # float32: the one-step margin
-    lane: float  # a robot yields only this far from the scene's obstacles [m]
+    bound: float  # the distance the static shield keeps from a holding robot [m]
+    clear: float  # the planner's clearance from obstacles, d [m]
 
 
 def standoff_params(sim: SimConfig, standoff_s: float, hold_s: float, gate: float,
@@ -79,7 +81,7 @@ def standoff_params(sim: SimConfig, standoff_s: float, hold_s: float, gate: floa
     return StandoffParams(jnp.float32(leak), jnp.int32(stuck),
                           jnp.int32(max(1, round(hold_s / sim.dt))),
                           jnp.float32(gate), jnp.float32(eps),
-                          static_bound(sim) + sim.danger_radius)
+                          static_bound(sim), sim.danger_radius)
 
 
 class StandoffMemory(NamedTuple):
@@ -143,10 +145,24 @@ def holds(p: StandoffParams, memory: StandoffMemory, spec: EpisodeSpec, state: E
     takes = (jnp.any(overdue & (pair <= p.eps), axis=-1) & travelling & runs & ~held)
     robot_k = jnp.take_along_axis(nb.robot, k[..., None], axis=-1)[..., 0]
     if spec.obstacles.num_features:  # where the other can pass it (no obstacles: anywhere)
-        yields = yields & (obstacles.clearance(spec.obstacles, state.pose[..., :2]) >= p.lane)
+        yields = yields & room_to_pass(p, spec.obstacles, state.pose[..., :2])
     partner = jnp.where(takes, robot_k, jnp.where(yields, of_j(nb.robot),
                                                  jnp.where(keep, memory.partner, -1)))
     return keep | yields | takes, partner
+
+
+def room_to_pass(p: StandoffParams, obs: obstacles.Obstacles, xy: Array) -> Array:
+    """[B, N]: another robot can pass one holding at ``xy`` [B, N, 2] on the planner's terms:
+    it is ``bound + clear`` from every obstacle (room on every side), or the point ``bound``
+    beyond it, straight away from its nearest obstacle, keeps the planner's clearance (a lane
+    beside a robot that holds against a wall)."""
+    dist, near = obstacles.nearest_points(obs, xy)
+    k = jnp.argmin(dist, axis=-1)
+    gap = jnp.min(dist, axis=-1)
+    q = jnp.take_along_axis(near, k[..., None, None], axis=-2)[..., 0, :]
+    away = (xy - q) / jnp.maximum(gap, 1e-6)[..., None]
+    beside = obstacles.clearance(obs, xy + p.bound * away)
+    return (gap >= p.bound + p.clear) | (beside >= p.clear)
 
 
 def remember(p: StandoffParams, memory: StandoffMemory, holding: Array, partner: Array,
