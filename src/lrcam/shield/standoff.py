@@ -145,7 +145,8 @@ def holds(p: StandoffParams, memory: StandoffMemory, spec: EpisodeSpec, state: E
     takes = (jnp.any(overdue & (pair <= p.eps), axis=-1) & travelling & runs & ~held)
     robot_k = jnp.take_along_axis(nb.robot, k[..., None], axis=-1)[..., 0]
     if spec.obstacles.num_features:  # where the other can pass it (no obstacles: anywhere)
-        yields = yields & room_to_pass(p, spec.obstacles, state.pose[..., :2])
+        yields = jax.lax.cond(jnp.any(yields), lambda y: y & room_to_pass(
+            p, spec.obstacles, state.pose[..., :2]), lambda y: y, yields)
     partner = jnp.where(takes, robot_k, jnp.where(yields, of_j(nb.robot),
                                                  jnp.where(keep, memory.partner, -1)))
     return keep | yields | takes, partner
