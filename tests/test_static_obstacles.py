@@ -163,3 +163,28 @@ def test_a_robot_stopped_by_a_wall_turns_away_from_the_wall_not_from_a_parked_ro
     out, _ = _SHIELD(ShieldConfig("stop", True), QUIET, spec, state, policy.params.table,
                      policy.params.eps, cmd, state.status == env.TRAVELLING)
     assert np.asarray(out)[0, 0, 0] == 0 and np.asarray(out)[0, 0, 1] > 0
+
+
+def test_a_robot_pinned_between_a_wall_and_a_stationary_robot_turns_to_the_gap_and_leaves():
+    """A robot 0.16 m from a wall on its east (within a step of d/2) and a frozen robot 0.336 m
+    off to its south-west (inside the bound), facing away from the frozen robot, so into the
+    wall; its goal 2 m north. Every move ends too close to one or the other, so the shield
+    stops it; turning away from the frozen robot alone held it facing the wall while its
+    default turned it back, for ever (measured in the doorway: two robots in a corner, taking
+    turns to yield). Turning away from both, it faces the gap between them and drives out: in
+    64 random such corners every robot reaches its goal, and none touches anything."""
+    rng = np.random.default_rng(7)
+    specs = []
+    for bearing, dh, dist in zip(rng.uniform(np.radians(195), np.radians(255), 64),
+                                 rng.uniform(-0.3, 0.3, 64), rng.uniform(0.325, 0.339, 64),
+                                 strict=True):
+        me = np.array([-0.16, 0.0])
+        parked = me + dist * np.array([np.cos(bearing), np.sin(bearing)])
+        specs.append(make_spec(QUIET, [[*me, bearing - np.pi + dh], [*parked, 0.0]],
+                               [[-0.3, 2.0], parked], frozen=[False, True], time_limit=25.0))
+    spec = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *specs)
+    wall = (np.array([[0.0, -3.0, 0.0, 3.0]]), np.zeros((0, 3)))  # x = 0
+    spec = spec._replace(obstacles=obstacles.stack([wall] * len(specs)))
+    state, _ = run_policy(make_policy("lrcam", QUIET), QUIET, spec, jax.random.key(1))
+    status = np.asarray(state.status)[:, 0]
+    assert np.all(status == env.REACHED), np.bincount(status)

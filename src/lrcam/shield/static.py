@@ -193,13 +193,23 @@ def _nearest_still_of(pose: Array, seen: Array, stationary: Array, me: Array
 
 def _or_wall(sim: SimConfig, x_s: Array, dist_s: Array, dist_o: Array, left_o: Array) -> Array:
     """``x_s`` [..., 3], the nearest stationary robot (at ``dist_s``) the stops turn away from,
-    with its side replaced by the nearest obstacle's (``dist_o``, ``left_o``: its distance and
-    lateral coordinate in the robot's frame) where that is nearer on the shield's terms (its
-    margin of d/2 against the stationary robot's bound): a robot stopped by a wall turns away
-    from the wall, not from a parked robot a metre off, which would turn it to face the wall
-    while its default turns it back, for ever (measured in the doorway)."""
-    wall = dist_o - sim.obstacle_radius < dist_s - static_bound(sim)
-    return x_s.at[..., 1].set(jnp.where(wall, left_o, x_s[..., 1]))
+    with its side replaced by the side of what presses on the robot: the nearer on the shield's
+    terms of that robot and the nearest obstacle (``dist_o``, ``left_o``: its distance and
+    lateral coordinate in the robot's frame; margins d + margin and d/2), and the other too
+    where a step at v_max could reach its margin. Both: the side of the sum of the two unit
+    directions, so a robot pinned between a wall and a stationary robot turns away from both,
+    to the gap between them. Turning away from the nearer alone turned it to face the other
+    while its default turned it back, for ever: a parked robot a metre off faced it to a wall;
+    a wall on its right and a holding robot behind-left (both within a step) faced it to the
+    wall (measured in the doorway)."""
+    m_s, m_o = dist_s - static_bound(sim), dist_o - sim.obstacle_radius
+    reach = robots.largest(sim)[0] * sim.dt
+    wall = m_o < m_s
+    unit_s = jnp.where(jnp.isfinite(dist_s), x_s[..., 1] / jnp.maximum(dist_s, 1e-6),
+                       x_s[..., 1])  # none stationary: robot 0's side, as before (no walls)
+    lateral = (jnp.where(~wall | (m_s < reach), unit_s, 0.0)
+               + jnp.where(wall | (m_o < reach), left_o / jnp.maximum(dist_o, 1e-6), 0.0))
+    return x_s.at[..., 1].set(lateral)
 
 
 def _stop_away(c: Array, x_s: Array) -> tuple[Array, Array]:
