@@ -103,10 +103,17 @@ def test_only_a_stuck_pair_yields_and_never_where_it_would_close_a_passage():
     for room, holds in ((lane - 0.05, False), (lane + 0.05, True)):
         above = [-2, -0.2 + room, 2, -0.2 + room]
         assert _holds(QUIET, pair, [0, 1], [below, above]) == [False, holds], room
-    # In the middle of a corridor 2 (lane - 0.05) wide, nearer neither wall: no lane beside it.
+    # In the middle of a corridor 2 (lane - 0.05) wide, nearer neither wall: no lane beside it;
+    # robot 0, 0.19 m from the upper wall, leaves one on its far side: it yields instead.
     half = lane - 0.05
     middle = [[-2, -0.2 - half, 2, -0.2 - half], [-2, -0.2 + half, 2, -0.2 + half]]
-    assert _holds(QUIET, pair, [0, 1], middle) == [False, False]
+    assert _holds(QUIET, pair, [0, 1], middle) == [True, False]
+    # Robot 1 in a corner (walls 0.2 m below it and 0.2 m to its left): no lane beside it, so
+    # robot 0, on open floor above it, yields; with a third wall 0.2 m above robot 0, neither.
+    corner = [below, [-0.2, -2, -0.2, 2]]
+    assert _holds(QUIET, [[0.3, 0.2, 0], [0, -0.2, 0]], [0, 1], corner) == [True, False]
+    boxed = [*corner, [-2, 0.4, 2, 0.4]]
+    assert _holds(QUIET, [[0.3, 0.2, 0], [0, -0.2, 0]], [0, 1], boxed) == [False, False]
 
 
 def test_a_holding_robot_stays_while_a_mover_is_within_the_one_step_margin():

@@ -19,6 +19,9 @@ symmetry, so a rule of priority does, as people do at a door:
   obstacle (b + d = 0.64 m for burger). A robot holding in the middle of a corridor or a door
   would close it (measured: yields anywhere turned two-way corridor traffic into gridlock);
   one holding against a wall leaves the lane on its far side (docs/lrcam.md, "Standoffs").
+  Where only the robot with priority leaves such a lane (the other is in a corner, or
+  between a wall and a pillar), that one yields instead: two robots in a corner by a wall
+  otherwise held each other there for ever.
 - A yielding robot *holds*: it stops and stays where it is. Every other robot's shield takes it
   as a stationary obstacle (:mod:`lrcam.shield.static`: no step ends within d + margin of it),
   and it does not open their gates, so the robot with priority follows its default round it,
@@ -135,8 +138,18 @@ def holds(p: StandoffParams, memory: StandoffMemory, spec: EpisodeSpec, state: E
     me = jnp.arange(spec.num_agents)[None, :]
     stuck = (memory.close >= CLOSE) & (memory.busy >= BUSY)
     alone = jnp.sum(v_move < p.gate, axis=-1) == 1  # then j is that one neighbour
-    yields = (stuck & of_j(nb.gather(stuck)) & travelling & runs & of_j(nb.gather(runs))
-              & ~held & alone & of_j(nb.gather(alone)) & (of_j(nb.robot) < me))
+    pair_up = (stuck & of_j(nb.gather(stuck)) & travelling & runs & of_j(nb.gather(runs))
+               & ~held & alone & of_j(nb.gather(alone)))
+    first = of_j(nb.robot) < me  # the other has priority
+    if spec.obstacles.num_features:  # where the other can pass it (no obstacles: anywhere):
+        # the one without priority, or the other where only the other leaves a lane
+        def yielders(y: Array) -> Array:
+            room = room_to_pass(p, spec.obstacles, state.pose[..., :2])
+            return y & room & (first | ~of_j(nb.gather(room)))
+
+        yields = jax.lax.cond(jnp.any(pair_up), yielders, lambda y: y & first, pair_up)
+    else:
+        yields = pair_up & first
     # A robot held as long as a standoff takes that a mover within eps keeps from moving again
     # (the mover is blocked by it, or waits at a goal beside it) hands the hold over: the
     # mover holds, so the held robot, no longer against a player, moves off next step.
@@ -144,9 +157,6 @@ def holds(p: StandoffParams, memory: StandoffMemory, spec: EpisodeSpec, state: E
     k = jnp.argmin(jnp.where(overdue, pair, INF), axis=-1)
     takes = (jnp.any(overdue & (pair <= p.eps), axis=-1) & travelling & runs & ~held)
     robot_k = jnp.take_along_axis(nb.robot, k[..., None], axis=-1)[..., 0]
-    if spec.obstacles.num_features:  # where the other can pass it (no obstacles: anywhere)
-        yields = jax.lax.cond(jnp.any(yields), lambda y: y & room_to_pass(
-            p, spec.obstacles, state.pose[..., :2]), lambda y: y, yields)
     partner = jnp.where(takes, robot_k, jnp.where(yields, of_j(nb.robot),
                                                  jnp.where(keep, memory.partner, -1)))
     return keep | yields | takes, partner
