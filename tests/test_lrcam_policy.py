@@ -164,10 +164,11 @@ def test_unseen_eight_robot_team_runs_with_all_or_the_six_most_critical(top_k):
     assert res.agents == 8 and res.stat("success_rate")["mean"] is not None
 
 
-def _min_values_before_each_step(sim, traj, skip_parked=False):
+def _min_values_before_each_step(sim, traj, skip_parked=False, skip=None):
     """min_j V_ij of every robot on the true poses each decision was made from, computed
     independently of the policy (noise-free sim: the policy saw the same poses); with
-    ``skip_parked`` over the neighbours that had not reached their goal (stop-and-stay)."""
+    ``skip_parked`` over the neighbours that had not reached their goal (stop-and-stay), and
+    without the pairs ``skip`` [T, B, N, N]."""
     from lrcam import reachability as hj
     from lrcam.dynamics import pairwise_relative_states
 
@@ -185,49 +186,99 @@ def _min_values_before_each_step(sim, traj, skip_parked=False):
         from lrcam.env import REACHED
 
         v[np.broadcast_to(status[:, None, :] == REACHED, v.shape)] = np.inf
+    if skip is not None:
+        v[skip.reshape(v.shape)] = np.inf
     return v.min(axis=2).reshape(t, b, n)
 
 
-def test_the_gate_lets_lrcam_override_only_near_the_tube():
-    sim = SimConfig(pos_noise=0.0, heading_noise=0.0)
-    cfg = scenarios.make_config("difficult", num_agents=6)
-    spec = scenarios.sample(jax.random.key(3), cfg, sim, 24)
-    gate = 0.3
-    _, traj = run_policy(make_policy("lrcam", sim, gate=gate), sim, spec, jax.random.key(4),
-                         record=True)
-    over = np.asarray(traj.overriding)
-    vmin = _min_values_before_each_step(sim, traj)
-    assert over.sum() > 100  # it does override, in the crowd
-    assert vmin[over].max() < gate + 1e-4  # ... but only near the tube
-    # Without the gate the same network overrides farther out too: the gate is not a no-op.
-    _, raw = run_policy(make_policy("lrcam", sim, gate=math.inf), sim, spec, jax.random.key(4),
-                        record=True)
-    raw_over = np.asarray(raw.overriding)
-    assert (_min_values_before_each_step(sim, raw)[raw_over] >= gate).sum() > 10
+def _behind_walls(traj, segments):
+    """[T, B, N, N]: the segment between robots i and j crosses one of their episode's wall
+    segments [B, S, 4], on the poses each decision was made from."""
+    p = np.asarray(traj.pose[:-1], np.float64)[..., :2]  # [T, B, N, 2]
+    walls = np.asarray(segments, np.float64)[None, :, None, None]  # [1, B, 1, 1, S, 4]
+    return _crosses(p[:, :, :, None, :], p[:, :, None, :, :], walls)
 
 
-def test_parked_robots_do_not_open_the_gate_unless_asked():
-    # Moderate scenes: robots park at goals scattered over the arena, beside others' routes.
-    # Without the standoff tie-break, whose holds are overrides of their own (test_standoff).
+def _crosses(a, b, walls):
+    """[...]: the segments a -> b [..., 2] properly cross one of ``walls`` [..., S, 4] (by
+    orientations: written here apart from the package's geometry)."""
+    p, q = a[..., None, :], b[..., None, :]
+    c, d = walls[..., :2], walls[..., 2:]
+
+    def side(o, u, w):  # the sign of the turn o -> u -> w
+        return np.sign((u[..., 0] - o[..., 0]) * (w[..., 1] - o[..., 1])
+                       - (u[..., 1] - o[..., 1]) * (w[..., 0] - o[..., 0]))
+
+    cross = (side(p, q, c) * side(p, q, d) < 0) & (side(c, d, p) * side(c, d, q) < 0)
+    return cross.any(axis=-1)
+
+
+def test_a_robot_behind_a_wall_does_not_open_the_gate():
+    """Doorways (two rooms, eight robots): with ``gate_sight`` (the default) no robot is
+    overridden where the gate over the neighbours in sight is shut, the shield's mover test
+    passes against every neighbour and it is clear of walls and stationary robots (the
+    shield's own cases), as computed here from the poses; without it robots behind the wall
+    open the gate too, and the network overrides there (the option is not a no-op)."""
+    from lrcam.shield.static import static_bound
+
     sim = SimConfig(pos_noise=0.0, heading_noise=0.0)
-    spec = scenarios.sample(jax.random.key(5), scenarios.make_config("moderate", num_agents=8),
+    spec = scenarios.sample(jax.random.key(5), scenarios.make_config("doorway", num_agents=8),
                             sim, 8)
     gate, eps = 0.3, make_policy("lrcam", sim).params.eps
+    segments = np.asarray(spec.obstacles.segments)
     outside = {}
-    for gate_parked in (False, True):
-        policy = make_policy("lrcam", sim, gate=gate, gate_parked=gate_parked,
-                             standoff_s=math.inf)
+    for sight in (True, False):
+        policy = make_policy("lrcam", sim, gate=gate, gate_sight=sight, standoff_s=math.inf)
         _, traj = run_policy(policy, sim, spec, jax.random.key(6), record=True)
         over = np.asarray(traj.overriding)
-        moving = _min_values_before_each_step(sim, traj, skip_parked=True)
+        hidden = _behind_walls(traj, segments)
+        in_sight = _min_values_before_each_step(sim, traj, skip_parked=True, skip=hidden)
         every = _min_values_before_each_step(sim, traj)
-        # Overrides the gate (over the robots that may move) and the shield do not explain.
-        outside[gate_parked] = int((over & (moving >= gate) & (every > eps + 1e-4)).sum())
+        pose = np.asarray(traj.pose[:-1], np.float64)
+        # The shield's own cases, with room: within d/2 + 0.15 m of a wall, or within two of
+        # its bounds from a stationary robot (where the gaps it closes between two lie).
+        clear = _wall_clearance(pose[..., :2], segments) > sim.obstacle_radius + 0.15
+        status = np.asarray(traj.status[:-1])
+        still = (status != 0)[:, :, None, :]  # parked or wrecked: the shield's obstacles
+        near = np.linalg.norm(pose[:, :, :, None, :2] - pose[:, :, None, :, :2], axis=-1)
+        clear &= ~np.any(still & (near < 2 * static_bound(sim) + 0.03) & (near > 0), axis=-1)
+        outside[sight] = int((over & (in_sight >= gate) & (every > eps + 1e-4) & clear).sum())
         assert over.sum() > 100
-    assert outside[False] == 0
-    assert outside[True] > 10  # as trained, parked robots open it: the option is not a no-op
-    with pytest.raises(ValueError, match="gate_parked must be true or false, got 'yes'"):
-        make_policy("lrcam", sim, gate_parked="yes")
+    assert outside[True] == 0
+    assert outside[False] > 10
+
+
+def test_hidden_is_a_crossed_wall_or_a_pillar_between_the_centres():
+    """``lrcam.shield.gate.hidden`` on 4,000 random pairs among random walls and pillars,
+    against the crossing by orientations and the distance of 2,001 points of the segment from
+    each pillar's centre (pairs within 1 mm of a touch left out)."""
+    from lrcam import obstacles
+    from lrcam.shield.gate import hidden
+
+    rng = np.random.default_rng(11)
+    walls = rng.uniform(-2, 2, (6, 4))
+    pillars = np.column_stack([rng.uniform(-2, 2, (4, 2)), rng.uniform(0.1, 0.4, 4)])
+    obs = obstacles.stack([(walls, pillars)])
+    a, b = rng.uniform(-2.5, 2.5, (2, 1, 4000, 2))
+    got = np.asarray(hidden(obs, a, b))[0]
+    s = np.linspace(0, 1, 2001)[:, None, None]
+    pts = a[0] + s * (b[0] - a[0])  # [2001, 4000, 2]
+    gap = np.linalg.norm(pts[:, :, None] - pillars[:, :2], axis=-1).min(axis=0) - pillars[:, 2]
+    crossed = _crosses(a[0], b[0], walls)
+    want = crossed | np.any(gap < 0, axis=-1)
+    sure = np.all(np.abs(gap) > 1e-3, axis=-1)
+    assert sure.sum() > 3800 and 500 < want[sure].sum() < 3500
+    assert np.array_equal(got[sure], want[sure])
+
+
+def _wall_clearance(xy, segments):
+    """[T, B, N]: the distance of each robot centre from its episode's nearest wall segment."""
+    p = xy[..., None, :]  # [T, B, N, 1, 2]
+    q = np.asarray(segments, np.float64)[None, :, None]  # [1, B, 1, S, 4]
+    c, d = q[..., :2], q[..., 2:]
+    u = d - c
+    t = np.clip(np.sum((p - c) * u, -1) / np.maximum(np.sum(u * u, -1), 1e-12), 0, 1)
+    return np.linalg.norm(p - c - t[..., None] * u, axis=-1).min(axis=-1)
 
 
 @pytest.mark.parametrize(("args", "message"), [

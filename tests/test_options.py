@@ -25,10 +25,10 @@ LRCAM = [f.name for f, _ in option_fields(LrcamOptions)]
 RECIPE = SRC / "ros2" / "params" / "turtlebot3_four.yaml"
 
 
-def test_lrcam_has_its_twelve_options():
+def test_lrcam_has_its_thirteen_options():
     assert LRCAM == ["checkpoint", "shield", "top_k", "horizon", "gate", "gate_parked",
-                     "shield_rule", "static_obstacles", "circle_turns", "standoff_s", "predict",
-                     "unseen_margin"]
+                     "gate_sight", "shield_rule", "static_obstacles", "circle_turns",
+                     "standoff_s", "predict", "unseen_margin"]
 
 
 def _option_definitions() -> dict[str, list[str]]:
@@ -127,7 +127,7 @@ def test_the_ros2_params_file_lists_every_lrcam_option_and_it_loads():
     assert [n for n in LRCAM if n not in section] == []
     _, cfg = params.resolve(params.TEAM, {}, ["--params-file", str(RECIPE)], "lrcam")
     given = {n: cfg[n] for n in LRCAM if cfg[n] is not None}
-    assert given == {"gate": 0.3, "gate_parked": False, "shield_rule": "stop",
+    assert given == {"gate": 0.3, "gate_parked": False, "gate_sight": True, "shield_rule": "stop",
                      "predict": True, "unseen_margin": True}
     # The file's values are the defaults: the options they build are the defaults' own.
     assert LrcamOptions(**given) == LrcamOptions()

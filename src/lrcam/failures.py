@@ -28,7 +28,8 @@ Per failed robot the record gives:
   as driven, from the recorded headings);
 - for LR-CAM (a policy with a gate), ``gate``, ``gate_open_last_1s`` (min_j V_ij < gate at each
   of those decisions, over the neighbours that open the gate: parked robots only with
-  ``gate_parked``, frozen ones not with ``static_obstacles``), ``below_gate_for_s`` (how long
+  ``gate_parked``, frozen ones not with ``static_obstacles``, hidden ones not with
+  ``gate_sight``), ``below_gate_for_s`` (how long
   the value had been below the gate without a break) and ``first_override_s_before`` (how long
   before the failure it first overrode in that stretch; null: it never did).
 
@@ -70,7 +71,7 @@ from lrcam.policies import Policy
 from lrcam.policy_options import LrcamOptions
 from lrcam.robots import one_model
 from lrcam.scenarios.base import EpisodeSpec
-from lrcam.shield.gate import gate_value
+from lrcam.shield.gate import gate_value, hidden
 
 DEFAULT_MAX = 20
 LAST_S = 1.0  # the window before a failure that a record describes [s]
@@ -184,7 +185,9 @@ class FailureRecorder:
         gate = float(np.float32(opts.gate)) if isinstance(opts, LrcamOptions) else None
         if gate is not None:  # who opens the gate: its one home, lrcam.shield.gate
             parked = (status == REACHED) & stay
-            gate_v = np.asarray(gate_value(values, np.broadcast_to(status[..., None, :],
+            gate_v = np.asarray(gate_value(self._in_sight(spec, e, pose, failing, values,
+                                                          opts.gate_sight),
+                                           np.broadcast_to(status[..., None, :],
                                                                    values.shape),
                                            np.broadcast_to(parked[..., None, :], values.shape),
                                            opts.gate_parked,
@@ -258,6 +261,19 @@ class FailureRecorder:
         v = np.asarray(hj.values(self._table, x), np.float64)
         mask = neighbour_mask(arena_of(status, stop_and_stay))[:, rows]
         return np.where(mask, v, np.inf)
+
+    @staticmethod
+    def _in_sight(spec: EpisodeSpec, e: int, pose: np.ndarray, rows: list[int],
+                  values: np.ndarray, sight: bool) -> np.ndarray:
+        """``values`` [T+1, R, N] with +inf where, with ``gate_sight``, robot j was hidden from
+        robot i of ``rows`` behind an obstacle of episode e (:func:`lrcam.shield.gate.hidden`)."""
+        if not sight or not spec.obstacles.num_features or not rows:
+            return values
+        obs = jax.tree_util.tree_map(lambda a: a[e:e + 1], spec.obstacles)
+        xy = np.asarray(pose[..., :2], np.float32)
+        a = np.broadcast_to(xy[:, rows, None, :], values.shape + (2,))
+        b = np.broadcast_to(xy[:, None, :, :], values.shape + (2,))
+        return np.where(np.asarray(hidden(obs, a[None], b[None]))[0], np.inf, values)
 
     def finish(self) -> dict[str, Any] | None:
         """Write ``summary.json`` (None and nothing written when no episode failed)."""

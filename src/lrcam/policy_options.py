@@ -194,6 +194,10 @@ class LrcamOptions:
     gate_parked: bool = option(
         False, "lrcam: parked robots (at their goal, staying) open the gate too, as in "
         "training (default: only robots that may still move open it)", read_on_off)
+    gate_sight: bool = option(
+        True, "lrcam: a neighbour behind a wall or an obstacle (the segment between the two "
+        "robots crosses it) does not open the gate; the shield still guards the pair (off: "
+        "every neighbour opens it, walls or not)", read_on_off, ("on", "off"))
     shield_rule: str = option(
         "stop", "lrcam behind its shield: stop (the full-speed turns, or stopped turning in "
         "place) or turn (the full-speed turns only, the rule of training)",
@@ -230,6 +234,7 @@ class LrcamOptions:
                                                and self.gate > 0):  # also catches NaN
             raise ValueError(f"gate must be a positive safety value (or inf), got {self.gate!r}")
         boolean(self.gate_parked, "gate_parked")
+        boolean(self.gate_sight, "gate_sight")
         boolean(self.predict, "predict")
         boolean(self.unseen_margin, "unseen_margin")
         _optional(boolean, self.static_obstacles, "static_obstacles")

@@ -35,8 +35,8 @@ from lrcam.protocol import PolicyInput
 from lrcam.scenarios.base import EpisodeSpec
 from lrcam.shield import guard
 from lrcam.shield.config import ShieldConfig
-from lrcam.shield.frame import check_threshold, load_tables, pair_states
-from lrcam.shield.gate import GateParams, circling, gate_params, gate_value
+from lrcam.shield.frame import INF, check_threshold, load_tables, pair_states
+from lrcam.shield.gate import GateParams, circling, gate_params, gate_value, hidden
 from lrcam.shield.standoff import (
     DEFAULT_HOLD_S,
     StandoffMemory,
@@ -80,8 +80,8 @@ def _init(agent: Agent, params: AgentParams, sim: SimConfig, spec: EpisodeSpec
                           init_standoff(shape))
 
 
-def _act(agent: Agent, shield: ShieldConfig | None, predict: bool, params: AgentParams,
-         inp: PolicyInput, memory: DeployedMemory, key: Array
+def _act(agent: Agent, shield: ShieldConfig | None, predict: bool, sight: bool,
+         params: AgentParams, inp: PolicyInput, memory: DeployedMemory, key: Array
          ) -> tuple[Array, Array, DeployedMemory]:
     sim, spec, state, default = inp
     if predict:  # delays and rate limits: decide on the state the command will meet
@@ -100,7 +100,12 @@ def _act(agent: Agent, shield: ShieldConfig | None, predict: bool, params: Agent
     # shield rest, and the others take it as a parked robot (their gates, their shields).
     holding, partner = holds(params.standoff, memory.standoff, spec, state, params.table, v, nb,
                     uses)
-    gate_v = gate_value(v, nb.gather(state.status),
+    # The gate and the standoff's count of who holds a robot up: neighbours in sight only
+    # (gate_sight; lrcam.shield.gate.hidden). The tie-break's yields and releases see them all.
+    v_open = jnp.where(hidden(spec.obstacles, jnp.broadcast_to(
+        state.pose[:, :, None, :2], nb.mask.shape + (2,)), nb.gather(state.pose[..., :2])),
+        INF, v) if sight and spec.obstacles.num_features else v
+    gate_v = gate_value(v_open, nb.gather(state.status),
                         nb.gather(env.parked(state.status, spec) | holding), g.parked, g.frozen)
     open_ = (gate_v < g.gate) & uses & travelling & (memory.shut == 0) & ~holding
     action, gated = act_gated(agent, params.net, fr, memory.gated, open_)
@@ -116,7 +121,7 @@ def _act(agent: Agent, shield: ShieldConfig | None, predict: bool, params: Agent
                                        holding if shield.static_obstacles else None, unseen)
         overriding = overriding | guarded
     overriding = overriding | holding
-    close = within_gate(params.standoff, v, nb, state.status, holding)
+    close = within_gate(params.standoff, v_open, nb, state.status, holding)
     standoff = remember(params.standoff, memory.standoff, holding, partner, overriding, close,
                         travelling)
     return command, overriding, DeployedMemory(gated, turned, shut, standoff)
@@ -144,14 +149,15 @@ def from_network(agent: Agent, net_params: Params, sim: SimConfig, opts: LrcamOp
                          unseen=unseen_margins(sim, table)
                          if opts.unseen_margin and opts.predict else None)
     return Policy(name or ("lrcam-shield" if shield else "lrcam"),
-                  _act_fn(agent, shield, opts.predict), params, init=_init_fn(agent),
+                  _act_fn(agent, shield, opts.predict, opts.gate_sight), params,
+                  init=_init_fn(agent),
                   options=opts)
 
 
 @functools.lru_cache(maxsize=64)
-def _act_fn(agent: Agent, shield: ShieldConfig | None, predict: bool) -> Any:
+def _act_fn(agent: Agent, shield: ShieldConfig | None, predict: bool, sight: bool) -> Any:
     """One function object per configuration, so jit reuses its compilation across parameters."""
-    return partial(_act, agent, shield, predict)
+    return partial(_act, agent, shield, predict, sight)
 
 
 @functools.lru_cache(maxsize=64)

@@ -4,9 +4,12 @@ The gate: a robot's network may override only while min_j V_ij < ``gate`` over t
 that *open* it. Every neighbour that may still move opens it, and so do wrecks. A parked robot
 (at its goal, staying) opens it only with ``gate_parked``: it will not move again, and the shield
 still guards against it. A frozen robot does not open it when the shield takes stationary robots
-as obstacles (``gate_frozen`` is off then). Circling: a network that has turned its robot by
-``circle_limit`` in one override without a break hands it to its default, behind the shield, for
-:data:`CIRCLE_PAUSE_S` (docs/lrcam.md, "The gate").
+as obstacles (``gate_frozen`` is off then). With ``gate_sight``, a neighbour behind an obstacle
+of the scene (:func:`hidden`) does not open it either: two robots on either side of a wall are
+not in each other's way, however close their centres (the air3d game knows no walls). The
+shield still guards every pair, walls or not, so the guarantee does not change. Circling: a
+network that has turned its robot by ``circle_limit`` in one override without a break hands it
+to its default, behind the shield, for :data:`CIRCLE_PAUSE_S` (docs/lrcam.md, "The gate").
 
 The functions take jax or numpy arrays (``lrcam.failures`` asks them of recorded trajectories).
 """
@@ -18,6 +21,7 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
+from lrcam import obstacles
 from lrcam.env import FROZEN
 
 # Deployed, the network may override only while min_j V_ij < DEFAULT_GATE. Chosen on the
@@ -50,6 +54,14 @@ def gate_value(v: Any, status: Any, parked: Any, gate_parked: Any, gate_frozen: 
     skip = (parked & ~jnp.asarray(gate_parked)) | (
         (jnp.asarray(status) == FROZEN) & ~jnp.asarray(gate_frozen))
     return jnp.min(jnp.where(skip, jnp.inf, v), axis=-1)
+
+
+def hidden(obs: obstacles.Obstacles, a: Any, b: Any) -> Array:
+    """[B, ...]: the robot at ``a`` [B, ..., 2] cannot see the one at ``b``: the segment
+    between their centres crosses a wall or a polygon's edge, or enters a pillar, of the batch's
+    obstacles ``obs`` (:func:`lrcam.obstacles.segment_gap` at most 0). All False on open
+    floor."""
+    return obstacles.segment_clearance(obs, jnp.asarray(a), jnp.asarray(b)) <= 0
 
 
 def circling(turned: Array, shut: Array, overriding: Array, w: Array, dt: float,
