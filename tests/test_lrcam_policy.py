@@ -214,7 +214,7 @@ def _crosses(a, b, walls):
 
 
 def test_a_robot_behind_a_wall_does_not_open_the_gate():
-    """Doorways (two rooms, eight robots): with ``gate_sight`` (the default) no robot is
+    """Doorways (two rooms, eight robots): with ``gate_sight`` on, no robot is
     overridden where the gate over the neighbours in sight is shut, the shield's mover test
     passes against every neighbour and it is clear of walls and stationary robots (the
     shield's own cases), as computed here from the poses; without it robots behind the wall

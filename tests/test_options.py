@@ -127,7 +127,8 @@ def test_the_ros2_params_file_lists_every_lrcam_option_and_it_loads():
     assert [n for n in LRCAM if n not in section] == []
     _, cfg = params.resolve(params.TEAM, {}, ["--params-file", str(RECIPE)], "lrcam")
     given = {n: cfg[n] for n in LRCAM if cfg[n] is not None}
-    assert given == {"gate": 0.3, "gate_parked": False, "gate_sight": True, "shield_rule": "stop",
+    assert given == {"gate": 0.3, "gate_parked": False, "gate_sight": False,
+                     "shield_rule": "stop",
                      "predict": True, "unseen_margin": True}
     # The file's values are the defaults: the options they build are the defaults' own.
     assert LrcamOptions(**given) == LrcamOptions()

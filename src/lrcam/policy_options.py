@@ -195,9 +195,10 @@ class LrcamOptions:
         False, "lrcam: parked robots (at their goal, staying) open the gate too, as in "
         "training (default: only robots that may still move open it)", read_on_off)
     gate_sight: bool = option(
-        True, "lrcam: a neighbour behind a wall or an obstacle (the segment between the two "
-        "robots crosses it) does not open the gate; the shield still guards the pair (off: "
-        "every neighbour opens it, walls or not)", read_on_off, ("on", "off"))
+        False, "lrcam: a neighbour behind a wall or an obstacle (the segment between the two "
+        "robots crosses it) does not open the gate; the shield still guards the pair "
+        "(default: off, every neighbour opens it, walls or not: robots that will meet in a "
+        "door see each other through the wall)", read_on_off, ("on", "off"))
     shield_rule: str = option(
         "stop", "lrcam behind its shield: stop (the full-speed turns, or stopped turning in "
         "place) or turn (the full-speed turns only, the rule of training)",

@@ -100,8 +100,8 @@ def _act(agent: Agent, shield: ShieldConfig | None, predict: bool, sight: bool,
     # shield rest, and the others take it as a parked robot (their gates, their shields).
     holding, partner = holds(params.standoff, memory.standoff, spec, state, params.table, v, nb,
                     uses)
-    # The gate and the standoff's count of who holds a robot up: neighbours in sight only
-    # (gate_sight; lrcam.shield.gate.hidden). The tie-break's yields and releases see them all.
+    # The gate and the standoff's count of who holds a robot up: with gate_sight, neighbours in
+    # sight only (lrcam.shield.gate.hidden). The tie-break's yields and releases see them all.
     v_open = jnp.where(hidden(spec.obstacles, jnp.broadcast_to(
         state.pose[:, :, None, :2], nb.mask.shape + (2,)), nb.gather(state.pose[..., :2])),
         INF, v) if sight and spec.obstacles.num_features else v

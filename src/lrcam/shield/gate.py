@@ -4,10 +4,11 @@ The gate: a robot's network may override only while min_j V_ij < ``gate`` over t
 that *open* it. Every neighbour that may still move opens it, and so do wrecks. A parked robot
 (at its goal, staying) opens it only with ``gate_parked``: it will not move again, and the shield
 still guards against it. A frozen robot does not open it when the shield takes stationary robots
-as obstacles (``gate_frozen`` is off then). With ``gate_sight``, a neighbour behind an obstacle
-of the scene (:func:`hidden`) does not open it either: two robots on either side of a wall are
-not in each other's way, however close their centres (the air3d game knows no walls). The
-shield still guards every pair, walls or not, so the guarantee does not change. Circling: a
+as obstacles (``gate_frozen`` is off then). With ``gate_sight`` (off by default), a neighbour
+behind an obstacle of the scene (:func:`hidden`) does not open it either: two robots on either
+side of a wall are not in each other's way now, however close their centres (the air3d game
+knows no walls), though they may meet at a door soon. The shield still guards every pair,
+walls or not, so the guarantee does not change. Circling: a
 network that has turned its robot by ``circle_limit`` in one override without a break hands it
 to its default, behind the shield, for :data:`CIRCLE_PAUSE_S` (docs/lrcam.md, "The gate").
 

@@ -34,7 +34,7 @@ lrcam:
     horizon: auto           # the checkpoint's
     gate: 0.3
     gate_parked: false
-    gate_sight: true        # a robot behind a wall (of the map) does not open the gate
+    gate_sight: false       # on: a robot behind a wall (of the map) does not open the gate
     shield_rule: stop
     static_obstacles: auto  # on behind the stop rule
     circle_turns: auto      # 2 behind the shield, else never
