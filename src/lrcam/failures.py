@@ -29,9 +29,9 @@ Per failed robot the record gives:
 - for LR-CAM (a policy with a gate), ``gate``, ``gate_open_last_1s`` (min_j V_ij < gate at each
   of those decisions, over the neighbours that open the gate: parked robots only with
   ``gate_parked``, frozen ones not with ``static_obstacles``, hidden ones not with
-  ``gate_sight``), ``below_gate_for_s`` (how long
-  the value had been below the gate without a break) and ``first_override_s_before`` (how long
-  before the failure it first overrode in that stretch; null: it never did).
+  ``gate_sight``), ``below_gate_for_s`` (how long the value had been below the gate without a
+  break) and ``first_override_s_before`` (how long before the failure it first overrode in
+  that stretch; null: it never did).
 
 ``summary.json`` counts outcomes, partner types, open gates and late overrides over the records.
 A run without failures writes nothing.

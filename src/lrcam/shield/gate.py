@@ -8,9 +8,11 @@ as obstacles (``gate_frozen`` is off then). With ``gate_sight`` (off by default)
 behind an obstacle of the scene (:func:`hidden`) does not open it either: two robots on either
 side of a wall are not in each other's way now, however close their centres (the air3d game
 knows no walls), though they may meet at a door soon. The shield still guards every pair,
-walls or not, so the guarantee does not change. Circling: a
-network that has turned its robot by ``circle_limit`` in one override without a break hands it
-to its default, behind the shield, for :data:`CIRCLE_PAUSE_S` (docs/lrcam.md, "The gate").
+walls or not, so the guarantee does not change.
+
+Circling: a network that has turned its robot by ``circle_limit`` in one override without a
+break hands it to its default, behind the shield, for :data:`CIRCLE_PAUSE_S` (docs/lrcam.md,
+"The gate").
 
 The functions take jax or numpy arrays (``lrcam.failures`` asks them of recorded trajectories).
 """

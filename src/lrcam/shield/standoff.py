@@ -147,7 +147,7 @@ def holds(p: StandoffParams, memory: StandoffMemory, spec: EpisodeSpec, state: E
             room = room_to_pass(p, spec.obstacles, state.pose[..., :2])
             return y & room & (first | ~of_j(nb.gather(room)))
 
-        yields = jax.lax.cond(jnp.any(pair_up), yielders, lambda y: y & first, pair_up)
+        yields = jax.lax.cond(jnp.any(pair_up), yielders, lambda y: y, pair_up)  # no pair
     else:
         yields = pair_up & first
     # A robot held as long as a standoff takes that a mover within eps keeps from moving again
