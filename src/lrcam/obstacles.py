@@ -130,6 +130,15 @@ def nearest_points(obs: Obstacles, xy: Array) -> tuple[Array, Array]:
             jnp.concatenate([on_seg, jnp.broadcast_to(on_circ, unit.shape)], axis=-2))
 
 
+def nearest_point(obs: Obstacles, xy: Array) -> tuple[Array, Array]:
+    """Each point's distance to the nearest feature surface and the nearest point on it:
+    ``xy`` [B, N, 2] -> (dist [B, N], nearest [B, N, 2]) (:func:`nearest_points`' closest)."""
+    dist, near = nearest_points(obs, xy)
+    k = jnp.argmin(dist, axis=-1)
+    return (jnp.min(dist, axis=-1),
+            jnp.take_along_axis(near, k[..., None, None], axis=-2)[..., 0, :])
+
+
 def cross2d(u: Array, v: Array) -> Array:
     """The z of u x v for vectors [..., 2]."""
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]

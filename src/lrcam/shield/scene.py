@@ -186,11 +186,10 @@ def nearest_side(spec: EpisodeSpec, pose: Array) -> tuple[Array, Array]:
     floor."""
     if not has_obstacles(spec):
         return jnp.full(pose.shape[:-1], jnp.inf), jnp.zeros(pose.shape[:-1])
-    dist, near = obstacles.nearest_points(spec.obstacles, pose[..., :2])
-    k = jnp.argmin(dist, axis=-1)
-    p = jnp.take_along_axis(near, k[..., None, None], axis=-2)[..., 0, :] - pose[..., :2]
+    dist, near = obstacles.nearest_point(spec.obstacles, pose[..., :2])
+    p = near - pose[..., :2]
     left = jnp.cos(pose[..., 2]) * p[..., 1] - jnp.sin(pose[..., 2]) * p[..., 0]
-    return jnp.min(dist, axis=-1), left
+    return dist, left
 
 
 def candidates(sim: SimConfig, commands: tuple[tuple[float, float], ...], command: Array

@@ -167,10 +167,7 @@ def room_to_pass(p: StandoffParams, obs: obstacles.Obstacles, xy: Array) -> Arra
     it is ``bound + clear`` from every obstacle (room on every side), or the point ``bound``
     beyond it, straight away from its nearest obstacle, keeps the planner's clearance (a lane
     beside a robot that holds against a wall)."""
-    dist, near = obstacles.nearest_points(obs, xy)
-    k = jnp.argmin(dist, axis=-1)
-    gap = jnp.min(dist, axis=-1)
-    q = jnp.take_along_axis(near, k[..., None, None], axis=-2)[..., 0, :]
+    gap, q = obstacles.nearest_point(obs, xy)
     away = (xy - q) / jnp.maximum(gap, 1e-6)[..., None]
     beside = obstacles.clearance(obs, xy + p.bound * away)
     return (gap >= p.bound + p.clear) | (beside >= p.clear)
